@@ -1,0 +1,45 @@
+"""jaxflutter: differentiable nonlinear supersonic panel flutter and its active suppression.
+
+Importing jaxflutter turns on JAX's float64 mode (`jax_enable_x64`): eigenproblems, Riccati
+solves and limit-cycle integrations need it, and a silent float32 run would give wrong flutter
+boundaries rather than an error.
+"""
+
+import importlib.metadata
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+from .aerodynamics import (  # noqa: E402
+    aerodynamic_damping as aerodynamic_damping,
+    aerodynamic_influence as aerodynamic_influence,
+    aerodynamic_stiffness as aerodynamic_stiffness,
+    aeroelastic_stiffness as aeroelastic_stiffness,
+)
+from .assembly import FEModel as FEModel, Panel as Panel, assemble as assemble  # noqa: E402
+from .element import (  # noqa: E402
+    ElementBasis as ElementBasis,
+    element_matrices as element_matrices,
+    element_strain_energy as element_strain_energy,
+)
+from .flutter import FlutterBoundary as FlutterBoundary, flutter_boundary as flutter_boundary  # noqa: E402
+from .laminate import Laminate as Laminate, Ply as Ply  # noqa: E402
+from .materials import (  # noqa: E402
+    Isotropic as Isotropic,
+    Orthotropic as Orthotropic,
+    Piezoelectric as Piezoelectric,
+    aluminum as aluminum,
+    graphite_epoxy as graphite_epoxy,
+    material as material,
+    mfc as mfc,
+    pzt5a as pzt5a,
+)
+from .modes import (  # noqa: E402
+    NaturalModes as NaturalModes,
+    aeroelastic_eigenvalues as aeroelastic_eigenvalues,
+    aeroelastic_frequencies_squared as aeroelastic_frequencies_squared,
+    natural_modes as natural_modes,
+)
+
+__version__ = importlib.metadata.version("jaxflutter")

@@ -1,0 +1,224 @@
+"""The panel, its mesh, scatter-add assembly and boundary conditions → `FEModel`.
+
+Mesh: `nx × ny` equal rectangles on [0, a] × [0, b]; node (i, j) at (i a/nx, j b/ny) has number
+n = j (nx + 1) + i, bending DOF 4n + (0: w, 1: w,x, 2: w,y, 3: w,xy) and in-plane DOF
+2n + (0: u, 1: v). Element (i, j) has index j nx + i.
+
+Boundary conditions (DESIGN.md):
+- `simply_supported`: w = 0 on every edge, and the slope along the edge: w,y = 0 on x = 0, a and
+  w,x = 0 on y = 0, b. w,xy stays free (the exact modes have w,xy ≠ 0 at the corners).
+- `clamped`: w = w,x = w,y = w,xy = 0 on every edge.
+In-plane: u = v = 0 on every edge (immovable) for both.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from ._checks import check_positive
+from .element import (
+    DEFAULT_QUADRATURE_ORDER,
+    ElementBasis,
+    aerodynamic_matrices,
+    element_matrices,
+)
+from .laminate import Laminate
+
+BOUNDARY_CONDITIONS = ("simply_supported", "clamped")
+
+
+class Panel(eqx.Module):
+    """A rectangular panel: size `a` (along x, streamwise at zero yaw) × `b`, its laminate, its
+    boundary condition and its finite-element mesh (`(nx, ny)` elements along x, y)."""
+
+    a: Float[Array, ""]
+    b: Float[Array, ""]
+    laminate: Laminate
+    boundary: str = eqx.field(static=True)
+    mesh: tuple[int, int] = eqx.field(static=True)
+
+    def __init__(self, a, b, laminate: Laminate, boundary: str = "simply_supported",
+                 mesh=(12, 12)):
+        check_positive("panel.a", a)
+        check_positive("panel.b", b)
+        if boundary not in BOUNDARY_CONDITIONS:
+            raise ValueError(
+                f"panel.boundary: unknown boundary condition {boundary!r}; "
+                f"choose one of {list(BOUNDARY_CONDITIONS)}")
+        try:
+            nx, ny = (int(m) for m in mesh)
+            ok = all(float(m) == int(m) for m in mesh)
+        except (TypeError, ValueError):
+            ok = False
+        if not ok or nx < 1 or ny < 1:
+            raise ValueError(
+                f"panel.mesh must be two positive integers (elements along x, y), got {mesh!r}")
+        if not isinstance(laminate, Laminate):
+            raise ValueError("panel.laminate must be a jaxflutter.Laminate")
+        self.a = jnp.asarray(a, dtype=float)
+        self.b = jnp.asarray(b, dtype=float)
+        self.laminate = laminate
+        self.boundary = boundary
+        self.mesh = (nx, ny)
+
+    def with_mesh(self, mesh) -> Panel:
+        return Panel(self.a, self.b, self.laminate, self.boundary, mesh)
+
+
+def node_number(i, j, nx):
+    return j * (nx + 1) + i
+
+
+def element_dofs(nx: int, ny: int) -> tuple[np.ndarray, np.ndarray]:
+    """Global bending (nelem, 16) and in-plane (nelem, 8) DOF numbers of every element."""
+    i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="xy")
+    i, j = i.ravel(), j.ravel()  # element index j*nx + i
+    nodes = np.stack([node_number(i, j, nx), node_number(i + 1, j, nx),
+                      node_number(i + 1, j + 1, nx), node_number(i, j + 1, nx)], axis=1)
+    bending = (4 * nodes[:, :, None] + np.arange(4)).reshape(-1, 16)
+    inplane = (2 * nodes[:, :, None] + np.arange(2)).reshape(-1, 8)
+    return bending, inplane
+
+
+def free_dofs(nx: int, ny: int, boundary: str) -> tuple[np.ndarray, np.ndarray]:
+    """Unconstrained bending and in-plane DOF numbers (sorted)."""
+    i, j = np.meshgrid(np.arange(nx + 1), np.arange(ny + 1), indexing="xy")
+    i, j = i.ravel(), j.ravel()
+    on_x_edge = (i == 0) | (i == nx)  # edges x = 0, a
+    on_y_edge = (j == 0) | (j == ny)  # edges y = 0, b
+    edge = on_x_edge | on_y_edge
+    fixed = np.zeros((i.size, 4), dtype=bool)
+    if boundary == "simply_supported":
+        fixed[:, 0] = edge
+        fixed[:, 1] = on_y_edge  # w,x along y = 0, b
+        fixed[:, 2] = on_x_edge  # w,y along x = 0, a
+    elif boundary == "clamped":
+        fixed[:, :] = edge[:, None]
+    else:
+        raise ValueError(f"boundary: unknown boundary condition {boundary!r}")
+    free_b = np.flatnonzero(~fixed.ravel())
+    free_m = np.flatnonzero(~np.repeat(edge, 2))
+    return free_b, free_m
+
+
+class FEModel(eqx.Module):
+    """Assembled, constrained linear matrices of a panel, and what the nonlinear terms need.
+
+    Matrices act on the free DOF (`free_bending`, `free_inplane` index the full numbering):
+    `mass` M_b, `bending` K_b, `ax` A_x, `ay` A_y, `damping` G (nb × nb); `membrane` K_m
+    (nm × nm); `coupling` K_bm (nb × nm, zero when B = 0). The aerodynamic matrices are the raw
+    integrals ∫ Nᵀ N,x, ∫ Nᵀ N,y, ∫ Nᵀ N; `jaxflutter.aerodynamics` scales them by λ D110/a³
+    and g_a D110/(ω0 a⁴).
+
+    Normalisation (`d110`, `rho_h`, `h`, `a`) always belongs to the bare host panel.
+    """
+
+    mass: Float[Array, "nb nb"]
+    bending: Float[Array, "nb nb"]
+    ax: Float[Array, "nb nb"]
+    ay: Float[Array, "nb nb"]
+    damping: Float[Array, "nb nb"]
+    membrane: Float[Array, "nm nm"]
+    coupling: Float[Array, "nb nm"]
+    free_bending: Int[Array, " nb"]
+    free_inplane: Int[Array, " nm"]
+    element_bending_dofs: Int[Array, "nelem 16"]
+    element_inplane_dofs: Int[Array, "nelem 8"]
+    element_abd: Float[Array, "nelem 6 6"]
+    element_mass_per_area: Float[Array, " nelem"]
+    basis: ElementBasis
+    a: Float[Array, ""]
+    b: Float[Array, ""]
+    d110: Float[Array, ""]
+    rho_h: Float[Array, ""]
+    h: Float[Array, ""]
+    mesh: tuple[int, int] = eqx.field(static=True)
+    boundary: str = eqx.field(static=True)
+
+    @property
+    def omega0(self) -> Float[Array, ""]:
+        """Reference frequency ω0 = √(D110 / (ρh a⁴)), rad/s."""
+        return jnp.sqrt(self.d110 / (self.rho_h * self.a**4))
+
+    @property
+    def n_bending(self) -> int:
+        return self.mass.shape[0]
+
+    @property
+    def n_full_bending(self) -> int:
+        nx, ny = self.mesh
+        return 4 * (nx + 1) * (ny + 1)
+
+    def expand_bending(self, w_free: Float[Array, "nb ..."]) -> Float[Array, "nfull ..."]:
+        """Free bending DOF → full numbering (zeros on constrained DOF)."""
+        full = jnp.zeros((self.n_full_bending,) + w_free.shape[1:], dtype=w_free.dtype)
+        return full.at[self.free_bending].set(w_free)
+
+
+def _scatter(element_mats, rows, cols, size_r, size_c):
+    out = jnp.zeros((size_r, size_c), dtype=element_mats.dtype)
+    return out.at[rows[:, :, None], cols[:, None, :]].add(element_mats)
+
+
+@eqx.filter_jit
+def _assemble(basis, element_abd, element_rho_h, bdofs, mdofs, free_b, free_m, nb_full,
+              nm_full):
+    mats = jax.vmap(element_matrices, in_axes=(None, 0, 0))(basis, element_abd, element_rho_h)
+    aero = aerodynamic_matrices(basis)
+    nelem = element_abd.shape[0]
+
+    def full_bb(m):
+        if m.ndim == 2:
+            m = jnp.broadcast_to(m, (nelem,) + m.shape)
+        return _scatter(m, bdofs, bdofs, nb_full, nb_full)[jnp.ix_(free_b, free_b)]
+
+    membrane = _scatter(mats.membrane, mdofs, mdofs, nm_full, nm_full)[jnp.ix_(free_m, free_m)]
+    coupling = _scatter(mats.coupling, bdofs, mdofs, nb_full, nm_full)[jnp.ix_(free_b, free_m)]
+    return (full_bb(mats.mass), full_bb(mats.bending), full_bb(aero.ax), full_bb(aero.ay),
+            full_bb(aero.damping), membrane, coupling)
+
+
+def assemble(panel: Panel, *, quadrature_order: int = DEFAULT_QUADRATURE_ORDER,
+             element_abd: Float[Array, "nelem 6 6"] | None = None,
+             element_mass_per_area: Float[Array, " nelem"] | None = None) -> FEModel:
+    """Assemble the panel's constrained linear FE matrices.
+
+    **Arguments:**
+
+    - `panel`: geometry, laminate, boundary condition and mesh.
+    - `quadrature_order`: Gauss points per direction (default 7, exact for the nonlinear
+      energy).
+    - `element_abd`, `element_mass_per_area`: per-element laminate stiffness and mass per area
+      overriding the panel's laminate (for patches); the normalisation stays the bare panel's.
+
+    **Returns:** an `FEModel`.
+    """
+    nx, ny = panel.mesh
+    nelem = nx * ny
+    lam = panel.laminate
+    if element_abd is None:
+        element_abd = jnp.broadcast_to(lam.abd_matrix(), (nelem, 6, 6))
+    if element_mass_per_area is None:
+        element_mass_per_area = jnp.broadcast_to(lam.mass_per_area, (nelem,))
+    if element_abd.shape != (nelem, 6, 6) or element_mass_per_area.shape != (nelem,):
+        raise ValueError(
+            f"element_abd / element_mass_per_area must have shapes ({nelem}, 6, 6) and "
+            f"({nelem},), got {element_abd.shape} and {element_mass_per_area.shape}")
+    basis = ElementBasis(panel.a / nx, panel.b / ny, quadrature_order)
+    bdofs, mdofs = element_dofs(nx, ny)
+    free_b, free_m = free_dofs(nx, ny, panel.boundary)
+    nnodes = (nx + 1) * (ny + 1)
+    mass, bending, ax, ay, damping, membrane, coupling = _assemble(
+        basis, element_abd, element_mass_per_area, jnp.asarray(bdofs), jnp.asarray(mdofs),
+        jnp.asarray(free_b), jnp.asarray(free_m), 4 * nnodes, 2 * nnodes)
+    return FEModel(
+        mass=mass, bending=bending, ax=ax, ay=ay, damping=damping, membrane=membrane,
+        coupling=coupling, free_bending=jnp.asarray(free_b), free_inplane=jnp.asarray(free_m),
+        element_bending_dofs=jnp.asarray(bdofs), element_inplane_dofs=jnp.asarray(mdofs),
+        element_abd=jnp.asarray(element_abd), element_mass_per_area=element_mass_per_area,
+        basis=basis, a=panel.a, b=panel.b, d110=lam.d110, rho_h=lam.mass_per_area,
+        h=lam.thickness, mesh=(nx, ny), boundary=panel.boundary)

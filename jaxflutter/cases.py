@@ -1,0 +1,194 @@
+"""The paper's panels as presets, and TOML case files for any other panel.
+
+Presets (in, lbf, s):
+
+- `isotropic-ss`: simply supported aluminium square, 28 × 28 × 0.054 in, 12 × 12 mesh,
+  Λ = 0°, C_a = 0.01.
+- `composite-clamped`: clamped [−40/40/−40] graphite-epoxy, 30 × 24 × 0.048 in (three
+  0.016 in plies), 12 × 12 mesh, Λ = 0°, C_a = 0.01.
+- `composite-clamped-yaw`: as `composite-clamped` at Λ = 60°.
+
+A case file (TOML):
+
+```toml
+name = "my-panel"
+[panel]
+a = 20.0                       # length along x (streamwise at zero yaw)
+b = 30.0
+boundary = "simply_supported"  # or "clamped"
+mesh = [12, 18]                # elements along x, y
+plies = [                      # bottom to top; angle in degrees from x toward y
+  { material = "graphite_epoxy", thickness = 0.016, angle = 0.0 },
+]
+[flow]
+yaw = 0.0                      # degrees, from x toward y
+ca = 0.01                      # aerodynamic damping coefficient C_a
+[materials.my_alloy]           # optional: E, nu, rho (isotropic; G optional)
+E = 10.0e6                     # or E1, E2, G12, nu12, rho (orthotropic)
+nu = 0.33
+rho = 2.5e-4
+```
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ._checks import check_finite, check_nonnegative
+from .assembly import Panel
+from .laminate import Laminate, Ply
+from .materials import PRESETS, AbstractMaterial, Isotropic, Orthotropic, material
+
+
+class Case(eqx.Module):
+    """A named panel in a given flow: yaw angle `yaw` (degrees) and damping coefficient `ca`."""
+
+    name: str = eqx.field(static=True)
+    panel: Panel
+    yaw: Float[Array, ""]
+    ca: Float[Array, ""]
+
+    def __init__(self, name: str, panel: Panel, yaw=0.0, ca=0.0):
+        check_finite("flow.yaw", yaw)
+        check_nonnegative("flow.ca", ca)
+        self.name = name
+        self.panel = panel
+        self.yaw = jnp.asarray(yaw, dtype=float)
+        self.ca = jnp.asarray(ca, dtype=float)
+
+    def replace(self, *, mesh=None, yaw=None, ca=None) -> Case:
+        """A copy with another mesh, yaw or C_a."""
+        panel = self.panel if mesh is None else self.panel.with_mesh(mesh)
+        return Case(self.name, panel, self.yaw if yaw is None else yaw,
+                    self.ca if ca is None else ca)
+
+    def inputs(self) -> dict:
+        """The case as plain data (what a result records as its inputs)."""
+        p = self.panel
+        return {
+            "name": self.name, "a": float(p.a), "b": float(p.b), "boundary": p.boundary,
+            "mesh": list(p.mesh),
+            "plies": [{"material": ply.material.name, "thickness": float(ply.thickness),
+                       "angle": float(ply.angle)} for ply in p.laminate.plies],
+            "yaw": float(self.yaw), "ca": float(self.ca),
+        }
+
+
+def _isotropic_ss() -> Case:
+    lam = Laminate([Ply(material("aluminum"), 0.054, 0.0)])
+    return Case("isotropic-ss", Panel(28.0, 28.0, lam, "simply_supported", (12, 12)), 0.0, 0.01)
+
+
+def _composite(yaw: float, name: str) -> Case:
+    ge = material("graphite_epoxy")
+    lam = Laminate([Ply(ge, 0.016, -40.0), Ply(ge, 0.016, 40.0), Ply(ge, 0.016, -40.0)])
+    return Case(name, Panel(30.0, 24.0, lam, "clamped", (12, 12)), yaw, 0.01)
+
+
+CASES = {
+    "isotropic-ss": _isotropic_ss,
+    "composite-clamped": lambda: _composite(0.0, "composite-clamped"),
+    "composite-clamped-yaw": lambda: _composite(60.0, "composite-clamped-yaw"),
+}
+
+
+_ISOTROPIC_KEYS = {"E", "nu", "rho", "G"}
+_ORTHOTROPIC_KEYS = {"E1", "E2", "G12", "nu12", "rho"}
+
+
+def _number(where: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{where} must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise ValueError(f"{where} must be finite, got {value!r}")
+    return float(value)
+
+
+def _user_material(name: str, table: dict) -> AbstractMaterial:
+    keys = set(table)
+    where = f"materials.{name}"
+    if keys <= _ISOTROPIC_KEYS and {"E", "nu", "rho"} <= keys:
+        return Isotropic(where, **{k: _number(f"{where}.{k}", v) for k, v in table.items()})
+    if keys == _ORTHOTROPIC_KEYS:
+        return Orthotropic(where, **{k: _number(f"{where}.{k}", v) for k, v in table.items()})
+    raise ValueError(
+        f"{where}: give E, nu, rho (and optionally G) for an isotropic material or E1, E2, G12, "
+        f"nu12, rho for an orthotropic one; got {sorted(keys)}")
+
+
+def _check_keys(where: str, table: dict, allowed: set, required: set) -> None:
+    if not isinstance(table, dict):
+        raise ValueError(f"{where} must be a table")
+    unknown = set(table) - allowed
+    if unknown:
+        raise ValueError(f"{where}: unknown key(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
+    missing = required - set(table)
+    if missing:
+        raise ValueError(f"{where}: missing key(s) {sorted(missing)}")
+
+
+def case_from_dict(data: dict) -> Case:
+    """A `Case` from the parsed contents of a case file."""
+    _check_keys("case file", data, {"name", "panel", "flow", "materials"}, {"panel"})
+    mats = {}
+    for mname, table in data.get("materials", {}).items():
+        if not isinstance(table, dict):
+            raise ValueError(f"materials.{mname} must be a table")
+        mats[mname] = _user_material(mname, table)
+    panel = data["panel"]
+    _check_keys("panel", panel, {"a", "b", "boundary", "mesh", "plies"},
+                {"a", "b", "boundary", "mesh", "plies"})
+    plies = panel["plies"]
+    if not isinstance(plies, list) or not plies:
+        raise ValueError("panel.plies must be a non-empty list of plies")
+    built = []
+    for k, ply in enumerate(plies):
+        where = f"panel.plies[{k}]"
+        _check_keys(where, ply, {"material", "thickness", "angle"}, {"material", "thickness"})
+        mname = ply["material"]
+        if mname in mats:
+            mat = mats[mname]
+        elif mname in PRESETS:
+            mat = material(mname)
+        else:
+            raise ValueError(
+                f"{where}.material: unknown material {mname!r}; presets are {sorted(PRESETS)}"
+                + (f", case-file materials are {sorted(mats)}" if mats else ""))
+        thickness = _number(f"{where}.thickness", ply["thickness"])
+        if thickness <= 0:
+            raise ValueError(f"{where}.thickness must be positive, got {thickness!r}")
+        built.append(Ply(mat, thickness, _number(f"{where}.angle", ply.get("angle", 0.0))))
+    mesh = panel["mesh"]
+    if not (isinstance(mesh, list) and len(mesh) == 2
+            and all(isinstance(m, int) and not isinstance(m, bool) for m in mesh)):
+        raise ValueError(f"panel.mesh must be two integers [nx, ny], got {mesh!r}")
+    p = Panel(_number("panel.a", panel["a"]), _number("panel.b", panel["b"]),
+              Laminate(built), panel["boundary"], tuple(mesh))
+    flow = data.get("flow", {})
+    _check_keys("flow", flow, {"yaw", "ca"}, set())
+    return Case(str(data.get("name", "case")), p, _number("flow.yaw", flow.get("yaw", 0.0)),
+                _number("flow.ca", flow.get("ca", 0.0)))
+
+
+def load_case(name_or_path: str | Path) -> Case:
+    """A preset by name (`CASES`) or a TOML case file by path."""
+    key = str(name_or_path)
+    if key in CASES:
+        return CASES[key]()
+    path = Path(key)
+    if path.suffix == ".toml" or path.exists():
+        if not path.is_file():
+            raise ValueError(f"case: no such case file {key!r}")
+        try:
+            data = tomllib.loads(path.read_text())
+        except tomllib.TOMLDecodeError as err:
+            raise ValueError(f"case: {key} is not valid TOML: {err}") from None
+        return case_from_dict(data)
+    raise ValueError(f"case: unknown case {key!r}; presets are {sorted(CASES)}, or give a "
+                     f".toml case file")

@@ -1,0 +1,317 @@
+"""The linear flutter boundaries of a panel: `lambda_coalescence` and `lambda_cr`.
+
+- `lambda_coalescence`: the first λ at which two undamped aeroelastic frequencies ω² coalesce
+  and turn complex (C_a = 0), with its frequency `coalescence_omega_rad_s`.
+- `lambda_cr`: the first λ at which a damped eigenvalue's real part crosses zero at the case's
+  own C_a (onset of flutter); the two can differ a lot (DESIGN.md).
+
+How a boundary is found, and why it is not missed between scan points:
+
+1. **Scan** on a projection onto the `n_scan_modes` lowest natural modes (cheap: a batched
+   eigenvalue solve of a small matrix) over λ in doubling chunks [0, 64], [64, 128], … with 128
+   points each (steps of 0.4–0.8 % of λ). The first unstable scan point brackets a boundary.
+2. **Between scan points**, an instability can appear and vanish again (a weak coalescence of
+   two close modes). Every local minimum of a gap between adjacent ω² (undamped) and every
+   local maximum of a damped real part (damped) along the scan is refined by a golden-section
+   search in its two neighbouring intervals; if that search meets an unstable point, the bracket
+   closes there.
+3. **Refine on the full FE problem**: the bracket is checked on the full eigenproblem (widened
+   locally if the projection moved it) and refined by Brent's method to 1e-7 relative, on a
+   function that is smooth through the boundary: Re[(μ_a − μ_b)²] for the coalescing pair
+   (positive before, −4 Im² after) and max Re s for the onset.
+
+The mode labels (`*_modes`) are the two in-vacuo mode numbers (1 = lowest) with the largest
+amplitudes in the mode that turns unstable at the boundary (for degenerate in-vacuo pairs, such
+as (2, 1)/(1, 2) of a square plate, the number within the pair is arbitrary).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import numpy as np
+from scipy import optimize
+
+from ._checks import check_finite, check_nonnegative
+from .assembly import FEModel
+from .modes import damped_eigenvalues, natural_modes, omega_squared, standard_form
+
+#: Relative imaginary part of ω² above which a pair counts as coalesced (round-off on
+#: near-degenerate real pairs stays near √ε ≈ 1e-8).
+COMPLEX_TOL = 1e-6
+#: Relative real part of s above which an eigenvalue counts as unstable.
+UNSTABLE_TOL = 1e-9
+#: Relative tolerance of the refined boundaries.
+REFINE_RTOL = 1e-7
+SCAN_POINTS = 128
+LAMBDA_SCAN_MAX = 2.0**17
+
+
+@dataclasses.dataclass(frozen=True)
+class FlutterBoundary:
+    """Both linear flutter boundaries at one yaw angle and C_a.
+
+    `lambda_coalescence` (C_a = 0) with `coalescence_omega_rad_s` and `coalescence_modes`;
+    `lambda_cr` (onset at `ca`) with `cr_omega_rad_s` and `cr_modes`. The mode pairs are the two
+    dominant in-vacuo modes (1-based) of the mode that turns unstable.
+    """
+
+    lambda_coalescence: float
+    coalescence_omega_rad_s: float
+    coalescence_modes: tuple[int, int]
+    lambda_cr: float
+    cr_omega_rad_s: float
+    cr_modes: tuple[int, int]
+    yaw: float
+    ca: float
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+# --- indicators on eigenvalue arrays (numpy) ---------------------------------------------------
+
+def _coalesced(mu) -> bool:
+    return bool(np.any(np.abs(mu.imag) > COMPLEX_TOL * np.abs(mu)))
+
+
+def _unstable(s) -> bool:
+    return bool(np.any(s.real > UNSTABLE_TOL * np.abs(s)))
+
+
+def _gaps(mu):
+    """Relative gaps between adjacent (real-sorted) ω²: (…, n − 1)."""
+    re = mu.real
+    return (re[..., 1:] - re[..., :-1]) / np.maximum(np.abs(mu[..., 1:]), 1e-300)
+
+
+def _relative_real_parts(s):
+    return s.real / np.maximum(np.abs(s), 1e-300)
+
+
+_omega_squared_batch = jax.jit(jax.vmap(omega_squared, in_axes=(None, 0)))
+_damped_batch = jax.jit(jax.vmap(damped_eigenvalues, in_axes=(None, 0, None)))
+
+
+class _Problem:
+    """One boundary search, undamped coalescence or damped onset, on a given standard form,
+    watching the `n_track` lowest aeroelastic modes."""
+
+    def __init__(self, form, damped: bool, ca: float, n_track: int):
+        self.form, self.damped, self.ca, self.n_track = form, damped, ca, n_track
+
+    def _select(self, vals):
+        if not self.damped:
+            return vals[: self.n_track]  # ω², sorted by real part
+        # s sorted by Im: keep one of each conjugate pair (and real roots), lowest first.
+        upper = vals[vals.imag >= -1e-12 * np.abs(vals)]
+        return upper[: self.n_track]
+
+    def eig(self, lam):
+        if self.damped:
+            vals = np.asarray(damped_eigenvalues(self.form, float(lam), self.ca))
+        else:
+            vals = np.asarray(omega_squared(self.form, float(lam)))
+        return self._select(vals)
+
+    def eig_batch(self, lams):
+        lams = np.asarray(lams, dtype=float)
+        if self.damped:
+            vals = np.asarray(_damped_batch(self.form, lams, self.ca))
+        else:
+            vals = np.asarray(_omega_squared_batch(self.form, lams))
+        return np.stack([self._select(v) for v in vals])
+
+    def unstable(self, vals) -> bool:
+        return _unstable(vals) if self.damped else _coalesced(vals)
+
+    def dip_curves(self, vals):
+        """Curves whose interior extrema may hide an instability, and the sense to refine:
+        minima of gaps (undamped), maxima of real parts (damped, negated to minima)."""
+        return -_relative_real_parts(vals) if self.damped else _gaps(vals)
+
+
+def _golden_search_for_instability(problem: _Problem, lo, hi, k, iterations=40):
+    """Minimise curve k of `problem.dip_curves` on [lo, hi]; return the first unstable λ met,
+    or None."""
+    invphi = (math.sqrt(5.0) - 1.0) / 2.0
+    a, b = lo, hi
+    c, d = b - invphi * (b - a), a + invphi * (b - a)
+
+    def f(x):
+        vals = problem.eig(x)
+        if problem.unstable(vals):
+            return None, x
+        return problem.dip_curves(vals)[k], None
+
+    fc, hit = f(c)
+    if hit is not None:
+        return hit
+    fd, hit = f(d)
+    if hit is not None:
+        return hit
+    for _ in range(iterations):
+        if fc < fd:
+            b, d, fd = d, c, fc
+            c = b - invphi * (b - a)
+            fc, hit = f(c)
+        else:
+            a, c, fc = c, d, fd
+            d = a + invphi * (b - a)
+            fd, hit = f(d)
+        if hit is not None:
+            return hit
+        if b - a < REFINE_RTOL * max(abs(b), 1.0):
+            break
+    return None
+
+
+def _scan_bracket(problem: _Problem, lam_max=LAMBDA_SCAN_MAX):
+    """(lo, hi): lo stable, hi unstable, on the scan problem; first instability in λ."""
+    lams_all, curves_all = [], []
+    start, end = 0.0, 64.0
+    checked = 1  # interior indices below this were examined for dips
+    while start < lam_max:
+        lams = np.linspace(start, end, SCAN_POINTS + 1)[(1 if lams_all else 0):]
+        vals = problem.eig_batch(lams)
+        unstable = [problem.unstable(v) for v in vals]
+        first = next((i for i, u in enumerate(unstable) if u), None)
+        stop = len(lams) if first is None else first
+        lams_all.extend(lams[:stop])
+        curves_all.extend(problem.dip_curves(vals[:stop]))
+        grid = np.asarray(lams_all)
+        curves = np.asarray(curves_all)
+        # Local minima of each curve at interior points with both neighbours stable.
+        for j in range(max(checked, 1), len(grid) - 1):
+            mins = np.flatnonzero((curves[j] < curves[j - 1]) & (curves[j] <= curves[j + 1]))
+            for k in mins:
+                hit = _golden_search_for_instability(problem, grid[j - 1], grid[j + 1], k)
+                if hit is not None:
+                    return float(grid[j - 1]), float(hit)
+        checked = max(len(grid) - 1, 1)
+        if first is not None:
+            if not grid.size:
+                raise ValueError("the panel is unstable at λ = 0: check the stiffness matrix")
+            return float(grid[-1]), float(lams[first])
+        start, end = end, 2.0 * end
+    raise RuntimeError(f"no flutter boundary found for λ ≤ {lam_max:g}")
+
+
+def _bisect(problem: _Problem, lo, hi):
+    while hi - lo > REFINE_RTOL * hi:
+        mid = 0.5 * (lo + hi)
+        if problem.unstable(problem.eig(mid)):
+            hi = mid
+        else:
+            lo = mid
+    return lo, hi
+
+
+def _refine_full(scan: _Problem, full: _Problem, lo, hi):
+    """The boundary of the full problem near the scan bracket (lo, hi), to REFINE_RTOL."""
+    target = scan.eig(hi)
+    # The projection moves the boundary slightly: widen geometrically until the full problem
+    # is stable at lo and unstable at hi.
+    step = 1e-5
+    while not full.unstable(full.eig(hi)):
+        lo, hi = hi, hi * (1 + step)
+        step *= 4
+        if step > 0.1:
+            raise RuntimeError(
+                "the full FE problem does not confirm the boundary found on the natural-mode "
+                "projection; increase n_scan_modes")
+    step = 1e-5
+    while full.unstable(full.eig(lo)):
+        lo, hi = lo * (1 - step), lo
+        step *= 4
+        if step > 0.1:
+            raise RuntimeError(
+                "the natural-mode projection missed an instability of the full FE problem; "
+                "increase n_scan_modes")
+
+    if full.damped:
+        def f(lam):
+            return float(np.max(full.eig(lam).real))
+    else:
+        # The coalescing pair: the two full eigenvalues nearest the scan problem's coalescence.
+        centre = target[np.argmax(np.abs(target.imag))].real
+
+        def f(lam):
+            mu = full.eig(lam)
+            a, b = mu[np.argsort(np.abs(mu - centre))[:2]]
+            return float(((a - b) ** 2).real)
+
+    flo, fhi = f(lo), f(hi)
+    if (full.damped and flo < 0 < fhi) or (not full.damped and flo > 0 > fhi):
+        return float(optimize.brentq(f, lo, hi, xtol=1e-12, rtol=REFINE_RTOL))
+    lo, hi = _bisect(full, lo, hi)
+    return 0.5 * (lo + hi)
+
+
+def _boundary_mode_labels(form, lam, ca, damped, s_target):
+    """In-vacuo mode numbers (1-based, ascending) of the two largest NM amplitudes in the
+    projection's mode nearest `s_target` (the projection's coordinates are NM amplitudes)."""
+    n = form.size
+    K = np.asarray(form.stiffness + lam * form.aero_stiffness)
+    C = math.sqrt(lam * ca) * np.asarray(form.aero_damping) if damped else np.zeros((n, n))
+    w, v = np.linalg.eig(np.block([[np.zeros((n, n)), np.eye(n)], [-K, -C]]))
+    w = np.where(w.imag > 0, w, np.inf)
+    vec = v[:n, np.argmin(np.abs(w - s_target))]
+    return tuple(sorted(int(i) + 1 for i in np.argsort(-np.abs(vec))[:2]))
+
+
+def flutter_boundary(model: FEModel, yaw_deg: float = 0.0, ca: float = 0.0, *,
+                     n_modes: int = 12, n_scan_modes: int = 48) -> FlutterBoundary:
+    """Both linear flutter boundaries of `model` at yaw `yaw_deg` (degrees) and aerodynamic
+    damping coefficient `ca` (see the module docstring for the method).
+
+    **Arguments:**
+
+    - `model`: the assembled panel.
+    - `yaw_deg`: flow yaw angle Λ in degrees (from x toward y).
+    - `ca`: C_a for `lambda_cr` (`lambda_coalescence` always uses C_a = 0).
+    - `n_modes`: the boundaries concern the `n_modes` lowest aeroelastic modes. The full FE
+      spectrum also holds close pairs of mesh-level modes whose weak coalescences come at low
+      λ, depend on the mesh and vanish with damping; they are not a panel's flutter boundary.
+    - `n_scan_modes`: natural modes in the scanning projection (capped at the DOF count; the
+      final values are refined on the full FE problem).
+    """
+    if not 1 <= n_modes <= n_scan_modes:
+        raise ValueError(f"n_modes must be between 1 and n_scan_modes ({n_scan_modes}), "
+                         f"got {n_modes}")
+    check_finite("yaw", yaw_deg)
+    check_nonnegative("ca", ca)
+    n_scan = min(int(n_scan_modes), model.n_bending)
+    n_track = min(int(n_modes), n_scan)
+    nm = natural_modes(model, n_scan)
+    scan_form = standard_form(model, yaw_deg, nm.shapes)
+    full_form = standard_form(model, yaw_deg)
+
+    # Undamped coalescence.
+    scan = _Problem(scan_form, damped=False, ca=0.0, n_track=n_track)
+    full = _Problem(full_form, damped=False, ca=0.0, n_track=n_track)
+    lo, hi = _scan_bracket(scan)
+    lam_c = _refine_full(scan, full, lo, hi)
+    mu = full.eig(lam_c * (1 + 2 * REFINE_RTOL))
+    pair = mu[np.argsort(-np.abs(mu.imag))[:2]]
+    omega_c = math.sqrt(float(np.mean(pair.real)))
+    s_c = 1j * np.sqrt(pair[0])
+    labels = _boundary_mode_labels(scan_form, lam_c * (1 + 1e-6), 0.0, False,
+                                   s_c if s_c.imag > 0 else -s_c)
+
+    # Damped onset.
+    scan_d = _Problem(scan_form, damped=True, ca=float(ca), n_track=n_track)
+    full_d = _Problem(full_form, damped=True, ca=float(ca), n_track=n_track)
+    lo, hi = _scan_bracket(scan_d)
+    lam_cr = _refine_full(scan_d, full_d, lo, hi)
+    s = full_d.eig(lam_cr * (1 + 2 * REFINE_RTOL))  # tracked modes only
+    s_cr = s[np.argmax(s.real)]
+    omega_cr = float(abs(s_cr.imag))
+    cr_labels = _boundary_mode_labels(scan_form, lam_cr * (1 + 1e-6), float(ca), True, s_cr)
+
+    return FlutterBoundary(
+        lambda_coalescence=float(lam_c), coalescence_omega_rad_s=omega_c,
+        coalescence_modes=labels, lambda_cr=float(lam_cr),
+        cr_omega_rad_s=omega_cr, cr_modes=cr_labels, yaw=float(yaw_deg), ca=float(ca))
