@@ -204,6 +204,8 @@ def assemble(panel: Panel, *, quadrature_order: int = DEFAULT_QUADRATURE_ORDER,
         element_abd = jnp.broadcast_to(lam.abd_matrix(), (nelem, 6, 6))
     if element_mass_per_area is None:
         element_mass_per_area = jnp.broadcast_to(lam.mass_per_area, (nelem,))
+    element_abd = jnp.asarray(element_abd, dtype=float)
+    element_mass_per_area = jnp.asarray(element_mass_per_area, dtype=float)
     if element_abd.shape != (nelem, 6, 6) or element_mass_per_area.shape != (nelem,):
         raise ValueError(
             f"element_abd / element_mass_per_area must have shapes ({nelem}, 6, 6) and "

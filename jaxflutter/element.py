@@ -58,6 +58,33 @@ def inplane_shape_functions(x, y, ae, be) -> Float[Array, "4"]:
     return jnp.stack([(1 - xi) * (1 - eta), xi * (1 - eta), xi * eta, (1 - xi) * eta])
 
 
+@jax.jit
+def _basis_tables(ae, be, unit_points, unit_weights):
+    def w(p):
+        return bending_shape_functions(p[0], p[1], ae, be)
+
+    def grad_w(p):
+        return jax.jacfwd(w)(p).T  # (2, 16)
+
+    def hess_w(p):
+        h = jax.hessian(w)(p)  # (16, 2, 2)
+        return jnp.stack([h[:, 0, 0], h[:, 1, 1], h[:, 0, 1]])
+
+    def membrane_b(p):
+        dn = jax.jacfwd(lambda q: inplane_shape_functions(q[0], q[1], ae, be))(p)  # (4, 2)
+        bm = jnp.zeros((3, 8))
+        bm = bm.at[0, 0::2].set(dn[:, 0])  # u,x
+        bm = bm.at[1, 1::2].set(dn[:, 1])  # v,y
+        bm = bm.at[2, 0::2].set(dn[:, 1])  # u,y
+        bm = bm.at[2, 1::2].set(dn[:, 0])  # + v,x
+        return bm
+
+    pts = unit_points * jnp.stack([ae, be])[None, :]
+    weights = unit_weights * ae * be
+    return (jax.vmap(w)(pts), jax.vmap(grad_w)(pts), jax.vmap(hess_w)(pts),
+            jax.vmap(membrane_b)(pts), weights, pts)
+
+
 class ElementBasis(eqx.Module):
     """Shape-function tables of one a_e × b_e element at its Gauss points (shared by all
     elements of a uniform mesh).
@@ -77,43 +104,17 @@ class ElementBasis(eqx.Module):
     be: Float[Array, ""]
 
     def __init__(self, ae, be, order: int = DEFAULT_QUADRATURE_ORDER):
-        ae = jnp.asarray(ae, dtype=float)
-        be = jnp.asarray(be, dtype=float)
         g, wg = np.polynomial.legendre.leggauss(order)
         g = 0.5 * (g + 1.0)
         wg = 0.5 * wg
         gx, gy = np.meshgrid(g, g, indexing="ij")
         wx, wy = np.meshgrid(wg, wg, indexing="ij")
-        px = jnp.asarray(gx.ravel()) * ae
-        py = jnp.asarray(gy.ravel()) * be
-        self.weights = jnp.asarray((wx * wy).ravel()) * ae * be
-        self.points = jnp.stack([px, py], axis=1)
-        self.ae, self.be = ae, be
-
-        def w(p):
-            return bending_shape_functions(p[0], p[1], ae, be)
-
-        def grad_w(p):
-            return jax.jacfwd(w)(p).T  # (2, 16)
-
-        def hess_w(p):
-            h = jax.hessian(w)(p)  # (16, 2, 2)
-            return jnp.stack([h[:, 0, 0], h[:, 1, 1], h[:, 0, 1]])
-
-        def membrane_b(p):
-            dn = jax.jacfwd(lambda q: inplane_shape_functions(q[0], q[1], ae, be))(p)  # (4, 2)
-            bm = jnp.zeros((3, 8))
-            bm = bm.at[0, 0::2].set(dn[:, 0])  # u,x
-            bm = bm.at[1, 1::2].set(dn[:, 1])  # v,y
-            bm = bm.at[2, 0::2].set(dn[:, 1])  # u,y
-            bm = bm.at[2, 1::2].set(dn[:, 0])  # + v,x
-            return bm
-
-        pts = self.points
-        self.N = jax.vmap(w)(pts)
-        self.dN = jax.vmap(grad_w)(pts)
-        self.d2N = jax.vmap(hess_w)(pts)
-        self.Bm = jax.vmap(membrane_b)(pts)
+        unit_points = np.stack([gx.ravel(), gy.ravel()], axis=1)
+        unit_weights = (wx * wy).ravel()
+        self.ae = jnp.asarray(ae, dtype=float)
+        self.be = jnp.asarray(be, dtype=float)
+        (self.N, self.dN, self.d2N, self.Bm, self.weights, self.points) = _basis_tables(
+            self.ae, self.be, jnp.asarray(unit_points), jnp.asarray(unit_weights))
 
     @property
     def Bk(self) -> Float[Array, "nq 3 16"]:

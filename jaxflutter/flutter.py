@@ -11,10 +11,10 @@ How a boundary is found, and why it is not missed between scan points:
    eigenvalue solve of a small matrix) over λ in doubling chunks [0, 64], [64, 128], … with 128
    points each (steps of 0.4–0.8 % of λ). The first unstable scan point brackets a boundary.
 2. **Between scan points**, an instability can appear and vanish again (a weak coalescence of
-   two close modes). Every local minimum of a gap between adjacent ω² (undamped) and every
-   local maximum of a damped real part (damped) along the scan is refined by a golden-section
-   search in its two neighbouring intervals; if that search meets an unstable point, the bracket
-   closes there.
+   two close modes). Every local minimum of a gap between adjacent ω² (undamped), and of a gap
+   between adjacent damped frequencies Im s or of a negated damped real part (damped), along
+   the scan is refined by a golden-section search in its two neighbouring intervals; if that
+   search meets an unstable point, the bracket closes there.
 3. **Refine on the full FE problem**: the bracket is checked on the full eigenproblem (widened
    locally if the projection moved it) and refined by Brent's method to 1e-7 relative, on a
    function that is smooth through the boundary: Re[(μ_a − μ_b)²] for the coalescing pair
@@ -128,9 +128,15 @@ class _Problem:
         return _unstable(vals) if self.damped else _coalesced(vals)
 
     def dip_curves(self, vals):
-        """Curves whose interior extrema may hide an instability, and the sense to refine:
-        minima of gaps (undamped), maxima of real parts (damped, negated to minima)."""
-        return -_relative_real_parts(vals) if self.damped else _gaps(vals)
+        """Curves whose interior minima may hide an instability: gaps between adjacent ω²
+        (undamped); for the damped problem, real parts (negated) and gaps between adjacent
+        Im s (with damping proportional to mass the real parts stay flat right up to a
+        window, but the frequencies still close in on each other)."""
+        if not self.damped:
+            return _gaps(vals)
+        im = vals.imag
+        gaps = (im[..., 1:] - im[..., :-1]) / np.maximum(np.abs(vals[..., 1:]), 1e-300)
+        return np.concatenate([-_relative_real_parts(vals), gaps], axis=-1)
 
 
 def _golden_search_for_instability(problem: _Problem, lo, hi, k, iterations=40):
