@@ -1,0 +1,119 @@
+"""The command line and case files: JSON output, and one clear message for bad input."""
+
+import json
+
+import pytest
+
+import jaxflutter as jf
+from jaxflutter import cli
+from jaxflutter.cases import case_from_dict, load_case
+
+SMALL_CASE = """
+name = "small-panel"
+[panel]
+a = 20.0
+b = 30.0
+boundary = "simply_supported"
+mesh = [4, 6]
+plies = [
+  { material = "my_alloy", thickness = 0.05 },
+]
+[flow]
+yaw = 0.0
+ca = 0.01
+[materials.my_alloy]
+E = 10.0e6
+nu = 0.33
+rho = 2.5e-4
+"""
+
+
+def _write(tmp_path, text, name="case.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return str(path)
+
+
+def test_flutter_json_on_a_case_file(tmp_path, capsys):
+    path = _write(tmp_path, SMALL_CASE)
+    assert cli.main(["flutter", path, "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in ("lambda_cr", "lambda_coalescence", "coalescence_omega_rad_s",
+                "frequencies_rad_s", "inputs"):
+        assert key in out
+    assert len(out["frequencies_rad_s"]) == 6
+    assert out["inputs"]["mesh"] == [4, 6] and out["inputs"]["name"] == "small-panel"
+    assert out["lambda_coalescence"] <= out["lambda_cr"]
+
+
+@pytest.mark.parametrize("edit, field", [
+    (("thickness = 0.05", "thickness = -0.05"), "thickness"),
+    (("a = 20.0", "a = 0.0"), "panel.a"),
+    (("mesh = [4, 6]", "mesh = [0, 6]"), "panel.mesh"),
+    (('"simply_supported"', '"hinged"'), "boundary"),
+    (('material = "my_alloy"', 'material = "unobtainium"'), "material"),
+    (("yaw = 0.0", "yaw = nan"), "flow.yaw"),
+    (("ca = 0.01", "ca = -0.01"), "flow.ca"),
+    (("nu = 0.33", "nu = 0.7"), "nu"),
+    (("[flow]", "[flow]\nmach = 2.0"), "flow"),
+])
+def test_bad_case_file_gets_one_clear_message(tmp_path, capsys, edit, field):
+    path = _write(tmp_path, SMALL_CASE.replace(*edit))
+    assert cli.main(["flutter", path]) == 2
+    err = capsys.readouterr().err.strip()
+    assert field in err and "Traceback" not in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize("args, field", [
+    (["flutter", "no-such-case"], "unknown case"),
+    (["flutter", "isotropic-ss", "--mesh", "0x4"], "--mesh"),
+    (["flutter", "isotropic-ss", "--mesh", "twelve"], "--mesh"),
+    (["flutter", "isotropic-ss", "--yaw", "nan"], "--yaw"),
+])
+def test_bad_cli_arguments(capsys, args, field):
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert field in err and len(err.splitlines()) == 1
+
+
+def test_library_errors_name_the_field():
+    al = jf.aluminum()
+    lam = jf.Laminate([jf.Ply(al, 0.05)])
+    with pytest.raises(ValueError, match="thickness"):
+        jf.Ply(al, 0.0)
+    with pytest.raises(ValueError, match="panel.a"):
+        jf.Panel(-1.0, 1.0, lam)
+    with pytest.raises(ValueError, match="panel.b"):
+        jf.Panel(1.0, 0.0, lam)
+    with pytest.raises(ValueError, match="panel.mesh"):
+        jf.Panel(1.0, 1.0, lam, mesh=(0, 0))
+    with pytest.raises(ValueError, match="panel.boundary"):
+        jf.Panel(1.0, 1.0, lam, boundary="free")
+    with pytest.raises(ValueError, match="plies"):
+        jf.Laminate([])
+    with pytest.raises(ValueError, match="material"):
+        jf.material("balsa")
+    with pytest.raises(ValueError, match="flow.yaw"):
+        load_case("isotropic-ss").replace(yaw=float("nan"))
+    with pytest.raises(ValueError, match="E"):
+        jf.Isotropic("x", E=-1.0, nu=0.3, rho=1.0)
+
+
+def test_presets_are_the_papers_panels():
+    iso = load_case("isotropic-ss")
+    assert (float(iso.panel.a), float(iso.panel.b), float(iso.panel.laminate.thickness)) == \
+        (28.0, 28.0, 0.054)
+    comp = load_case("composite-clamped-yaw")
+    assert comp.panel.boundary == "clamped" and float(comp.yaw) == 60.0
+    assert [float(p.angle) for p in comp.panel.laminate.plies] == [-40.0, 40.0, -40.0]
+    assert abs(float(comp.panel.laminate.thickness) - 0.048) < 1e-15
+
+
+def test_case_from_dict_orthotropic_material():
+    case = case_from_dict({
+        "panel": {"a": 1.0, "b": 2.0, "boundary": "clamped", "mesh": [2, 2],
+                  "plies": [{"material": "ply", "thickness": 0.01, "angle": 45.0}]},
+        "materials": {"ply": {"E1": 20e6, "E2": 1e6, "G12": 0.5e6, "nu12": 0.25,
+                              "rho": 1e-4}},
+    })
+    assert isinstance(case.panel.laminate.plies[0].material, jf.Orthotropic)
