@@ -24,6 +24,14 @@ from .element import (  # noqa: E402
     element_strain_energy as element_strain_energy,
 )
 from .flutter import FlutterBoundary as FlutterBoundary, flutter_boundary as flutter_boundary  # noqa: E402
+from .nonlinear import (  # noqa: E402
+    ModalStiffness as ModalStiffness,
+    condensed_force as condensed_force,
+    internal_force as internal_force,
+    modal_stiffness as modal_stiffness,
+    strain_energy as strain_energy,
+    tangent_stiffness as tangent_stiffness,
+)
 from .laminate import Laminate as Laminate, Ply as Ply  # noqa: E402
 from .materials import (  # noqa: E402
     Isotropic as Isotropic,
