@@ -33,5 +33,6 @@ def aerodynamic_damping(model: FEModel, lam, ca) -> Float[Array, "nb nb"]:
 
 
 def aeroelastic_stiffness(model: FEModel, lam, yaw_deg) -> Float[Array, "nb nb"]:
-    """K_b + λ (D110/a³) A_a, the paper's linear stiffness K_L (eq. 12)."""
-    return model.bending + aerodynamic_stiffness(model, lam, yaw_deg)
+    """K_b + λ (D110/a³) A_a, the paper's linear stiffness K_L (eq. 12), with K_b condensed
+    over the in-plane DOF (`FEModel.linear_stiffness`)."""
+    return model.linear_stiffness + aerodynamic_stiffness(model, lam, yaw_deg)

@@ -145,6 +145,12 @@ class FEModel(eqx.Module):
         return jnp.sqrt(self.d110 / (self.rho_h * self.a**4))
 
     @property
+    def linear_stiffness(self) -> Float[Array, "nb nb"]:
+        """Bending stiffness with the in-plane DOF condensed (in-plane inertia neglected):
+        K_b − K_bm K_m⁻¹ K_mb; equal to K_b when B = 0."""
+        return self.bending - self.coupling @ jnp.linalg.solve(self.membrane, self.coupling.T)
+
+    @property
     def n_bending(self) -> int:
         return self.mass.shape[0]
 

@@ -1,5 +1,8 @@
 """In-vacuo natural modes and the linear aeroelastic eigenvalues of an `FEModel`.
 
+K_b below is `FEModel.linear_stiffness`, the bending stiffness with the in-plane DOF condensed
+(K_b − K_bm K_m⁻¹ K_mb, which is K_b itself when B = 0).
+
 - Natural modes (NMs): K_b φ = ω² M_b φ, mass-normalised (φᵀ M_b φ = 1), ω in rad/s.
 - Aeroelastic eigenvalues, undamped: (K_b + λ (D110/a³) A_a) φ = ω² M_b φ; ω² is real below the
   first coalescence and becomes a complex pair above it.
@@ -43,7 +46,7 @@ def generalized_eigh(K, M):
 
 @eqx.filter_jit
 def _natural_modes(model: FEModel):
-    mu, X = generalized_eigh(model.bending, model.mass)
+    mu, X = generalized_eigh(model.linear_stiffness, model.mass)
     return jnp.sqrt(jnp.clip(mu, 0.0)), X
 
 
@@ -90,7 +93,7 @@ def standard_form(model: FEModel, yaw_deg, basis: Float[Array, "nb n"] | None = 
     def project(K):
         return T.T @ K @ T
 
-    return StandardForm(project(model.bending), project(aa), project(g), T)
+    return StandardForm(project(model.linear_stiffness), project(aa), project(g), T)
 
 
 @jax.jit

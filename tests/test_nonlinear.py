@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import scipy.linalg
 
 import jaxflutter as jf
 from jaxflutter.nonlinear import (
@@ -114,3 +115,17 @@ def test_modal_tensors_are_exact_and_derive_from_the_reduced_potential(which, re
         assert np.abs(Q).max() > 1e-6 * np.abs(C).max() * h  # B ≠ 0: quadratic terms
         for perm in [(1, 0, 2), (2, 1, 0), (0, 2, 1)]:
             np.testing.assert_allclose(Q, Q.transpose(perm), atol=1e-9 * np.abs(Q).max())
+
+
+def test_linear_modal_stiffness_and_modes_use_the_condensed_stiffness(unsymmetric):
+    m = unsymmetric
+    K_c = np.asarray(m.bending - m.coupling @ np.linalg.solve(m.membrane, m.coupling.T))
+    np.testing.assert_allclose(m.linear_stiffness, K_c, rtol=1e-12, atol=1e-12 * np.abs(K_c).max())
+    assert np.abs(K_c - np.asarray(m.bending)).max() > 1e-6 * np.abs(K_c).max()  # B ≠ 0 matters
+    nm = jf.natural_modes(m, 3)
+    ref = scipy.linalg.eigh(K_c, np.asarray(m.mass), eigvals_only=True)[:3]
+    np.testing.assert_allclose(np.asarray(nm.frequencies_rad_s) ** 2, ref, rtol=1e-10)
+    ms = modal_stiffness(m, nm.shapes)
+    Phi = np.asarray(nm.shapes)
+    np.testing.assert_allclose(ms.linear, Phi.T @ K_c @ Phi, rtol=1e-9,
+                               atol=1e-9 * np.abs(ref).max())
