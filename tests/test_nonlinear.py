@@ -50,7 +50,8 @@ def test_force_is_the_energy_gradient(unsymmetric):
     d_b, d_m = _random_state(m, 1.0, seed=1)
     eps = 1e-4
     u = jax.jit(strain_energy)
-    fd = (u(m, w_b + eps * d_b, w_m + eps * d_m) - u(m, w_b - eps * d_b, w_m - eps * d_m)) / (2 * eps)
+    fd = (u(m, w_b + eps * d_b, w_m + eps * d_m)
+          - u(m, w_b - eps * d_b, w_m - eps * d_m)) / (2 * eps)
     np.testing.assert_allclose(float(fd), float(f_b @ d_b + f_m @ d_m), rtol=1e-7)
 
 
