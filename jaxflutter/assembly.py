@@ -24,6 +24,7 @@ from .element import (
     DEFAULT_QUADRATURE_ORDER,
     ElementBasis,
     aerodynamic_matrices,
+    bending_shape_functions,
     element_matrices,
 )
 from .laminate import Laminate
@@ -230,3 +231,38 @@ def assemble(panel: Panel, *, quadrature_order: int = DEFAULT_QUADRATURE_ORDER,
         element_abd=jnp.asarray(element_abd), element_mass_per_area=element_mass_per_area,
         basis=basis, a=panel.a, b=panel.b, d110=lam.d110, rho_h=lam.mass_per_area,
         h=lam.thickness, mesh=(nx, ny), boundary=panel.boundary)
+
+
+def deflection_matrix(model: FEModel, points) -> Float[Array, "p nb"]:
+    """The rows that map the free bending DOF to the deflection w at `points`.
+
+    **Arguments:** `points` (p, 2): panel coordinates (x, y) inside [0, a] × [0, b].
+    **Returns:** (p, nb), so that `deflection_matrix(model, pts) @ w_b` is w at the points.
+    """
+    pts = np.atleast_2d(np.asarray(points, dtype=float))
+    a, b = float(model.a), float(model.b)
+    if pts.shape[1] != 2 or not np.all(np.isfinite(pts)):
+        raise ValueError(f"points must be finite (x, y) pairs, got shape {pts.shape}")
+    tol = 1e-12 * max(a, b)
+    if np.any(pts < -tol) or np.any(pts[:, 0] > a + tol) or np.any(pts[:, 1] > b + tol):
+        raise ValueError(f"points must lie on the panel [0, {a:g}] x [0, {b:g}]")
+    nx, ny = model.mesh
+    ae, be = a / nx, b / ny
+    i = np.clip(np.floor(pts[:, 0] / ae).astype(int), 0, nx - 1)
+    j = np.clip(np.floor(pts[:, 1] / be).astype(int), 0, ny - 1)
+    local = jnp.asarray(pts - np.stack([i * ae, j * be], axis=1))
+    shapes = jax.vmap(bending_shape_functions, in_axes=(0, 0, None, None))(
+        local[:, 0], local[:, 1], ae, be)
+    dofs = np.asarray(model.element_bending_dofs)[j * nx + i]  # (p, 16)
+    rows = jnp.zeros((pts.shape[0], model.n_full_bending), dtype=shapes.dtype)
+    rows = rows.at[np.arange(pts.shape[0])[:, None], dofs].add(shapes)
+    return rows[:, model.free_bending]
+
+
+def panel_grid(model: FEModel, per_element: int = 4) -> np.ndarray:
+    """Points of a uniform grid with `per_element` intervals per element side, (p, 2)."""
+    nx, ny = model.mesh
+    x = np.linspace(0.0, float(model.a), per_element * nx + 1)
+    y = np.linspace(0.0, float(model.b), per_element * ny + 1)
+    gx, gy = np.meshgrid(x, y, indexing="xy")
+    return np.stack([gx.ravel(), gy.ravel()], axis=1)

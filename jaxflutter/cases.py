@@ -8,6 +8,10 @@ Presets (in, lbf, s):
   0.016 in plies), 12 × 12 mesh, Λ = 0°, C_a = 0.01.
 - `composite-clamped-yaw`: as `composite-clamped` at Λ = 60°.
 
+Each case also names its reduced-order basis (`Case.basis`, see `jaxflutter.rom.parse_basis`),
+as in the paper: 2 AEMs for `isotropic-ss`, 6 AEMs for `composite-clamped`, and 7 AEMs from
+Λ = 0, 22.5, 45, 67.5, 90° for `composite-clamped-yaw`.
+
 A case file (TOML):
 
 ```toml
@@ -23,6 +27,8 @@ plies = [                      # bottom to top; angle in degrees from x toward y
 [flow]
 yaw = 0.0                      # degrees, from x toward y
 ca = 0.01                      # aerodynamic damping coefficient C_a
+[model]                        # optional
+basis = "aem:2"                # nm:N, aem:N, nm:MxF, aem:N@yaw,M@yaw,... (default aem:6)
 [materials.my_alloy]           # optional: E, nu, rho (isotropic; G optional)
 E = 10.0e6                     # or E1, E2, G12, nu12, rho (orthotropic)
 nu = 0.33
@@ -44,29 +50,38 @@ from ._checks import check_finite, check_nonnegative
 from .assembly import Panel
 from .laminate import Laminate, Ply
 from .materials import PRESETS, AbstractMaterial, Isotropic, Orthotropic, material
+from .rom import parse_basis
+
+#: Basis of a case file without a `[model]` table.
+DEFAULT_BASIS = "aem:6"
+#: The paper's 7-AEM basis for yawed flow (Λ = 0, 22.5, 45, 67.5, 90°).
+MULTI_YAW_BASIS = "aem:2@0,2@90,1@22.5,1@45,1@67.5"
 
 
 class Case(eqx.Module):
-    """A named panel in a given flow: yaw angle `yaw` (degrees) and damping coefficient `ca`."""
+    """A named panel in a given flow: yaw angle `yaw` (degrees) and damping coefficient `ca`;
+    `basis` the reduced-order basis its nonlinear studies use."""
 
     name: str = eqx.field(static=True)
     panel: Panel
     yaw: Float[Array, ""]
     ca: Float[Array, ""]
+    basis: str = eqx.field(static=True)
 
-    def __init__(self, name: str, panel: Panel, yaw=0.0, ca=0.0):
+    def __init__(self, name: str, panel: Panel, yaw=0.0, ca=0.0, basis: str = DEFAULT_BASIS):
         check_finite("flow.yaw", yaw)
         check_nonnegative("flow.ca", ca)
         self.name = name
         self.panel = panel
         self.yaw = jnp.asarray(yaw, dtype=float)
         self.ca = jnp.asarray(ca, dtype=float)
+        self.basis = str(parse_basis(basis))
 
-    def replace(self, *, mesh=None, yaw=None, ca=None) -> Case:
-        """A copy with another mesh, yaw or C_a."""
+    def replace(self, *, mesh=None, yaw=None, ca=None, basis=None) -> Case:
+        """A copy with another mesh, yaw, C_a or basis."""
         panel = self.panel if mesh is None else self.panel.with_mesh(mesh)
         return Case(self.name, panel, self.yaw if yaw is None else yaw,
-                    self.ca if ca is None else ca)
+                    self.ca if ca is None else ca, self.basis if basis is None else basis)
 
     def inputs(self) -> dict:
         """The case as plain data (what a result records as its inputs)."""
@@ -76,25 +91,26 @@ class Case(eqx.Module):
             "mesh": list(p.mesh),
             "plies": [{"material": ply.material.name, "thickness": float(ply.thickness),
                        "angle": float(ply.angle)} for ply in p.laminate.plies],
-            "yaw": float(self.yaw), "ca": float(self.ca),
+            "yaw": float(self.yaw), "ca": float(self.ca), "basis": self.basis,
         }
 
 
 def _isotropic_ss() -> Case:
     lam = Laminate([Ply(material("aluminum"), 0.054, 0.0)])
-    return Case("isotropic-ss", Panel(28.0, 28.0, lam, "simply_supported", (12, 12)), 0.0, 0.01)
+    return Case("isotropic-ss", Panel(28.0, 28.0, lam, "simply_supported", (12, 12)), 0.0, 0.01,
+                "aem:2")
 
 
-def _composite(yaw: float, name: str) -> Case:
+def _composite(yaw: float, name: str, basis: str) -> Case:
     ge = material("graphite_epoxy")
     lam = Laminate([Ply(ge, 0.016, -40.0), Ply(ge, 0.016, 40.0), Ply(ge, 0.016, -40.0)])
-    return Case(name, Panel(30.0, 24.0, lam, "clamped", (12, 12)), yaw, 0.01)
+    return Case(name, Panel(30.0, 24.0, lam, "clamped", (12, 12)), yaw, 0.01, basis)
 
 
 CASES = {
     "isotropic-ss": _isotropic_ss,
-    "composite-clamped": lambda: _composite(0.0, "composite-clamped"),
-    "composite-clamped-yaw": lambda: _composite(60.0, "composite-clamped-yaw"),
+    "composite-clamped": lambda: _composite(0.0, "composite-clamped", "aem:6"),
+    "composite-clamped-yaw": lambda: _composite(60.0, "composite-clamped-yaw", MULTI_YAW_BASIS),
 }
 
 
@@ -135,7 +151,7 @@ def _check_keys(where: str, table: dict, allowed: set, required: set) -> None:
 
 def case_from_dict(data: dict) -> Case:
     """A `Case` from the parsed contents of a case file."""
-    _check_keys("case file", data, {"name", "panel", "flow", "materials"}, {"panel"})
+    _check_keys("case file", data, {"name", "panel", "flow", "materials", "model"}, {"panel"})
     mats = {}
     for mname, table in data.get("materials", {}).items():
         if not isinstance(table, dict):
@@ -172,8 +188,13 @@ def case_from_dict(data: dict) -> Case:
               Laminate(built), panel["boundary"], tuple(mesh))
     flow = data.get("flow", {})
     _check_keys("flow", flow, {"yaw", "ca"}, set())
+    model = data.get("model", {})
+    _check_keys("model", model, {"basis"}, set())
+    basis = model.get("basis", DEFAULT_BASIS)
+    if not isinstance(basis, str):
+        raise ValueError(f"model.basis must be a string such as \"aem:2\", got {basis!r}")
     return Case(str(data.get("name", "case")), p, _number("flow.yaw", flow.get("yaw", 0.0)),
-                _number("flow.ca", flow.get("ca", 0.0)))
+                _number("flow.ca", flow.get("ca", 0.0)), basis)
 
 
 def load_case(name_or_path: str | Path) -> Case:
@@ -192,3 +213,14 @@ def load_case(name_or_path: str | Path) -> Case:
         return case_from_dict(data)
     raise ValueError(f"case: unknown case {key!r}; presets are {sorted(CASES)}, or give a "
                      f".toml case file")
+
+
+def build_reduced_model(case: Case, basis: str | None = None, lam0: float | None = None):
+    """Assemble `case` and project it on `basis` (default `case.basis`; `aem:N` at the case's
+    yaw). Returns `(fe_model, reduced_model)`."""
+    from .assembly import assemble
+    from .rom import modal_basis, reduced_model
+
+    model = assemble(case.panel)
+    spec = parse_basis(case.basis if basis is None else basis)
+    return model, reduced_model(model, modal_basis(model, spec, float(case.yaw), lam0))

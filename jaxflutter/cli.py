@@ -1,7 +1,8 @@
 """The `jaxflutter` command line: thin — parses, calls the library, prints and saves.
 
-Subcommands: `flutter` (linear flutter boundaries of a case) and `reproduce` (the main job:
-the paper's study on the built-in cases, written to a folder).
+Subcommands: `flutter` (linear flutter boundaries of a case), `lco` (one limit-cycle run),
+`sweep` (a vectorised λ sweep of LCO amplitudes) and `reproduce` (the main job: the paper's
+study on the built-in cases, written to a folder).
 """
 
 from __future__ import annotations
@@ -12,10 +13,14 @@ import math
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from .assembly import assemble
-from .cases import CASES, Case, load_case
+from .cases import CASES, Case, build_reduced_model, load_case
 from .flutter import flutter_boundary
 from .modes import natural_modes
+from .simulate import LCOSettings, limit_cycle, simulate
+from .sweep import lco_sweep
 
 
 def _parse_mesh(text: str) -> tuple[int, int]:
@@ -77,6 +82,109 @@ def _cmd_flutter(args) -> int:
     return 0
 
 
+def _parse_lam_range(text: str) -> np.ndarray:
+    try:
+        start, stop, count = text.split(":")
+        start, stop, count = float(start), float(stop), int(count)
+    except ValueError:
+        raise ValueError(f"--lam must look like START:STOP:N (N points, both ends included), "
+                         f"got {text!r}") from None
+    if count < 1 or not (math.isfinite(start) and math.isfinite(stop)):
+        raise ValueError(f"--lam: N must be positive and the ends finite, got {text!r}")
+    return np.linspace(start, stop, count)
+
+
+def _case_from_args(args) -> Case:
+    case = load_case(args.case)
+    if args.mesh is not None:
+        case = case.replace(mesh=_parse_mesh(args.mesh))
+    if args.yaw is not None:
+        case = case.replace(yaw=_parse_float("--yaw", args.yaw))
+    if args.basis is not None:
+        case = case.replace(basis=args.basis)
+    return case
+
+
+def _settings(args) -> LCOSettings:
+    kw = {}
+    if args.duration is not None:
+        kw["duration"] = _parse_float("--duration", args.duration)
+        kw["window"] = min(LCOSettings.window, kw["duration"])
+    return LCOSettings(**kw)
+
+
+def _finite_or_none(v):
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def _cmd_lco(args) -> int:
+    case = _case_from_args(args)
+    lam = _parse_float("--lam", args.lam)
+    settings = _settings(args)
+    model, rom = build_reduced_model(case)
+    r = limit_cycle(rom, lam, float(case.yaw), float(case.ca), settings)
+    report = {
+        "case": case.name, "lam": lam, "basis": case.basis,
+        "lam0": sorted({float(v) for v in np.asarray(rom.basis.lam0)}),
+        "w_max_over_h": _finite_or_none(r.w_max_over_h),
+        "w_max_over_h_panel": _finite_or_none(r.w_max_over_h_panel),
+        "frequency_rad_s": _finite_or_none(r.frequency_rad_s),
+        "participation": [_finite_or_none(p) for p in r.participation],
+        "status": r.status_name,
+        "settings": {"duration": settings.duration, "window": settings.window,
+                     "rtol": settings.rtol, "atol": settings.atol},
+        "inputs": case.inputs(),
+    }
+    if args.plot:
+        from .plotting import plot_lco
+
+        ts = np.linspace(0.0, settings.duration, 8000)
+        x0 = np.zeros(2 * rom.size)
+        x0[0] = settings.initial_deflection
+        history = simulate(rom, x0, ts, lam, float(case.yaw), float(case.ca), settings)
+        report["plot"] = str(plot_lco(rom, history, r, args.plot,
+                                      f"{case.name}, {case.basis}, λ = {lam:g}: {r.status_name}"))
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        amp = report["w_max_over_h"]
+        print(f"case {case.name}, basis {case.basis}, lambda {lam:g}: status {r.status_name}")
+        if report["status"] != "diverged":
+            print(f"W_max/h = {amp:.6f} at ({', '.join(f'{v:g}' for v in rom.output_points[0])})"
+                  f"; panel-wide {report['w_max_over_h_panel']:.6f}")
+            freq = report["frequency_rad_s"]
+            print("LCO frequency: " + ("-" if freq is None else f"{freq:.3f} rad/s"))
+            print("participation: " + ", ".join(f"{p:.4f}" for p in r.participation))
+    return 0
+
+
+def _cmd_sweep(args) -> int:
+    case = _case_from_args(args)
+    lams = _parse_lam_range(args.lam)
+    settings = _settings(args)
+    model, rom = build_reduced_model(case)
+    res = lco_sweep(rom, lams, float(case.yaw), float(case.ca), settings, out=args.out,
+                    progress=not args.json, inputs=case.inputs())
+    if args.plot:
+        from .plotting import plot_sweep
+
+        plot_sweep({f"{case.basis}": res}, args.plot, f"{case.name}: LCO amplitude")
+    rows = res.rows()
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        print(f"case {case.name}, basis {case.basis}")
+        print(f"{'lambda':>12} {'W_max/h':>12} {'panel':>12} {'freq rad/s':>12}  status")
+        for r in rows:
+            def fmt(v):
+                return f"{'-':>12}" if v is None else f"{v:12.6f}"
+
+            print(f"{r['lam']:12.4f} {fmt(r['w_max_over_h'])} {fmt(r['w_max_over_h_panel'])} "
+                  f"{fmt(r['frequency_rad_s'])}  {r['status']}")
+    return 0
+
+
 def _cmd_reproduce(args) -> int:
     from .reproduce import reproduce
 
@@ -96,6 +204,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--yaw", help="flow yaw angle in degrees (from x toward y)")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=_cmd_flutter)
+
+    def nonlinear_options(p):
+        p.add_argument("case", help=f"a preset ({', '.join(CASES)}) or a TOML case file")
+        p.add_argument("--basis", help="nm:N, aem:N, nm:MxF or aem:N@yaw,M@yaw,... "
+                                       "(default: the case's)")
+        p.add_argument("--mesh", help="elements along x and y, e.g. 12x12")
+        p.add_argument("--yaw", help="flow yaw angle in degrees (from x toward y)")
+        p.add_argument("--duration", help=f"run length in tau = omega0 t (default "
+                                          f"{LCOSettings.duration:g})")
+        p.add_argument("--plot", metavar="FILE.png", help="write a figure")
+        p.add_argument("--json", action="store_true", help="machine-readable output")
+
+    p = sub.add_parser("lco", help="one limit-cycle run of the reduced model")
+    nonlinear_options(p)
+    p.add_argument("--lam", required=True, help="dynamic pressure lambda")
+    p.set_defaults(func=_cmd_lco)
+
+    p = sub.add_parser("sweep", help="LCO amplitude over a range of lambda (vectorised)")
+    nonlinear_options(p)
+    p.add_argument("--lam", required=True, help="START:STOP:N (N points, both ends included)")
+    p.add_argument("--out", help="a .npz file: written as chunks finish, resumed if present")
+    p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("reproduce", help="the paper's study on the built-in cases")
     p.add_argument("--out", default="reproduce-out", help="output folder")

@@ -268,6 +268,38 @@ def _boundary_mode_labels(form, lam, ca, damped, s_target):
     return tuple(sorted(int(i) + 1 for i in np.argsort(-np.abs(vec))[:2]))
 
 
+def _forms(model: FEModel, yaw_deg, n_modes, n_scan_modes):
+    if not 1 <= n_modes <= n_scan_modes:
+        raise ValueError(f"n_modes must be between 1 and n_scan_modes ({n_scan_modes}), "
+                         f"got {n_modes}")
+    check_finite("yaw", yaw_deg)
+    n_scan = min(int(n_scan_modes), model.n_bending)
+    n_track = min(int(n_modes), n_scan)
+    nm = natural_modes(model, n_scan)
+    return standard_form(model, yaw_deg, nm.shapes), standard_form(model, yaw_deg), n_track
+
+
+def _coalescence(scan_form, full_form, n_track):
+    scan = _Problem(scan_form, damped=False, ca=0.0, n_track=n_track)
+    full = _Problem(full_form, damped=False, ca=0.0, n_track=n_track)
+    lo, hi = _scan_bracket(scan)
+    lam_c = _refine_full(scan, full, lo, hi)
+    mu = full.eig(lam_c * (1 + 2 * REFINE_RTOL))
+    pair = mu[np.argsort(-np.abs(mu.imag))[:2]]
+    omega_c = math.sqrt(float(np.mean(pair.real)))
+    s_c = 1j * np.sqrt(pair[0])
+    labels = _boundary_mode_labels(scan_form, lam_c * (1 + 1e-6), 0.0, False,
+                                   s_c if s_c.imag > 0 else -s_c)
+    return float(lam_c), omega_c, labels
+
+
+def lambda_coalescence(model: FEModel, yaw_deg: float = 0.0, *, n_modes: int = 12,
+                       n_scan_modes: int = 48) -> float:
+    """The undamped coalescence λ alone (as `flutter_boundary(...).lambda_coalescence`, at
+    half its cost)."""
+    return _coalescence(*_forms(model, yaw_deg, n_modes, n_scan_modes))[0]
+
+
 def flutter_boundary(model: FEModel, yaw_deg: float = 0.0, ca: float = 0.0, *,
                      n_modes: int = 12, n_scan_modes: int = 48) -> FlutterBoundary:
     """Both linear flutter boundaries of `model` at yaw `yaw_deg` (degrees) and aerodynamic
@@ -284,28 +316,10 @@ def flutter_boundary(model: FEModel, yaw_deg: float = 0.0, ca: float = 0.0, *,
     - `n_scan_modes`: natural modes in the scanning projection (capped at the DOF count; the
       final values are refined on the full FE problem).
     """
-    if not 1 <= n_modes <= n_scan_modes:
-        raise ValueError(f"n_modes must be between 1 and n_scan_modes ({n_scan_modes}), "
-                         f"got {n_modes}")
-    check_finite("yaw", yaw_deg)
     check_nonnegative("ca", ca)
-    n_scan = min(int(n_scan_modes), model.n_bending)
-    n_track = min(int(n_modes), n_scan)
-    nm = natural_modes(model, n_scan)
-    scan_form = standard_form(model, yaw_deg, nm.shapes)
-    full_form = standard_form(model, yaw_deg)
-
-    # Undamped coalescence.
-    scan = _Problem(scan_form, damped=False, ca=0.0, n_track=n_track)
-    full = _Problem(full_form, damped=False, ca=0.0, n_track=n_track)
-    lo, hi = _scan_bracket(scan)
-    lam_c = _refine_full(scan, full, lo, hi)
-    mu = full.eig(lam_c * (1 + 2 * REFINE_RTOL))
-    pair = mu[np.argsort(-np.abs(mu.imag))[:2]]
-    omega_c = math.sqrt(float(np.mean(pair.real)))
-    s_c = 1j * np.sqrt(pair[0])
-    labels = _boundary_mode_labels(scan_form, lam_c * (1 + 1e-6), 0.0, False,
-                                   s_c if s_c.imag > 0 else -s_c)
+    forms = _forms(model, yaw_deg, n_modes, n_scan_modes)
+    lam_c, omega_c, labels = _coalescence(*forms)
+    scan_form, full_form, n_track = forms
 
     # Damped onset.
     scan_d = _Problem(scan_form, damped=True, ca=float(ca), n_track=n_track)

@@ -1,0 +1,91 @@
+"""Figures (matplotlib, Agg backend): LCO time history and phase plane (paper Fig. 3), amplitude
+vs λ (Fig. 2), and the first AEM against the LCO shape (Fig. 1). Only the CLI and `reproduce`
+import this module; the library itself never imports matplotlib."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .assembly import FEModel, deflection_matrix  # noqa: E402
+from .rom import ReducedModel  # noqa: E402
+from .simulate import STATUS_NAMES, LCOResponse, Trajectory  # noqa: E402
+from .sweep import SweepResult  # noqa: E402
+
+
+def _save(fig, path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def plot_lco(rom: ReducedModel, history: Trajectory, response: LCOResponse, path,
+             title: str = "") -> Path:
+    """Paper Fig. 3: w/h at the output point vs τ over the whole run, the phase plane of the
+    measured window, and the modal coordinates q̂_1, q̂_2 over that window."""
+    out = np.asarray(rom.output[0])
+    w = np.asarray(history.q) @ out
+    fig, ax = plt.subplots(2, 2, figsize=(10, 7), layout="constrained")
+    ax[0, 0].plot(history.ts, w, lw=0.6)
+    ax[0, 0].set(xlabel="τ = ω0 t", ylabel="w/h at output point", title="time history")
+    win = response.window
+    ax[0, 1].plot(np.asarray(win.q) @ out, np.asarray(win.q_dot) @ out, lw=0.8)
+    ax[0, 1].set(xlabel="w/h", ylabel="d(w/h)/dτ", title="phase plane (last window)")
+    for k, a in enumerate((ax[1, 0], ax[1, 1])):
+        if k < rom.size:
+            a.plot(win.ts, np.asarray(win.q)[:, k], lw=0.8)
+            a.set(xlabel="τ", ylabel=f"q̂_{k + 1}", title=f"mode {k + 1} (last window)")
+    fig.suptitle(title or f"λ = {float(response.lam):g}: {response.status_name}, "
+                 f"W_max/h = {float(response.w_max_over_h):.4f}")
+    return _save(fig, path)
+
+
+def plot_sweep(curves: dict[str, SweepResult], path, title: str = "",
+               reference: dict[str, tuple] | None = None) -> Path:
+    """Paper Fig. 2: W_max/h vs λ for each labelled sweep (runs that are not an LCO are drawn
+    hollow at their window amplitude); `reference` adds labelled (λ, W/h) point sets."""
+    fig, ax = plt.subplots(figsize=(7, 5))
+    for label, res in curves.items():
+        ok = res.status == STATUS_NAMES.index("lco")
+        line, = ax.plot(res.lam[ok], res.w_max_over_h[ok], "-", label=label)
+        if np.any(~ok):
+            ax.plot(res.lam[~ok], res.w_max_over_h[~ok], "o", mfc="none", color=line.get_color())
+    for label, (lam, amp) in (reference or {}).items():
+        ax.plot(lam, amp, "k^", label=label)
+    ax.set(xlabel="λ", ylabel="W_max / h", title=title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return _save(fig, path)
+
+
+def plot_mode_vs_lco(model: FEModel, rom: ReducedModel, response: LCOResponse, path) -> Path:
+    """Paper Fig. 1: the first right AEM and the LCO deflection at the instant of its largest
+    |w| at the output point, both normalised to a maximum of 1, along y = b/2 and x = 0.75 a."""
+    a, b = float(model.a), float(model.b)
+    s = np.linspace(0.0, 1.0, 121)
+    x0, y0 = (float(v) for v in np.asarray(rom.output_points)[0])
+    along_x = np.stack([s * a, np.full_like(s, y0)], axis=1)
+    along_y = np.stack([np.full_like(s, x0), s * b], axis=1)
+    win = response.window
+    k = int(np.argmax(np.abs(np.asarray(response.w))))
+    shape = np.asarray(rom.shapes()) @ np.asarray(win.q)[k]
+    mode = np.asarray(rom.shapes())[:, 0]
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    for axis, pts, lab in ((ax[0], along_x, f"x/a at y = {y0 / b:.2f} b"),
+                           (ax[1], along_y, f"y/b at x = {x0 / a:.2f} a")):
+        rows = np.asarray(deflection_matrix(model, pts))
+        for vec, name in ((mode, "AEM 1"), (shape, "LCO deflection")):
+            w = rows @ vec
+            axis.plot(s, w / np.max(np.abs(rows @ vec)), label=name)
+        axis.set(xlabel=lab, ylabel="normalised w")
+        axis.grid(alpha=0.3)
+        axis.legend()
+    fig.suptitle(f"first AEM vs LCO shape, λ = {float(response.lam):g}")
+    return _save(fig, path)

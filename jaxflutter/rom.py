@@ -1,0 +1,467 @@
+"""Modal bases (natural and aeroelastic modes) and the reduced-order model in modal coordinates
+(paper section II.B, eqs. 14–23).
+
+**Bases.** Every `ModalBasis` has right vectors Φ_R (columns scaled so that their largest
+w-component is +1) and left vectors Φ_L with Φ_Lᵀ M_b Φ_R = I.
+
+- Natural modes (NMs): K_b φ = ω² M_b φ; Φ_L = Φ_R (Φ_Rᵀ M_b Φ_R)⁻¹ (a Galerkin projection).
+- Aeroelastic modes (AEMs) at λ0: (K_b + λ0 (D110/a³) A_a) φ = ω² M_b φ (right) and
+  (K_b + λ0 (D110/a³) A_a)ᵀ ψ = ω² M_b ψ (left), biorthonormalised. The default
+  λ0 = 0.9 × `lambda_coalescence` at the basis's yaw angle (DESIGN.md).
+- A multi-yaw AEM basis joins the sets of several yaw angles (each with its own λ0) and is
+  re-biorthonormalised, Φ_L ← Φ_L (Φ_Rᵀ M_bᵀ Φ_L)⁻¹; the condition number of that matrix is
+  kept (`ModalBasis.condition`) and a basis whose vectors are numerically dependent is an error.
+
+K_b is `FEModel.linear_stiffness` (in-plane DOF condensed). Bases are computed host-side (SciPy)
+and then held fixed: in design gradients they act as a Ritz basis, and gradients flow through
+the projected matrices.
+
+**Basis specifications** (strings, as on the command line): `nm:N` (the N lowest NMs),
+`aem:N` (the N lowest AEMs at the case's yaw), `aem:N@Λ1,M@Λ2,…` (multi-yaw; Λ in degrees),
+and `nm:MxF` / `aem:MxF` — the M lowest modes of each of the F lowest y-half-wave families
+(dominant half-wave number n in a sine series of w along y): the paper's "six NMs" of the square
+plate are `nm:6x1`, the (m, 1) modes m = 1…6.
+
+**The reduced model** (`ReducedModel`) is written in τ = ω0 t and q̂ = q / h (W_b = h Φ_R q̂):
+
+    q̂'' + √(λ C_a) D q̂' + (K + λ (A_x cos Λ + A_y sin Λ)) q̂ + Q(q̂, q̂) + C(q̂, q̂, q̂) = 0,
+
+all matrices premultiplied by M̄⁻¹ (M̄ = Φ_Lᵀ M_b Φ_R) and divided by ω0² (by ω0 for D), so
+every coefficient is dimensionless; Q (only when B ≠ 0) and C are the exact Taylor coefficients
+of the projected condensed von Kármán force (`jaxflutter.nonlinear.modal_stiffness`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.linalg
+from jaxtyping import Array, Float
+
+from . import flutter
+from ._checks import check_finite, check_nonnegative, check_positive
+from .aerodynamics import aerodynamic_influence
+from .assembly import FEModel, deflection_matrix, panel_grid
+from .nonlinear import modal_stiffness
+
+#: Fraction of the undamped coalescence used for λ0 by default (DESIGN.md; paper: within 10 %).
+DEFAULT_LAMBDA0_FRACTION = 0.9
+#: Largest condition number of Φ_Rᵀ M_b Φ_L accepted for a (re-)biorthonormalised basis.
+MAX_BASIS_CONDITION = 1e8
+#: Relative imaginary part of an AEM frequency² above which λ0 counts as past a coalescence.
+_COMPLEX_TOL = 1e-7
+#: Relative frequency gap below which natural modes count as degenerate.
+_DEGENERATE_TOL = 1e-6
+
+
+class ModalBasis(eqx.Module):
+    """A modal basis on the free bending DOF.
+
+    `right`, `left` (nb, n): Φ_R (largest w-component of each column = +1) and Φ_L with
+    Φ_Lᵀ M_b Φ_R = I. `frequencies_rad_s` (n,): ω of each mode at its λ0 (in vacuo for NMs).
+    `lam0` (n,): the λ0 of each mode (0 for NMs); `yaw` (n,): the yaw angle (degrees) each mode
+    was computed at. `kind` is "nm" or "aem"; `condition` the condition number of the
+    biorthonormalisation.
+    """
+
+    right: Float[Array, "nb n"]
+    left: Float[Array, "nb n"]
+    frequencies_rad_s: Float[Array, " n"]
+    lam0: Float[Array, " n"]
+    yaw: Float[Array, " n"]
+    kind: str = eqx.field(static=True)
+    condition: float = eqx.field(static=True)
+
+    @property
+    def size(self) -> int:
+        return self.right.shape[1]
+
+
+# --- helpers (NumPy, host side) -----------------------------------------------------------------
+
+def _w_rows(model: FEModel) -> np.ndarray:
+    """Positions of the w DOF (not the slopes) among the free bending DOF."""
+    return np.flatnonzero(np.asarray(model.free_bending) % 4 == 0)
+
+
+def _scale_max_w(model: FEModel, right: np.ndarray) -> np.ndarray:
+    w = right[_w_rows(model)]
+    peak = w[np.argmax(np.abs(w), axis=0), np.arange(right.shape[1])]
+    return right / peak
+
+
+def _biorthonormal_left(mass: np.ndarray, right: np.ndarray, left: np.ndarray):
+    """Φ_L (Φ_Rᵀ M_bᵀ Φ_L)⁻¹ and the condition number of the matrix inverted."""
+    s = right.T @ mass.T @ left
+    cond = float(np.linalg.cond(s))
+    if not np.isfinite(cond) or cond > MAX_BASIS_CONDITION:
+        raise ValueError(
+            f"basis: the modes are numerically dependent (condition number {cond:.3g} of "
+            f"Φ_Rᵀ M_b Φ_L > {MAX_BASIS_CONDITION:g}); use fewer modes or other yaw angles")
+    return left @ np.linalg.inv(s), cond
+
+
+def _nodal_w(model: FEModel, vectors: np.ndarray) -> np.ndarray:
+    """w of each column at the nodes, shape (n, ny+1, nx+1)."""
+    nx, ny = model.mesh
+    full = np.zeros((model.n_full_bending, vectors.shape[1]))
+    full[np.asarray(model.free_bending)] = vectors
+    return full[0::4].T.reshape(-1, ny + 1, nx + 1)
+
+
+def half_wave_numbers(model: FEModel, vectors) -> np.ndarray:
+    """(m, n): the dominant half-wave numbers along x and y of each column of `vectors`
+    (nb, k), from a sine series of w on the nodes. Shape (k, 2)."""
+    nx, ny = model.mesh
+    w = _nodal_w(model, np.asarray(vectors))
+    x = np.linspace(0.0, 1.0, nx + 1)
+    y = np.linspace(0.0, 1.0, ny + 1)
+    sx = np.sin(np.pi * np.arange(1, nx + 1)[:, None] * x[None, :])  # (m, i)
+    sy = np.sin(np.pi * np.arange(1, ny + 1)[:, None] * y[None, :])  # (n, j)
+    c = np.einsum("kji,mi,nj->kmn", w, sx, sy)
+    flat = np.abs(c).reshape(c.shape[0], -1).argmax(axis=1)
+    m, n = np.unravel_index(flat, c.shape[1:])
+    return np.stack([m + 1, n + 1], axis=1)
+
+
+def _purify_degenerate(model: FEModel, omega2: np.ndarray, shapes: np.ndarray) -> np.ndarray:
+    """Rotate every degenerate cluster of natural modes (e.g. (2,1)/(1,2) of a square) onto
+    vectors of one half-wave family each; eigh returns an arbitrary mix of them."""
+    nx, ny = model.mesh
+    mass = np.asarray(model.mass)
+    out = shapes.copy()
+    k = 0
+    while k < len(omega2):
+        end = k + 1
+        while end < len(omega2) and omega2[end] - omega2[k] <= _DEGENERATE_TOL * omega2[k]:
+            end += 1
+        if end - k > 1:
+            v = shapes[:, k:end]
+            w = _nodal_w(model, v)
+            x = np.linspace(0.0, 1.0, nx + 1)
+            y = np.linspace(0.0, 1.0, ny + 1)
+            sx = np.sin(np.pi * np.arange(1, nx + 1)[:, None] * x[None, :])
+            sy = np.sin(np.pi * np.arange(1, ny + 1)[:, None] * y[None, :])
+            c = np.einsum("kji,mi,nj->kmn", w, sx, sy).reshape(end - k, -1)
+            strongest = np.argsort(-np.sum(c**2, axis=0))[: end - k]
+            v = v @ np.linalg.inv(c[:, strongest].T)  # each column one (m, n)
+            # Löwdin M-orthonormalisation keeps the columns as close to pure as possible.
+            g = v.T @ mass @ v
+            e, u = np.linalg.eigh(g)
+            out[:, k:end] = v @ (u / np.sqrt(e)) @ u.T
+        k = end
+    return out
+
+
+def _select_families(model: FEModel, vectors: np.ndarray, per_family: int, families: int,
+                     what: str) -> np.ndarray:
+    """Indices (ascending frequency) of the `per_family` lowest columns of each of the
+    y-half-wave families n = 1…`families`."""
+    n = half_wave_numbers(model, vectors)[:, 1]
+    chosen = []
+    for fam in range(1, families + 1):
+        idx = np.flatnonzero(n == fam)[:per_family]
+        if idx.size < per_family:
+            raise ValueError(f"basis: only {idx.size} {what} of y-half-wave family {fam} among "
+                             f"the {vectors.shape[1]} computed; use a finer mesh or fewer modes")
+        chosen.extend(idx.tolist())
+    return np.sort(np.asarray(chosen))
+
+
+# --- bases --------------------------------------------------------------------------------------
+
+def natural_mode_basis(model: FEModel, n_modes: int, families: int | None = None
+                       ) -> ModalBasis:
+    """The `n_modes` lowest in-vacuo modes (`families=None`), or the `n_modes` lowest of each
+    y-half-wave family 1…`families` (`nm:{n_modes}x{families}`)."""
+    _check_count(model, n_modes * (families or 1))
+    omega2, shapes = scipy.linalg.eigh(np.asarray(model.linear_stiffness),
+                                       np.asarray(model.mass))
+    shapes = _purify_degenerate(model, omega2, shapes)
+    if families is None:
+        idx = np.arange(n_modes)
+    else:
+        idx = _select_families(model, shapes, n_modes, families, "natural modes")
+    right = _scale_max_w(model, shapes[:, idx])
+    left, cond = _biorthonormal_left(np.asarray(model.mass), right, right)
+    return ModalBasis(jnp.asarray(right), jnp.asarray(left),
+                      jnp.sqrt(jnp.clip(jnp.asarray(omega2[idx]), 0.0)),
+                      jnp.zeros(idx.size), jnp.zeros(idx.size), "nm", cond)
+
+
+def aeroelastic_modes(model: FEModel, n_modes: int, yaw_deg: float = 0.0,
+                      lam0: float | None = None, *, families: int | None = None,
+                      lambda_coalescence: float | None = None) -> ModalBasis:
+    """The `n_modes` lowest aeroelastic modes at λ0 and yaw `yaw_deg` (degrees), biorthonormal.
+
+    **Arguments:**
+
+    - `n_modes`: modes kept (per family when `families` is given).
+    - `lam0`: the λ0 of eq. 15; default 0.9 × `lambda_coalescence`. Must lie in
+      [0, `lambda_coalescence`).
+    - `lambda_coalescence`: the undamped coalescence at `yaw_deg` if already known
+      (`jaxflutter.flutter.lambda_coalescence`); computed when `None`.
+    """
+    check_finite("yaw", yaw_deg)
+    _check_count(model, n_modes * (families or 1))
+    if lambda_coalescence is None:
+        lambda_coalescence = flutter.lambda_coalescence(model, float(yaw_deg))
+    if lam0 is None:
+        lam0 = DEFAULT_LAMBDA0_FRACTION * lambda_coalescence
+    check_nonnegative("lam0", lam0)
+    if lam0 >= lambda_coalescence:
+        raise ValueError(f"lam0 = {lam0:g} must lie below the undamped coalescence "
+                         f"lambda_coalescence = {lambda_coalescence:.6g} at yaw {yaw_deg:g} deg")
+    mass = np.asarray(model.mass)
+    stiff = np.asarray(model.linear_stiffness + lam0 * model.d110 / model.a**3
+                       * aerodynamic_influence(model, yaw_deg))
+    mu, vl, vr = scipy.linalg.eig(stiff, mass, left=True, right=True)
+    order = np.argsort(mu.real)
+    mu, vl, vr = mu[order], vl[:, order], vr[:, order]
+    count = n_modes if families is None else vr.shape[1]
+    if np.any(np.abs(mu[:count].imag) > _COMPLEX_TOL * np.abs(mu[:count])):
+        raise ValueError(f"lam0 = {lam0:g}: the aeroelastic frequencies are complex (at or "
+                         f"above a coalescence); choose a smaller lam0")
+
+    def real_vectors(v):  # real up to a phase: rotate by the phase of the largest component
+        big = v[np.argmax(np.abs(v), axis=0), np.arange(v.shape[1])]
+        return (v * (np.abs(big) / big)).real
+
+    vr, vl = real_vectors(vr), real_vectors(vl)
+    if families is None:
+        idx = np.arange(n_modes)
+    else:
+        idx = _select_families(model, vr, n_modes, families, "aeroelastic modes")
+    right = _scale_max_w(model, vr[:, idx])
+    left, cond = _biorthonormal_left(mass, right, vl[:, idx])
+    n = idx.size
+    return ModalBasis(jnp.asarray(right), jnp.asarray(left),
+                      jnp.sqrt(jnp.asarray(mu.real[idx])), jnp.full(n, float(lam0)),
+                      jnp.full(n, float(yaw_deg)), "aem", cond)
+
+
+def combine_bases(model: FEModel, bases: list[ModalBasis]) -> ModalBasis:
+    """Join bases (e.g. AEMs at several yaw angles) and re-biorthonormalise the combined set."""
+    right = np.concatenate([np.asarray(b.right) for b in bases], axis=1)
+    left = np.concatenate([np.asarray(b.left) for b in bases], axis=1)
+    _check_count(model, right.shape[1])
+    left, cond = _biorthonormal_left(np.asarray(model.mass), right, left)
+    kinds = {b.kind for b in bases}
+    return ModalBasis(jnp.asarray(right), jnp.asarray(left),
+                      jnp.concatenate([b.frequencies_rad_s for b in bases]),
+                      jnp.concatenate([b.lam0 for b in bases]),
+                      jnp.concatenate([b.yaw for b in bases]),
+                      kinds.pop() if len(kinds) == 1 else "mixed", cond)
+
+
+def _check_count(model: FEModel, n: int) -> None:
+    if not 1 <= n <= model.n_bending:
+        raise ValueError(f"basis: the number of modes must be between 1 and the "
+                         f"{model.n_bending} bending DOF of the mesh, got {n}")
+
+
+@dataclasses.dataclass(frozen=True)
+class BasisSpec:
+    """A parsed basis specification: `kind` "nm" or "aem"; `parts` ((count, yaw or None), …)
+    (yaw None = the case's); `families` the y-half-wave families for `KIND:MxF`, else None."""
+
+    kind: str
+    parts: tuple[tuple[int, float | None], ...]
+    families: int | None = None
+
+    def __str__(self) -> str:
+        if self.families is not None:
+            return f"{self.kind}:{self.parts[0][0]}x{self.families}"
+        return f"{self.kind}:" + ",".join(
+            str(c) if y is None else f"{c}@{y:g}" for c, y in self.parts)
+
+
+_PART = re.compile(r"^\s*(\d+)\s*(?:@\s*([-+0-9.eE]+)\s*)?$")
+_FAMILY = re.compile(r"^\s*(\d+)\s*x\s*(\d+)\s*$")
+
+
+def parse_basis(text: str) -> BasisSpec:
+    """Parse `nm:N`, `aem:N`, `nm:MxF`, `aem:MxF` or `aem:N@Λ,M@Λ,…` (see the module
+    docstring); a malformed string is a `ValueError` naming `basis`."""
+    usage = ("basis must look like nm:6, aem:2, nm:6x1 or aem:2@0,2@90,1@45 "
+             f"(count@yaw in degrees), got {text!r}")
+    kind, sep, rest = str(text).partition(":")
+    kind = kind.strip().lower()
+    if not sep or kind not in ("nm", "aem") or not rest.strip():
+        raise ValueError(usage)
+    fam = _FAMILY.match(rest)
+    if fam:
+        count, families = int(fam.group(1)), int(fam.group(2))
+        if count < 1 or families < 1:
+            raise ValueError(usage)
+        return BasisSpec(kind, ((count, None),), families)
+    parts = []
+    for piece in rest.split(","):
+        m = _PART.match(piece)
+        if not m or int(m.group(1)) < 1:
+            raise ValueError(usage)
+        yaw = None
+        if m.group(2) is not None:
+            try:
+                yaw = float(m.group(2))
+            except ValueError:
+                raise ValueError(usage) from None
+            if not math.isfinite(yaw):
+                raise ValueError(usage)
+        parts.append((int(m.group(1)), yaw))
+    if kind == "nm" and any(y is not None for _, y in parts):
+        raise ValueError(f"basis: natural modes have no yaw angle, got {text!r}")
+    if len(parts) > 1 and any(y is None for _, y in parts):
+        raise ValueError(f"basis: every part of a multi-yaw basis needs @yaw, got {text!r}")
+    return BasisSpec(kind, tuple(parts))
+
+
+def modal_basis(model: FEModel, spec: str | BasisSpec, yaw_deg: float = 0.0,
+                lam0: float | None = None) -> ModalBasis:
+    """The basis that `spec` names, for a panel in flow at `yaw_deg` (the yaw of `aem:N`).
+    `lam0` overrides the default λ0 (single-yaw AEM bases only)."""
+    spec = parse_basis(spec) if isinstance(spec, str) else spec
+    if spec.kind == "nm":
+        return natural_mode_basis(model, spec.parts[0][0], spec.families)
+    if len(spec.parts) == 1:
+        count, yaw = spec.parts[0]
+        return aeroelastic_modes(model, count, yaw_deg if yaw is None else yaw, lam0,
+                                 families=spec.families)
+    if lam0 is not None:
+        raise ValueError("lam0: a multi-yaw basis uses the default λ0 at each yaw angle")
+    return combine_bases(model, [aeroelastic_modes(model, c, y) for c, y in spec.parts])
+
+
+# --- the reduced model --------------------------------------------------------------------------
+
+#: Default output point as fractions of (a, b) (DESIGN.md: W_max/h at (0.75 a, 0.5 b)).
+DEFAULT_OUTPUT_POINT = (0.75, 0.5)
+
+
+class ReducedModel(eqx.Module):
+    """The nonlinear panel in modal coordinates q̂ = q/h and time τ = ω0 t (module docstring).
+
+    Dimensionless coefficients, all premultiplied by M̄⁻¹: `stiffness` (n, n) K/ω0²;
+    `aero_x`, `aero_y` (n, n) (D110/a³) A_x, A_y / ω0² (multiplied by λ); `damping` (n, n)
+    (D110/(ω0 a⁴)) G / ω0 (multiplied by √(λ C_a)); `quadratic` (n, n, n) and `cubic`
+    (n, n, n, n) the nonlinear force per h², h³. `output` (p, n): w/h at `output_points`
+    (p, 2) per unit q̂; `panel_output` (g, n): w/h on a uniform grid over the panel.
+    `omega0` (rad/s), `h` (length), and the `basis` it was projected on.
+    """
+
+    stiffness: Float[Array, "n n"]
+    aero_x: Float[Array, "n n"]
+    aero_y: Float[Array, "n n"]
+    damping: Float[Array, "n n"]
+    quadratic: Float[Array, "n n n"]
+    cubic: Float[Array, "n n n n"]
+    output: Float[Array, "p n"]
+    output_points: Float[Array, "p 2"]
+    panel_output: Float[Array, "g n"]
+    omega0: Float[Array, ""]
+    h: Float[Array, ""]
+    basis: ModalBasis
+
+    @property
+    def size(self) -> int:
+        return self.stiffness.shape[0]
+
+    def linear_stiffness(self, lam, yaw_deg) -> Float[Array, "n n"]:
+        """K + λ (A_x cos Λ + A_y sin Λ), dimensionless."""
+        t = jnp.deg2rad(yaw_deg)
+        return self.stiffness + lam * (jnp.cos(t) * self.aero_x + jnp.sin(t) * self.aero_y)
+
+    def nonlinear_force(self, q: Float[Array, " n"]) -> Float[Array, " n"]:
+        """Q(q̂, q̂) + C(q̂, q̂, q̂)."""
+        return (jnp.einsum("rst,s,t->r", self.quadratic, q, q)
+                + jnp.einsum("rstu,s,t,u->r", self.cubic, q, q, q))
+
+    def state_derivative(self, x: Float[Array, " 2n"], lam, yaw_deg, ca
+                         ) -> Float[Array, " 2n"]:
+        """dX/dτ of the open-loop state X = (q̂, q̂')."""
+        n = self.size
+        q, p = x[:n], x[n:]
+        acc = -(jnp.sqrt(lam * ca) * (self.damping @ p) + self.linear_stiffness(lam, yaw_deg) @ q
+                + self.nonlinear_force(q))
+        return jnp.concatenate([p, acc])
+
+    def linear_state_matrix(self, lam, yaw_deg, ca) -> Float[Array, "2n 2n"]:
+        """The linear part A of the state equation (paper eq. 26), per unit τ."""
+        n = self.size
+        top = jnp.concatenate([jnp.zeros((n, n)), jnp.eye(n)], axis=1)
+        bottom = jnp.concatenate([-self.linear_stiffness(lam, yaw_deg),
+                                  -jnp.sqrt(lam * ca) * self.damping], axis=1)
+        return jnp.concatenate([top, bottom], axis=0)
+
+    def shapes(self) -> Float[Array, "nb n"]:
+        """Φ_R on the free bending DOF."""
+        return self.basis.right
+
+
+def reduced_model(model: FEModel, basis: ModalBasis, output_points=None,
+                  panel_grid_per_element: int = 4) -> ReducedModel:
+    """Project `model` on `basis` (eq. 19–20): linear matrices and the exact nonlinear modal
+    tensors, computed once.
+
+    **Arguments:** `output_points` (p, 2) panel coordinates of the deflection outputs (default
+    the single point (0.75 a, 0.5 b)); `panel_grid_per_element`: grid intervals per element
+    side for the panel-wide maximum.
+    """
+    if output_points is None:
+        output_points = [[DEFAULT_OUTPUT_POINT[0] * float(model.a),
+                          DEFAULT_OUTPUT_POINT[1] * float(model.b)]]
+    check_positive("panel_grid_per_element", panel_grid_per_element)
+    right, left = basis.right, basis.left
+    m_bar = left.T @ model.mass @ right
+    m_inv = jnp.linalg.inv(m_bar)
+    w0sq = model.omega0**2
+
+    def project(mat, scale):
+        return m_inv @ (left.T @ mat @ right) / scale
+
+    tensors = modal_stiffness(model, model.h * right, left)
+    quadratic = jnp.einsum("rk,kst->rst", m_inv, tensors.quadratic) / (model.h * w0sq)
+    cubic = jnp.einsum("rk,kstu->rstu", m_inv, tensors.cubic) / (model.h * w0sq)
+    pts = np.atleast_2d(np.asarray(output_points, dtype=float))
+    return ReducedModel(
+        stiffness=project(model.linear_stiffness, w0sq),
+        aero_x=project(model.d110 / model.a**3 * model.ax, w0sq),
+        aero_y=project(model.d110 / model.a**3 * model.ay, w0sq),
+        damping=project(model.d110 / (model.omega0 * model.a**4) * model.damping,
+                        model.omega0),
+        quadratic=quadratic, cubic=cubic,
+        output=deflection_matrix(model, pts) @ right,
+        output_points=jnp.asarray(pts),
+        panel_output=deflection_matrix(model, panel_grid(model, panel_grid_per_element)) @ right,
+        omega0=model.omega0, h=model.h, basis=basis)
+
+
+def critical_pressure(rom: ReducedModel, yaw_deg: float = 0.0, ca: float = 0.0,
+                      lam_max: float = 1e5) -> float:
+    """λ_cr of the reduced model: the first λ at which an eigenvalue of the linear state matrix
+    has a positive real part (relative to its modulus, > 1e-9), bracketed on a scan of
+    [0, `lam_max`] and bisected to 1e-10 relative. With `ca = 0` this is the coalescence."""
+    check_nonnegative("ca", ca)
+    mats = jax.jit(jax.vmap(rom.linear_state_matrix, in_axes=(0, None, None)))
+
+    def unstable(lams):
+        s = np.linalg.eigvals(np.asarray(mats(jnp.asarray(lams, dtype=float), yaw_deg, ca)))
+        return np.max(s.real / np.maximum(np.abs(s), 1e-300), axis=-1) > 1e-9
+
+    lams = np.linspace(0.0, lam_max, 4001)
+    hits = np.flatnonzero(unstable(lams))
+    if hits.size == 0:
+        raise ValueError(f"the reduced model is stable up to lam_max = {lam_max:g}")
+    if hits[0] == 0:
+        return 0.0
+    lo, hi = lams[hits[0] - 1], lams[hits[0]]
+    while hi - lo > 1e-10 * hi:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if unstable([mid])[0] else (mid, hi)
+    return float(hi)

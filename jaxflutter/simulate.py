@@ -1,0 +1,201 @@
+"""Time integration of the reduced model: limit-cycle oscillations and their measures.
+
+**Solver.** diffrax `Dopri8` (8th order, embedded 7th) with a PID step-size controller,
+rtol 1e-8, atol 1e-10 on the state (q̂, q̂') in τ = ω0 t. The LCO amplitude is a property of
+the attractor, not of the phase, so these tolerances are far tighter than the amplitudes need
+(measured: W_max/h moves < 1e-6 relative between rtol 1e-8 and 1e-10); an 8th-order method
+takes several times fewer steps than a 5th-order one at them, and in a vmapped sweep every
+member runs as many steps as the slowest (DESIGN.md).
+
+**Measures** over the last window of the run (`LCOSettings.window`, in τ):
+
+- `w_max_over_h`: max |w|/h at the first output point (default (0.75 a, 0.5 b));
+  `w_max_over_h_panel`: max over a uniform grid on the whole panel (not half the peak-to-peak).
+- `frequency_rad_s`: from the upward zero crossings of w at the output point.
+- `participation` (eq. 23): max|q_r| / Σ_s max|q_s| over the window, a fraction.
+- `status`: `flat` (the window's amplitude is below `flat_tolerance`), `lco` (the amplitude of
+  the window's two halves agrees to `steady_rtol` and w crosses zero periodically),
+  `not_periodic` (neither: a slow transient near λ_cr, or quasi-periodic/chaotic motion — run
+  longer), `diverged` (the state left `divergence_bound` or the solver failed). Measures of a
+  `flat`, `not_periodic` or `diverged` run are not LCO results: the frequency is NaN for them, and
+  all measures are NaN for `diverged`; `status_name` and the CLI report them as such.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float, Int
+
+from ._checks import check_finite, check_nonnegative, check_positive
+from .rom import ReducedModel
+
+#: Status codes of a run (index = code).
+STATUS_NAMES = ("flat", "lco", "not_periodic", "diverged")
+FLAT, LCO, NOT_PERIODIC, DIVERGED = range(4)
+
+
+@dataclasses.dataclass(frozen=True)
+class LCOSettings:
+    """How an LCO run is made and judged (times in τ = ω0 t).
+
+    `duration`: length of the run; `window`: the final stretch that is measured, sampled at
+    `samples` points; `initial_deflection`: q̂ of mode 1 at τ = 0 (w/h ≈ this value, the modes'
+    largest w being 1), the velocity is zero; `rtol`, `atol`, `max_steps`: the solver's;
+    `flat_tolerance`: W/h below which the panel counts as flat; `steady_rtol`: agreement of the
+    two half-windows' amplitudes for a steady LCO; `divergence_bound`: max |q̂| beyond which the
+    run is stopped as diverged.
+    """
+
+    duration: float = 60.0
+    window: float = 6.0
+    samples: int = 2048
+    initial_deflection: float = 0.01
+    rtol: float = 1e-8
+    atol: float = 1e-10
+    max_steps: int = 200_000
+    flat_tolerance: float = 1e-4
+    steady_rtol: float = 2e-3
+    divergence_bound: float = 1e3
+
+    def __post_init__(self):
+        for name in ("duration", "window", "rtol", "atol", "flat_tolerance", "steady_rtol",
+                     "divergence_bound", "initial_deflection"):
+            check_positive(name, getattr(self, name))
+        if self.window > self.duration:
+            raise ValueError(f"window ({self.window:g}) must not exceed duration "
+                             f"({self.duration:g})")
+        if int(self.samples) < 16 or int(self.max_steps) < 1:
+            raise ValueError("samples must be at least 16 and max_steps positive")
+
+
+class Trajectory(eqx.Module):
+    """States at `ts` (τ): `q` (T, n) and `q_dot` (T, n) = dq̂/dτ; `success` whether the solve
+    reached its end without leaving the divergence bound."""
+
+    ts: Float[Array, " T"]
+    q: Float[Array, "T n"]
+    q_dot: Float[Array, "T n"]
+    success: Array
+
+
+class LCOResponse(eqx.Module):
+    """Measures of one run (module docstring), with the measured window's trajectory.
+
+    Scalars: `lam`, `yaw`, `w_max_over_h`, `w_max_over_h_panel`, `frequency_rad_s`, `status`
+    (a code into `STATUS_NAMES`); `participation` (n,); `window` the `Trajectory` of the last
+    window, `w` (T,) w/h at the output point over it.
+    """
+
+    lam: Float[Array, ""]
+    yaw: Float[Array, ""]
+    w_max_over_h: Float[Array, ""]
+    w_max_over_h_panel: Float[Array, ""]
+    frequency_rad_s: Float[Array, ""]
+    participation: Float[Array, " n"]
+    status: Int[Array, ""]
+    window: Trajectory
+    w: Float[Array, " T"]
+
+    @property
+    def status_name(self) -> str:
+        return STATUS_NAMES[int(self.status)]
+
+
+def _vector_field(t, x, args):
+    rom, lam, yaw, ca = args
+    return rom.state_derivative(x, lam, yaw, ca)
+
+
+def simulate(rom: ReducedModel, x0: Float[Array, " 2n"], ts: Float[Array, " T"], lam,
+             yaw_deg=0.0, ca=0.0, settings: LCOSettings = LCOSettings()) -> Trajectory:
+    """Integrate the open-loop reduced model from state `x0` = (q̂, q̂') at τ = 0 and return the
+    states at the increasing times `ts` (τ). Stops early (`success` False, later states inf) if
+    max |q̂| exceeds `settings.divergence_bound`."""
+    n = rom.size
+    bound = settings.divergence_bound
+
+    def left_bound(t, y, args, **kwargs):
+        return jnp.max(jnp.abs(y[:n])) > bound
+
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(_vector_field), diffrax.Dopri8(), t0=0.0, t1=ts[-1], dt0=None,
+        y0=jnp.asarray(x0, dtype=float), args=(rom, lam, yaw_deg, ca),
+        saveat=diffrax.SaveAt(ts=ts),
+        stepsize_controller=diffrax.PIDController(rtol=settings.rtol, atol=settings.atol),
+        event=diffrax.Event(left_bound), max_steps=settings.max_steps, throw=False)
+    ys = sol.ys
+    success = (sol.result == diffrax.RESULTS.successful) & jnp.all(jnp.isfinite(ys))
+    return Trajectory(ts, ys[:, :n], ys[:, n:], success)
+
+
+def _zero_crossing_frequency(ts, w):
+    """Mean angular frequency (per unit τ) from the upward zero crossings of w; NaN with fewer
+    than two crossings."""
+    up = (w[:-1] < 0) & (w[1:] >= 0)
+    frac = w[:-1] / jnp.where(up, w[:-1] - w[1:], 1.0)
+    t_cross = ts[:-1] + frac * (ts[1:] - ts[:-1])
+    count = jnp.sum(up)
+    first = jnp.min(jnp.where(up, t_cross, jnp.inf))
+    last = jnp.max(jnp.where(up, t_cross, -jnp.inf))
+    period = (last - first) / jnp.maximum(count - 1, 1)
+    return jnp.where(count >= 2, 2 * jnp.pi / period, jnp.nan)
+
+
+def lco_response(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0,
+                 settings: LCOSettings = LCOSettings()) -> LCOResponse:
+    """Run from a small deflection of mode 1 for `settings.duration` and measure the last window
+    (module docstring). jit/vmap friendly in `lam`, `yaw_deg`, `ca`; validate inputs with
+    `check_lco_inputs` outside of traced code."""
+    n = rom.size
+    s = settings
+    ts = jnp.linspace(s.duration - s.window, s.duration, s.samples)
+    x0 = jnp.zeros(2 * n).at[0].set(s.initial_deflection)
+    traj = simulate(rom, x0, ts, lam, yaw_deg, ca, s)
+    q = jnp.where(traj.success, traj.q, 0.0)  # keep a diverged member's NaN/inf out of the maths
+    w = q @ rom.output[0]
+    half = s.samples // 2
+    amp_first, amp_second = jnp.max(jnp.abs(w[:half])), jnp.max(jnp.abs(w[half:]))
+    amplitude = jnp.maximum(amp_first, amp_second)
+    panel = jax.lax.map(lambda qt: jnp.max(jnp.abs(rom.panel_output @ qt)), q, batch_size=64)
+    qmax = jnp.max(jnp.abs(q), axis=0)
+    omega = _zero_crossing_frequency(ts, w)
+    steady = jnp.abs(amp_second - amp_first) <= s.steady_rtol * amp_second
+    status = jnp.where(
+        ~traj.success, DIVERGED,
+        jnp.where(jnp.max(jnp.abs(q)) < s.flat_tolerance, FLAT,
+                  jnp.where(steady & jnp.isfinite(omega), LCO, NOT_PERIODIC)))
+    nan = jnp.nan
+    bad = status == DIVERGED
+    return LCOResponse(
+        lam=jnp.asarray(lam, dtype=float), yaw=jnp.asarray(yaw_deg, dtype=float),
+        w_max_over_h=jnp.where(bad, nan, amplitude),
+        w_max_over_h_panel=jnp.where(bad, nan, jnp.max(panel)),
+        frequency_rad_s=jnp.where(status == LCO, omega * rom.omega0, nan),
+        participation=jnp.where(bad, nan, qmax / jnp.maximum(jnp.sum(qmax), 1e-300)),
+        status=status, window=traj, w=w)
+
+
+def check_lco_inputs(lam, yaw_deg, ca) -> None:
+    """One clear error for a bad λ, yaw or C_a (concrete values)."""
+    check_nonnegative("lam", lam)
+    check_finite("yaw", yaw_deg)
+    check_nonnegative("ca", ca)
+
+
+@eqx.filter_jit
+def _lco_response_jit(rom, lam, yaw_deg, ca, settings):
+    return lco_response(rom, lam, yaw_deg, ca, settings)
+
+
+def limit_cycle(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0,
+                settings: LCOSettings = LCOSettings()) -> LCOResponse:
+    """`lco_response` with its inputs checked, compiled once per model shape and settings."""
+    check_lco_inputs(lam, yaw_deg, ca)
+    return _lco_response_jit(rom, jnp.asarray(lam, dtype=float),
+                             jnp.asarray(yaw_deg, dtype=float), jnp.asarray(ca, dtype=float),
+                             settings)

@@ -1,0 +1,150 @@
+"""Vectorised LCO sweeps over dynamic pressure λ (and yaw): one jitted `vmap` of
+`jaxflutter.simulate.lco_response`, run in chunks with a progress bar; each finished chunk is
+written to the output file (`.npz`, replaced atomically), and a sweep restarted with the same
+file and inputs resumes after the last finished chunk.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+from .rom import ReducedModel
+from .simulate import STATUS_NAMES, LCOSettings, check_lco_inputs, lco_response
+
+_FIELDS = ("w_max_over_h", "w_max_over_h_panel", "frequency_rad_s", "participation", "status")
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepResult:
+    """One row per (λ, yaw): `lam`, `yaw` (N,), `w_max_over_h`, `w_max_over_h_panel`,
+    `frequency_rad_s` (N,), `participation` (N, n), `status` (N,) codes into `STATUS_NAMES`."""
+
+    lam: np.ndarray
+    yaw: np.ndarray
+    w_max_over_h: np.ndarray
+    w_max_over_h_panel: np.ndarray
+    frequency_rad_s: np.ndarray
+    participation: np.ndarray
+    status: np.ndarray
+
+    def status_names(self) -> list[str]:
+        return [STATUS_NAMES[int(s)] for s in self.status]
+
+    def rows(self) -> list[dict]:
+        """Plain rows (JSON-ready); measures that are not LCO results are `None`."""
+        out = []
+        for k in range(self.lam.size):
+            def num(v):
+                v = float(v)
+                return v if np.isfinite(v) else None
+
+            out.append({
+                "lam": float(self.lam[k]), "yaw": float(self.yaw[k]),
+                "w_max_over_h": num(self.w_max_over_h[k]),
+                "w_max_over_h_panel": num(self.w_max_over_h_panel[k]),
+                "frequency_rad_s": num(self.frequency_rad_s[k]),
+                "participation": [num(p) for p in self.participation[k]],
+                "status": STATUS_NAMES[int(self.status[k])]})
+        return out
+
+
+@eqx.filter_jit
+def _batch(rom, lams, yaws, ca, settings):
+    def one(lam, yaw):
+        r = lco_response(rom, lam, yaw, ca, settings)
+        return {f: getattr(r, f) for f in _FIELDS}
+
+    return jax.vmap(one)(lams, yaws)
+
+
+def _fingerprint(rom: ReducedModel, ca: float, settings: LCOSettings, inputs) -> str:
+    h = hashlib.sha256()
+    for leaf in jax.tree_util.tree_leaves(eqx.filter(rom, eqx.is_array)):
+        h.update(np.ascontiguousarray(np.asarray(leaf)).tobytes())
+    h.update(json.dumps([float(ca), dataclasses.asdict(settings), inputs], sort_keys=True,
+                        default=str).encode())
+    return h.hexdigest()
+
+
+def _save(path: Path, arrays: dict, done: int, fingerprint: str, meta: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, **arrays, done=np.int64(done), fingerprint=np.array(fingerprint),
+             meta=np.array(json.dumps(meta)))
+    os.replace(tmp, path)
+
+
+def lco_sweep(rom: ReducedModel, lams, yaws=0.0, ca=0.0,
+              settings: LCOSettings = LCOSettings(), *, chunk_size: int = 256,
+              out: str | Path | None = None, progress: bool = True,
+              inputs: dict | None = None) -> SweepResult:
+    """LCO measures at every λ in `lams` (yaw `yaws`, degrees: a scalar or one per λ).
+
+    **Arguments:**
+
+    - `rom`, `ca`, `settings`: the reduced model, C_a, and how each run is made and judged.
+    - `chunk_size`: points per vmapped batch (one compile per distinct chunk length).
+    - `out`: an `.npz` file; each finished chunk is written to it, and if it already holds
+      finished chunks of the same sweep (same model, λ, yaw, C_a, settings and `inputs`) the
+      sweep resumes after them. A file of another sweep is an error, never overwritten.
+    - `inputs`: what the result records as its inputs (e.g. `Case.inputs()` and the basis).
+
+    **Returns:** a `SweepResult`.
+    """
+    lams = np.atleast_1d(np.asarray(lams, dtype=float))
+    if lams.ndim != 1 or lams.size == 0:
+        raise ValueError("lams must be a non-empty 1-D array of dynamic pressures")
+    yaws = np.broadcast_to(np.asarray(yaws, dtype=float), lams.shape).copy()
+    check_lco_inputs(lams, yaws, ca)
+    if int(chunk_size) < 1:
+        raise ValueError(f"chunk_size must be positive, got {chunk_size}")
+    n, total = rom.size, lams.size
+    arrays = {"lam": lams, "yaw": yaws,
+              "w_max_over_h": np.full(total, np.nan), "w_max_over_h_panel": np.full(total, np.nan),
+              "frequency_rad_s": np.full(total, np.nan),
+              "participation": np.full((total, n), np.nan), "status": np.full(total, -1)}
+    done = 0
+    meta = {"ca": float(ca), "settings": dataclasses.asdict(settings), "inputs": inputs,
+            "status_names": STATUS_NAMES}
+    fingerprint = _fingerprint(rom, ca, settings, inputs)
+    path = None if out is None else Path(out)
+    if path is not None and path.exists():
+        with np.load(path, allow_pickle=False) as old:
+            same = (str(old["fingerprint"]) == fingerprint and old["lam"].shape == lams.shape
+                    and np.array_equal(old["lam"], lams) and np.array_equal(old["yaw"], yaws))
+            if not same:
+                raise ValueError(f"out: {path} holds a different sweep; remove it or choose "
+                                 "another file")
+            done = int(old["done"])
+            for k in arrays:
+                arrays[k] = np.array(old[k])
+    with tqdm(total=total, initial=done, desc="LCO sweep", unit="λ",
+              disable=not progress) as bar:
+        while done < total:
+            stop = min(done + int(chunk_size), total)
+            res = _batch(rom, jnp.asarray(lams[done:stop]), jnp.asarray(yaws[done:stop]),
+                         jnp.asarray(float(ca)), settings)
+            for f in _FIELDS:
+                arrays[f][done:stop] = np.asarray(res[f])
+            bar.update(stop - done)
+            done = stop
+            if path is not None:
+                _save(path, arrays, done, fingerprint, meta)
+    return SweepResult(**{k: arrays[k] for k in ("lam", "yaw", *_FIELDS)})
+
+
+def load_sweep(path: str | Path) -> tuple[SweepResult, dict]:
+    """A sweep file's finished rows and its metadata (inputs, settings, C_a)."""
+    with np.load(Path(path), allow_pickle=False) as f:
+        done = int(f["done"])
+        result = SweepResult(**{k: np.array(f[k])[:done] for k in ("lam", "yaw", *_FIELDS)})
+        return result, json.loads(str(f["meta"]))
