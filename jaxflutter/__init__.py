@@ -17,13 +17,22 @@ from .aerodynamics import (  # noqa: E402
     aerodynamic_stiffness as aerodynamic_stiffness,
     aeroelastic_stiffness as aeroelastic_stiffness,
 )
-from .assembly import FEModel as FEModel, Panel as Panel, assemble as assemble  # noqa: E402
+from .assembly import (  # noqa: E402
+    FEModel as FEModel,
+    Panel as Panel,
+    assemble as assemble,
+    deflection_matrix as deflection_matrix,
+)
 from .element import (  # noqa: E402
     ElementBasis as ElementBasis,
     element_matrices as element_matrices,
     element_strain_energy as element_strain_energy,
 )
-from .flutter import FlutterBoundary as FlutterBoundary, flutter_boundary as flutter_boundary  # noqa: E402
+from .flutter import (  # noqa: E402
+    FlutterBoundary as FlutterBoundary,
+    flutter_boundary as flutter_boundary,
+    lambda_coalescence as lambda_coalescence,
+)
 from .nonlinear import (  # noqa: E402
     ModalStiffness as ModalStiffness,
     condensed_force as condensed_force,
@@ -49,5 +58,27 @@ from .modes import (  # noqa: E402
     aeroelastic_frequencies_squared as aeroelastic_frequencies_squared,
     natural_modes as natural_modes,
 )
+
+from .rom import (  # noqa: E402
+    ModalBasis as ModalBasis,
+    ReducedModel as ReducedModel,
+    aeroelastic_modes as aeroelastic_modes,
+    combine_bases as combine_bases,
+    critical_pressure as critical_pressure,
+    modal_basis as modal_basis,
+    natural_mode_basis as natural_mode_basis,
+    parse_basis as parse_basis,
+    reduced_model as reduced_model,
+)
+from .simulate import (  # noqa: E402
+    STATUS_NAMES as STATUS_NAMES,
+    LCOResponse as LCOResponse,
+    LCOSettings as LCOSettings,
+    Trajectory as Trajectory,
+    lco_response as lco_response,
+    limit_cycle as limit_cycle,
+    simulate as simulate,
+)
+from .sweep import SweepResult as SweepResult, lco_sweep as lco_sweep, load_sweep as load_sweep  # noqa: E402
 
 __version__ = importlib.metadata.version("jaxflutter")

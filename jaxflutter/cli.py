@@ -19,7 +19,7 @@ from .assembly import assemble
 from .cases import CASES, Case, build_reduced_model, load_case
 from .flutter import flutter_boundary
 from .modes import natural_modes
-from .simulate import LCOSettings, limit_cycle, simulate
+from .simulate import LCOSettings, check_lco_inputs, limit_cycle, simulate
 from .sweep import lco_sweep
 
 
@@ -121,6 +121,7 @@ def _finite_or_none(v):
 def _cmd_lco(args) -> int:
     case = _case_from_args(args)
     lam = _parse_float("--lam", args.lam)
+    check_lco_inputs(lam, float(case.yaw), float(case.ca))
     settings = _settings(args)
     model, rom = build_reduced_model(case)
     r = limit_cycle(rom, lam, float(case.yaw), float(case.ca), settings)
@@ -162,6 +163,7 @@ def _cmd_lco(args) -> int:
 def _cmd_sweep(args) -> int:
     case = _case_from_args(args)
     lams = _parse_lam_range(args.lam)
+    check_lco_inputs(lams, float(case.yaw), float(case.ca))
     settings = _settings(args)
     model, rom = build_reduced_model(case)
     res = lco_sweep(rom, lams, float(case.yaw), float(case.ca), settings, out=args.out,

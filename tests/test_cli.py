@@ -56,6 +56,7 @@ def test_flutter_json_on_a_case_file(tmp_path, capsys):
     (("ca = 0.01", "ca = -0.01"), "flow.ca"),
     (("nu = 0.33", "nu = 0.7"), "nu"),
     (("[flow]", "[flow]\nmach = 2.0"), "flow"),
+    (("[flow]", "[model]\nbasis = \"aem:x\"\n[flow]"), "basis"),
 ])
 def test_bad_case_file_gets_one_clear_message(tmp_path, capsys, edit, field):
     path = _write(tmp_path, SMALL_CASE.replace(*edit))
@@ -69,6 +70,12 @@ def test_bad_case_file_gets_one_clear_message(tmp_path, capsys, edit, field):
     (["flutter", "isotropic-ss", "--mesh", "0x4"], "--mesh"),
     (["flutter", "isotropic-ss", "--mesh", "twelve"], "--mesh"),
     (["flutter", "isotropic-ss", "--yaw", "nan"], "--yaw"),
+    (["lco", "isotropic-ss", "--lam=-5"], "lam"),
+    (["lco", "isotropic-ss", "--lam", "800", "--basis", "aem:two"], "basis"),
+    (["lco", "isotropic-ss", "--lam", "800", "--basis", "nm:100000"], "basis"),
+    (["sweep", "isotropic-ss", "--lam", "500:900"], "--lam"),
+    (["sweep", "isotropic-ss", "--lam=-500:900:3"], "lam"),
+    (["lco", "isotropic-ss", "--lam", "800", "--duration", "0"], "duration"),
 ])
 def test_bad_cli_arguments(capsys, args, field):
     assert cli.main(args) == 2
@@ -117,3 +124,23 @@ def test_case_from_dict_orthotropic_material():
                               "rho": 1e-4}},
     })
     assert isinstance(case.panel.laminate.plies[0].material, jf.Orthotropic)
+
+
+def test_lco_and_sweep_json(tmp_path, capsys):
+    assert cli.main(["lco", "isotropic-ss", "--mesh", "8x8", "--lam", "800", "--json",
+                     "--plot", str(tmp_path / "lco.png")]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in ("w_max_over_h", "w_max_over_h_panel", "frequency_rad_s", "participation",
+                "status", "inputs"):
+        assert key in out
+    assert out["status"] == "lco" and 0.9 < out["w_max_over_h"] < 1.3
+    assert len(out["participation"]) == 2 and (tmp_path / "lco.png").stat().st_size > 0
+    sweep_file = tmp_path / "sweep.npz"
+    assert cli.main(["sweep", "isotropic-ss", "--mesh", "8x8", "--lam", "400:800:3", "--json",
+                     "--out", str(sweep_file), "--plot", str(tmp_path / "sweep.png")]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["lam"] for r in rows] == [400.0, 600.0, 800.0]
+    assert [r["status"] for r in rows] == ["flat", "lco", "lco"]
+    assert rows[0]["frequency_rad_s"] is None
+    assert abs(rows[2]["w_max_over_h"] - out["w_max_over_h"]) < 1e-9
+    assert sweep_file.exists() and (tmp_path / "sweep.png").exists()

@@ -1,0 +1,143 @@
+"""Modal bases (biorthonormality, eigen-residuals, families, multi-yaw), the deflection
+operator, and the reduced model's force against the FE condensed force."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxflutter as jf
+from jaxflutter.nonlinear import condensed_force
+from jaxflutter.rom import BasisSpec, half_wave_numbers
+
+
+@pytest.mark.parametrize("text, spec", [
+    ("nm:6", BasisSpec("nm", ((6, None),))),
+    ("aem:2", BasisSpec("aem", ((2, None),))),
+    ("nm:6x1", BasisSpec("nm", ((6, None),), 1)),
+    ("AEM: 3x2", BasisSpec("aem", ((3, None),), 2)),
+    ("aem:2@0,2@90,1@22.5", BasisSpec("aem", ((2, 0.0), (2, 90.0), (1, 22.5)))),
+])
+def test_parse_basis(text, spec):
+    assert jf.parse_basis(text) == spec
+    assert jf.parse_basis(str(spec)) == spec
+
+
+@pytest.mark.parametrize("text", ["", "aem", "aem:", "mode:2", "nm:0", "aem:2@", "aem:two",
+                                  "nm:2@30", "aem:2@0,3", "aem:1@nan", "nm:0x1"])
+def test_malformed_basis_is_one_clear_error(text):
+    with pytest.raises(ValueError, match="basis"):
+        jf.parse_basis(text)
+
+
+def _w_rows(model):
+    return np.flatnonzero(np.asarray(model.free_bending) % 4 == 0)
+
+
+def test_aeroelastic_modes_are_biorthonormal_eigenvectors(isotropic_8, isotropic_8_coalescence):
+    m = isotropic_8
+    lam0 = 0.9 * isotropic_8_coalescence
+    basis = jf.aeroelastic_modes(m, 4, 0.0, lambda_coalescence=isotropic_8_coalescence)
+    np.testing.assert_allclose(basis.lam0, lam0)
+    R, L = np.asarray(basis.right), np.asarray(basis.left)
+    M = np.asarray(m.mass)
+    K = np.asarray(jf.aeroelastic_stiffness(m, lam0, 0.0))
+    w2 = np.asarray(basis.frequencies_rad_s) ** 2
+    np.testing.assert_allclose(L.T @ M @ R, np.eye(4), atol=1e-10)
+    scale = np.linalg.norm(K @ R, axis=0)
+    assert np.max(np.linalg.norm(K @ R - M @ R * w2, axis=0) / scale) < 1e-10
+    assert np.max(np.linalg.norm(K.T @ L - M @ L * w2, axis=0)
+                  / np.linalg.norm(K.T @ L, axis=0)) < 1e-10
+    w = R[_w_rows(m)]
+    np.testing.assert_allclose(w[np.argmax(np.abs(w), axis=0), range(4)], 1.0)
+    assert np.all(np.abs(w) <= 1.0 + 1e-12)
+    # AEMs of a square panel at Λ = 0: the lowest two are the (1,1)+(2,1) family.
+    np.testing.assert_array_equal(half_wave_numbers(m, R[:, :2])[:, 1], [1, 1])
+
+
+def test_lam0_at_or_above_the_coalescence_is_an_error(isotropic_8, isotropic_8_coalescence):
+    for lam0 in (isotropic_8_coalescence, 1.2 * isotropic_8_coalescence):
+        with pytest.raises(ValueError, match="lam0"):
+            jf.aeroelastic_modes(isotropic_8, 2, 0.0, lam0,
+                                 lambda_coalescence=isotropic_8_coalescence)
+    with pytest.raises(ValueError, match="basis"):
+        jf.aeroelastic_modes(isotropic_8, 10_000, 0.0, lambda_coalescence=500.0)
+
+
+def test_natural_mode_families_are_the_m1_modes(isotropic_8):
+    basis = jf.natural_mode_basis(isotropic_8, 6, families=1)
+    np.testing.assert_array_equal(half_wave_numbers(isotropic_8, basis.right),
+                                  [[m, 1] for m in range(1, 7)])
+    ratio = (np.asarray(basis.frequencies_rad_s) / basis.frequencies_rad_s[0])
+    np.testing.assert_allclose(ratio[:3], [(m * m + 1) / 2 for m in (1, 2, 3)], rtol=2e-3)
+    M = np.asarray(isotropic_8.mass)
+    np.testing.assert_allclose(np.asarray(basis.left).T @ M @ np.asarray(basis.right),
+                               np.eye(6), atol=1e-10)
+
+
+def test_multi_yaw_basis_is_rebiorthonormalised(composite_8):
+    m = composite_8
+    parts = [jf.aeroelastic_modes(m, 2, yaw, lambda_coalescence=lc)
+             for yaw, lc in ((0.0, 150.0), (90.0, 150.0))]
+    both = jf.combine_bases(m, parts)
+    R, L = np.asarray(both.right), np.asarray(both.left)
+    np.testing.assert_allclose(L.T @ np.asarray(m.mass) @ R, np.eye(4), atol=1e-9)
+    assert 1.0 <= both.condition < 1e3
+    np.testing.assert_allclose(R[:, :2], parts[0].right)  # right vectors are kept as they are
+    with pytest.raises(ValueError, match="dependent"):
+        jf.combine_bases(m, [parts[0], parts[0]])
+
+
+def test_deflection_matrix_interpolates_exactly(isotropic_8):
+    m = isotropic_8
+    a, b = float(m.a), float(m.b)
+
+    def f(x, y):  # biquadratic, satisfies the simply supported conditions
+        return x * (a - x) * y * (b - y)
+
+    nx, ny = m.mesh
+    xs, ys = np.meshgrid(np.linspace(0, a, nx + 1), np.linspace(0, b, ny + 1), indexing="xy")
+    x, y = xs.ravel(), ys.ravel()
+    full = np.stack([f(x, y), (a - 2 * x) * y * (b - y), x * (a - x) * (b - 2 * y),
+                     (a - 2 * x) * (b - 2 * y)], axis=1).ravel()
+    wb = full[np.asarray(m.free_bending)]
+    pts = np.random.default_rng(0).uniform([0, 0], [a, b], size=(50, 2))
+    pts = np.concatenate([pts, [[a, b], [0.75 * a, 0.5 * b]]])
+    np.testing.assert_allclose(jf.deflection_matrix(m, pts) @ wb, f(pts[:, 0], pts[:, 1]),
+                               rtol=1e-12, atol=1e-9)
+    with pytest.raises(ValueError, match="points"):
+        jf.deflection_matrix(m, [[a + 1.0, 0.0]])
+
+
+@pytest.mark.parametrize("which", ["isotropic", "unsymmetric"])
+def test_reduced_force_equals_the_projected_fe_force(which, aem2_8, request):
+    if which == "isotropic":
+        model, rom = request.getfixturevalue("isotropic_8"), aem2_8
+    else:
+        ge = jf.graphite_epoxy()
+        lam = jf.Laminate([jf.Ply(ge, 0.016, t) for t in (0.0, 45.0, 90.0)])
+        model = jf.assemble(jf.Panel(3.0, 2.4, lam, "clamped", (3, 3)))
+        rom = jf.reduced_model(model, jf.natural_mode_basis(model, 3))
+        assert float(jnp.max(jnp.abs(rom.quadratic))) > 1e-3  # B ≠ 0: quadratic terms
+    basis = rom.basis
+    R, L = basis.right, basis.left
+    q = jnp.asarray(np.random.default_rng(1).normal(size=rom.size))
+    h, w0 = model.h, model.omega0
+    m_inv = jnp.linalg.inv(L.T @ model.mass @ R)
+    fe = m_inv @ (L.T @ condensed_force(model, h * R @ q)) / (h * w0**2)
+    reduced = rom.stiffness @ q + rom.nonlinear_force(q)
+    np.testing.assert_allclose(reduced, fe, rtol=1e-9, atol=1e-9 * float(jnp.max(jnp.abs(fe))))
+
+
+def test_reduced_model_critical_pressure_tracks_the_fe_boundary(isotropic_8, aem2_8):
+    fb = jf.flutter_boundary(isotropic_8, 0.0, 0.01)
+    lcr = jf.critical_pressure(aem2_8, 0.0, 0.01)
+    assert abs(lcr - fb.lambda_cr) < 5e-3 * fb.lambda_cr  # 2 AEMs: within 0.5 %
+    n_stable = jf.critical_pressure(aem2_8, 0.0, 0.0)
+    assert n_stable < lcr  # damping delays the onset
+
+
+def test_linear_state_matrix_is_the_jacobian_at_rest(aem2_8):
+    x0 = jnp.zeros(2 * aem2_8.size)
+    jac = jax.jacfwd(aem2_8.state_derivative)(x0, 700.0, 10.0, 0.01)
+    np.testing.assert_allclose(jac, aem2_8.linear_state_matrix(700.0, 10.0, 0.01), atol=1e-12)
