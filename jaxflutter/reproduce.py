@@ -1,8 +1,16 @@
 """`jaxflutter reproduce`: the paper's study on the built-in cases → a folder with a summary.
 
-So far (linear FE core): the first six in-vacuo frequencies and both flutter boundaries of the
-three cases, beside the paper's numbers where it gives them, written to `summary.md` and
-`summary.json`.
+- Linear: the first six in-vacuo frequencies and both flutter boundaries of the three cases
+  (and the composite at Λ = −60°), beside the paper's numbers where it gives them.
+- Nonlinear, `isotropic-ss` (paper Figs. 1–3, Table 1): W_max/h vs λ from 550 to 1400 with
+  2 AEMs, the paper's 6 × 1 NMs, 6 AEMs and a converged NM basis (the 8 lowest modes of the
+  y-half-wave families n = 1 and 3; the convergence study behind that choice is in the issue
+  notes); the modal participation of 6 AEMs and 6 NMs at W_max/h = 0.57 and 1.07 (Table 1);
+  the first AEM against the LCO shape at λ = 800 (Fig. 1) and the LCO at λ = 800 (Fig. 3).
+- With `all_cases`: `composite-clamped` at Λ = 0 (6 AEMs) and Λ = 60° (the 7-AEM multi-yaw
+  basis) against a converged NM basis (30 lowest modes) across λ.
+
+Everything is written to `summary.md`, `summary.json` and PNG figures in the output folder.
 """
 
 from __future__ import annotations
@@ -10,9 +18,20 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
-from .cases import CASES, load_case
+from .assembly import assemble
+from .cases import CASES, MULTI_YAW_BASIS, load_case
+from .rom import (
+    aeroelastic_modes,
+    critical_pressure,
+    modal_basis,
+    natural_mode_basis,
+    reduced_model,
+)
+from .simulate import STATUS_NAMES, LCOSettings, limit_cycle, simulate
+from .sweep import lco_sweep
 
 #: The paper's bare-panel figures (λ_cr of the bare isotropic panel; the composite λ_cr values
 #: in the paper, 243/275/480, are with piezo patches on and come with the control issues).
@@ -23,11 +42,152 @@ PAPER = {
 }
 
 
-def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False) -> dict:
-    """Run the study and write `summary.md` and `summary.json` into `out`; returns the rows.
+#: Paper Table 1: modal participation (%) of q11 … q61 at W_max/h = 0.57 and 1.07.
+PAPER_TABLE1 = {
+    (0.57, "AEM"): (63.93, 34.83, 0.91, 0.21, 0.08, 0.04),
+    (0.57, "NM"): (42.12, 38.91, 11.2, 4.81, 1.93, 1.03),
+    (1.07, "AEM"): (67.32, 29.43, 1.51, 1.16, 0.44, 0.14),
+    (1.07, "NM"): (30.12, 49.96, 11.53, 6.21, 0.80, 1.38),
+}
+#: The converged NM reference of the isotropic study (see the module docstring).
+ISOTROPIC_REFERENCE = "nm:8x1,3"
+#: The converged NM reference of the composite study (≥ 25 modes, issue 3).
+COMPOSITE_REFERENCE = "nm:30"
 
-    `quick` uses 8 × 8 meshes; otherwise each case's own (12 × 12). All three cases run in
-    either mode (the linear study is cheap); `all_cases` is reserved for the nonlinear studies.
+
+def _fmt(v, spec=".4f"):
+    return "—" if v is None or not np.isfinite(v) else format(float(v), spec)
+
+
+def _isotropic_lco_study(out: Path, quick: bool, lam_c: float) -> tuple[dict, list[str]]:
+    """Figs. 1–3 and Table 1 for `isotropic-ss` (module docstring)."""
+    from .plotting import plot_lco, plot_mode_vs_lco, plot_sweep
+
+    case = load_case("isotropic-ss")
+    if quick:
+        case = case.replace(mesh=(8, 8))
+    yaw, ca = float(case.yaw), float(case.ca)
+    model = assemble(case.panel)
+    settings = LCOSettings()
+    lams = np.linspace(550.0, 1400.0, 6 if quick else 18)
+    ref_lams = lams[:: 5 if quick else 3]
+    bases = {
+        "2 AEMs": aeroelastic_modes(model, 2, yaw, lambda_coalescence=lam_c),
+        "6 × 1 NMs": natural_mode_basis(model, 6, families=1),
+        "6 AEMs": aeroelastic_modes(model, 6, yaw, families=1, lambda_coalescence=lam_c),
+        f"converged NMs ({ISOTROPIC_REFERENCE})": modal_basis(model, ISOTROPIC_REFERENCE),
+    }
+    roms, sweeps = {}, {}
+    for label, basis in tqdm(bases.items(), desc="isotropic-ss LCO sweeps", unit="basis"):
+        roms[label] = reduced_model(model, basis)
+        grid = ref_lams if label.startswith("converged") else lams
+        sweeps[label] = lco_sweep(roms[label], grid, yaw, ca, settings, progress=False)
+    plot_sweep(sweeps, out / "fig2_lco_amplitude.png",
+               f"isotropic-ss ({case.panel.mesh[0]}×{case.panel.mesh[1]}): LCO amplitude "
+               "(paper Fig. 2)")
+
+    # Table 1: participation at the λ where each 6-mode basis gives W_max/h = 0.57 and 1.07.
+    table1 = []
+    for target in (0.57, 1.07):
+        for kind, label in (("AEM", "6 AEMs"), ("NM", "6 × 1 NMs")):
+            sw = sweeps[label]
+            ok = sw.status == STATUS_NAMES.index("lco")
+            lam_t = float(np.interp(target, sw.w_max_over_h[ok], sw.lam[ok]))
+            r = limit_cycle(roms[label], lam_t, yaw, ca, settings)
+            table1.append({"target": target, "basis": kind, "lam": lam_t,
+                           "w_max_over_h": float(r.w_max_over_h), "status": r.status_name,
+                           "participation": [float(p) for p in r.participation],
+                           "paper": list(PAPER_TABLE1[(target, kind)])})
+
+    # Figs. 1 and 3 at λ = 800 with 2 AEMs.
+    rom2 = roms["2 AEMs"]
+    r800 = limit_cycle(rom2, 800.0, yaw, ca, settings)
+    plot_mode_vs_lco(model, rom2, r800, out / "fig1_aem_vs_lco.png")
+    x0 = np.zeros(2 * rom2.size)
+    x0[0] = settings.initial_deflection
+    history = simulate(rom2, x0, np.linspace(0.0, settings.duration, 8000), 800.0, yaw, ca,
+                       settings)
+    plot_lco(rom2, history, r800, out / "fig3_lco_800.png",
+             f"isotropic-ss, 2 AEMs, λ = 800: W_max/h = {float(r800.w_max_over_h):.4f}")
+
+    labels = list(sweeps)
+    lines = [
+        "", "## isotropic-ss: LCO amplitude W_max/h vs λ (paper Fig. 2)", "",
+        f"Mesh {case.panel.mesh[0]}×{case.panel.mesh[1]}, Λ = {yaw:g}°, C_a = {ca:g}; AEMs at "
+        f"λ0 = 0.9 × λ_coalescence = {0.9 * lam_c:.2f}; W_max/h at (0.75 a, 0.5 b) over the last "
+        f"τ = {settings.window:g} of a run of τ = {settings.duration:g} from w/h = "
+        f"{settings.initial_deflection:g} in mode 1; Dopri8, rtol {settings.rtol:g}. The paper "
+        "reports that 2 AEMs agree with its 6 × 1 NMs; its curve is a figure, not a table.",
+        "Figures: `fig2_lco_amplitude.png`, `fig1_aem_vs_lco.png`, `fig3_lco_800.png`.", "",
+        "| λ | " + " | ".join(labels) + " |", "| --- |" + " --- |" * len(labels)]
+    for k, lam in enumerate(lams):
+        cells = []
+        for label in labels:
+            sw = sweeps[label]
+            hit = np.flatnonzero(np.isclose(sw.lam, lam))
+            cells.append(_fmt(sw.w_max_over_h[hit[0]]) +
+                         ("" if sw.status[hit[0]] == 1 else f" ({STATUS_NAMES[sw.status[hit[0]]]})")
+                         if hit.size else "")
+        lines.append(f"| {lam:.1f} | " + " | ".join(cells) + " |")
+    lines += ["", "## isotropic-ss: modal participation, % (paper Table 1)", "",
+              "Each 6-mode basis at the λ where its own W_max/h reaches the target. Modes are "
+              "scaled to a largest w of 1 (paper eq. 14); participation is eq. 23.", "",
+              "| W_max/h | basis | λ | q11 | q21 | q31 | q41 | q51 | q61 |",
+              "| --- | --- | --- |" + " --- |" * 6]
+    for row in table1:
+        lines.append(f"| {row['w_max_over_h']:.3f} | {row['basis']} (ours) | {row['lam']:.1f} | "
+                     + " | ".join(f"{100 * p:.2f}" for p in row["participation"]) + " |")
+        lines.append(f"| {row['target']} | {row['basis']} (paper) | — | "
+                     + " | ".join(f"{p:.2f}" for p in row["paper"]) + " |")
+    data = {"mesh": list(case.panel.mesh), "lambda0": 0.9 * lam_c,
+            "sweeps": {label: sw.rows() for label, sw in sweeps.items()},
+            "table1": table1, "lco_800": {"w_max_over_h": float(r800.w_max_over_h),
+                                          "frequency_rad_s": float(r800.frequency_rad_s)}}
+    return data, lines
+
+
+def _composite_lco_study(out: Path, quick: bool) -> tuple[dict, list[str]]:
+    """`composite-clamped` at Λ = 0 (6 AEMs) and 60° (7 multi-yaw AEMs) against a converged NM
+    basis across λ."""
+    from .plotting import plot_sweep
+
+    data, lines = {}, ["", "## composite-clamped: LCO amplitude, AEMs vs a converged NM basis",
+                       ""]
+    settings = LCOSettings()
+    for yaw, spec in ((0.0, "aem:6"), (60.0, MULTI_YAW_BASIS)):
+        case = load_case("composite-clamped").replace(yaw=yaw)
+        if quick:
+            case = case.replace(mesh=(8, 8))
+        model = assemble(case.panel)
+        ref_spec = "nm:16" if quick else COMPOSITE_REFERENCE
+        roms = {spec: reduced_model(model, modal_basis(model, spec, yaw)),
+                ref_spec: reduced_model(model, modal_basis(model, ref_spec))}
+        lcr = critical_pressure(roms[ref_spec], yaw, float(case.ca))
+        lams = lcr * np.linspace(1.1, 2.5, 4 if quick else 6)
+        sweeps = {label: lco_sweep(rom, lams, yaw, float(case.ca), settings)
+                  for label, rom in roms.items()}
+        plot_sweep(sweeps, out / f"composite_yaw{yaw:g}_lco_amplitude.png",
+                   f"composite-clamped, Λ = {yaw:g}°")
+        a, r = sweeps[spec], sweeps[ref_spec]
+        err = a.w_max_over_h / r.w_max_over_h - 1
+        lines += [f"Λ = {yaw:g}° (mesh {case.panel.mesh[0]}×{case.panel.mesh[1]}; λ_cr of the NM "
+                  f"reference {lcr:.2f}):", "",
+                  f"| λ | {spec} | {ref_spec} | difference |", "| --- | --- | --- | --- |"]
+        for k, lam in enumerate(lams):
+            lines.append(f"| {lam:.1f} | {_fmt(a.w_max_over_h[k])} ({a.status_names()[k]}) | "
+                         f"{_fmt(r.w_max_over_h[k])} ({r.status_names()[k]}) | "
+                         f"{_fmt(100 * err[k], '+.2f')} % |")
+        lines.append("")
+        data[f"yaw{yaw:g}"] = {"basis": spec, "reference": ref_spec, "lambda_cr_reference": lcr,
+                               "sweeps": {k: v.rows() for k, v in sweeps.items()}}
+    return data, lines
+
+
+def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False) -> dict:
+    """Run the study and write `summary.md`, `summary.json` and figures into `out`.
+
+    `quick` uses 8 × 8 meshes and fewer λ; otherwise each case's own (12 × 12). The linear study
+    runs for all three cases in either mode; `all_cases` adds the composite LCO study.
     """
     from .cli import flutter_report
 
@@ -41,7 +201,6 @@ def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False) -> dic
         if yaw is not None:
             case = case.replace(yaw=yaw)
         rows.append(flutter_report(case))
-    (out / "summary.json").write_text(json.dumps(rows, indent=2))
     lines = [
         "# jaxflutter reproduce — summary",
         "",
@@ -72,6 +231,14 @@ def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False) -> dic
                                                         r["frequencies_rad_s"]) + " |")
     lines += ["", "The paper's composite λ_cr (243 PZT5A, 275 MFC, 480 MFC at Λ = 60°) are with "
               "piezo patches on; they come with the piezo and placement work."]
+    summary = {"flutter": rows}
+    iso = next(r for r in rows if r["case"] == "isotropic-ss")
+    summary["isotropic_lco"], more = _isotropic_lco_study(out, quick, iso["lambda_coalescence"])
+    lines += more
+    if all_cases:
+        summary["composite_lco"], more = _composite_lco_study(out, quick)
+        lines += more
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {out / 'summary.md'}")
-    return {"rows": rows}
+    return summary

@@ -18,9 +18,11 @@ the projected matrices.
 
 **Basis specifications** (strings, as on the command line): `nm:N` (the N lowest NMs),
 `aem:N` (the N lowest AEMs at the case's yaw), `aem:N@Λ1,M@Λ2,…` (multi-yaw; Λ in degrees),
-and `nm:MxF` / `aem:MxF` — the M lowest modes of each of the F lowest y-half-wave families
-(dominant half-wave number n in a sine series of w along y): the paper's "six NMs" of the square
-plate are `nm:6x1`, the (m, 1) modes m = 1…6.
+and `nm:MxF` / `aem:MxF` — the M lowest modes of each of the y-half-wave families n = 1…F
+(dominant half-wave number n in a sine series of w along y), or of the listed families with
+`nm:Mx1,3,5`: the paper's "six NMs" of the square plate are `nm:6x1`, the (m, 1) modes
+m = 1…6; `nm:8x1,3,5` adds the n = 3, 5 families that a converged reference at Λ = 0 needs
+(the even families are not excited by a symmetric flow and start).
 
 **The reduced model** (`ReducedModel`) is written in τ = ω0 t and q̂ = q / h (W_b = h Φ_R q̂):
 
@@ -159,13 +161,13 @@ def _purify_degenerate(model: FEModel, omega2: np.ndarray, shapes: np.ndarray) -
     return out
 
 
-def _select_families(model: FEModel, vectors: np.ndarray, per_family: int, families: int,
-                     what: str) -> np.ndarray:
+def _select_families(model: FEModel, vectors: np.ndarray, per_family: int,
+                     families: tuple[int, ...], what: str) -> np.ndarray:
     """Indices (ascending frequency) of the `per_family` lowest columns of each of the
-    y-half-wave families n = 1…`families`."""
+    y-half-wave families `families`."""
     n = half_wave_numbers(model, vectors)[:, 1]
     chosen = []
-    for fam in range(1, families + 1):
+    for fam in families:
         idx = np.flatnonzero(n == fam)[:per_family]
         if idx.size < per_family:
             raise ValueError(f"basis: only {idx.size} {what} of y-half-wave family {fam} among "
@@ -176,11 +178,22 @@ def _select_families(model: FEModel, vectors: np.ndarray, per_family: int, famil
 
 # --- bases --------------------------------------------------------------------------------------
 
-def natural_mode_basis(model: FEModel, n_modes: int, families: int | None = None
-                       ) -> ModalBasis:
+def _families(families) -> tuple[int, ...] | None:
+    """`None`, F (→ 1…F) or a sequence of y-half-wave family numbers → a tuple."""
+    if families is None:
+        return None
+    fams = tuple(range(1, int(families) + 1)) if np.ndim(families) == 0 else tuple(
+        int(f) for f in families)
+    if not fams or min(fams) < 1 or len(set(fams)) != len(fams):
+        raise ValueError(f"basis: families must be distinct positive integers, got {families!r}")
+    return fams
+
+
+def natural_mode_basis(model: FEModel, n_modes: int, families=None) -> ModalBasis:
     """The `n_modes` lowest in-vacuo modes (`families=None`), or the `n_modes` lowest of each
-    y-half-wave family 1…`families` (`nm:{n_modes}x{families}`)."""
-    _check_count(model, n_modes * (families or 1))
+    y-half-wave family: `families` = F for 1…F, or a sequence such as (1, 3, 5)."""
+    families = _families(families)
+    _check_count(model, n_modes * (len(families) if families else 1))
     omega2, shapes = scipy.linalg.eigh(np.asarray(model.linear_stiffness),
                                        np.asarray(model.mass))
     shapes = _purify_degenerate(model, omega2, shapes)
@@ -202,14 +215,16 @@ def aeroelastic_modes(model: FEModel, n_modes: int, yaw_deg: float = 0.0,
 
     **Arguments:**
 
-    - `n_modes`: modes kept (per family when `families` is given).
+    - `n_modes`: modes kept (per y-half-wave family when `families`, F or a sequence of
+      family numbers, is given).
     - `lam0`: the λ0 of eq. 15; default 0.9 × `lambda_coalescence`. Must lie in
       [0, `lambda_coalescence`).
     - `lambda_coalescence`: the undamped coalescence at `yaw_deg` if already known
       (`jaxflutter.flutter.lambda_coalescence`); computed when `None`.
     """
     check_finite("yaw", yaw_deg)
-    _check_count(model, n_modes * (families or 1))
+    families = _families(families)
+    _check_count(model, n_modes * (len(families) if families else 1))
     if lambda_coalescence is None:
         lambda_coalescence = flutter.lambda_coalescence(model, float(yaw_deg))
     if lam0 is None:
@@ -269,27 +284,30 @@ def _check_count(model: FEModel, n: int) -> None:
 @dataclasses.dataclass(frozen=True)
 class BasisSpec:
     """A parsed basis specification: `kind` "nm" or "aem"; `parts` ((count, yaw or None), …)
-    (yaw None = the case's); `families` the y-half-wave families for `KIND:MxF`, else None."""
+    (yaw None = the case's); `families` the y-half-wave family numbers of `KIND:MxF`, else
+    None."""
 
     kind: str
     parts: tuple[tuple[int, float | None], ...]
-    families: int | None = None
+    families: tuple[int, ...] | None = None
 
     def __str__(self) -> str:
         if self.families is not None:
-            return f"{self.kind}:{self.parts[0][0]}x{self.families}"
+            f = self.families
+            fams = str(len(f)) if f == tuple(range(1, len(f) + 1)) else ",".join(map(str, f))
+            return f"{self.kind}:{self.parts[0][0]}x{fams}"
         return f"{self.kind}:" + ",".join(
             str(c) if y is None else f"{c}@{y:g}" for c, y in self.parts)
 
 
 _PART = re.compile(r"^\s*(\d+)\s*(?:@\s*([-+0-9.eE]+)\s*)?$")
-_FAMILY = re.compile(r"^\s*(\d+)\s*x\s*(\d+)\s*$")
+_FAMILY = re.compile(r"^\s*(\d+)\s*x\s*(\d+(?:\s*,\s*\d+)*)\s*$")
 
 
 def parse_basis(text: str) -> BasisSpec:
     """Parse `nm:N`, `aem:N`, `nm:MxF`, `aem:MxF` or `aem:N@Λ,M@Λ,…` (see the module
     docstring); a malformed string is a `ValueError` naming `basis`."""
-    usage = ("basis must look like nm:6, aem:2, nm:6x1 or aem:2@0,2@90,1@45 "
+    usage = ("basis must look like nm:6, aem:2, nm:6x1, nm:8x1,3,5 or aem:2@0,2@90,1@45 "
              f"(count@yaw in degrees), got {text!r}")
     kind, sep, rest = str(text).partition(":")
     kind = kind.strip().lower()
@@ -297,9 +315,11 @@ def parse_basis(text: str) -> BasisSpec:
         raise ValueError(usage)
     fam = _FAMILY.match(rest)
     if fam:
-        count, families = int(fam.group(1)), int(fam.group(2))
-        if count < 1 or families < 1:
+        count = int(fam.group(1))
+        numbers = [int(v) for v in fam.group(2).split(",")]
+        if count < 1 or min(numbers) < 1 or len(set(numbers)) != len(numbers):
             raise ValueError(usage)
+        families = tuple(range(1, numbers[0] + 1)) if len(numbers) == 1 else tuple(numbers)
         return BasisSpec(kind, ((count, None),), families)
     parts = []
     for piece in rest.split(","):

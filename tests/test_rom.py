@@ -14,8 +14,9 @@ from jaxflutter.rom import BasisSpec, half_wave_numbers
 @pytest.mark.parametrize("text, spec", [
     ("nm:6", BasisSpec("nm", ((6, None),))),
     ("aem:2", BasisSpec("aem", ((2, None),))),
-    ("nm:6x1", BasisSpec("nm", ((6, None),), 1)),
-    ("AEM: 3x2", BasisSpec("aem", ((3, None),), 2)),
+    ("nm:6x1", BasisSpec("nm", ((6, None),), (1,))),
+    ("AEM: 3x2", BasisSpec("aem", ((3, None),), (1, 2))),
+    ("nm:8x1,3,5", BasisSpec("nm", ((8, None),), (1, 3, 5))),
     ("aem:2@0,2@90,1@22.5", BasisSpec("aem", ((2, 0.0), (2, 90.0), (1, 22.5)))),
 ])
 def test_parse_basis(text, spec):
@@ -24,7 +25,8 @@ def test_parse_basis(text, spec):
 
 
 @pytest.mark.parametrize("text", ["", "aem", "aem:", "mode:2", "nm:0", "aem:2@", "aem:two",
-                                  "nm:2@30", "aem:2@0,3", "aem:1@nan", "nm:0x1"])
+                                  "nm:2@30", "aem:2@0,3", "aem:1@nan", "nm:0x1",
+                                  "nm:6x1,1", "nm:6x0,3"])
 def test_malformed_basis_is_one_clear_error(text):
     with pytest.raises(ValueError, match="basis"):
         jf.parse_basis(text)
@@ -68,6 +70,9 @@ def test_natural_mode_families_are_the_m1_modes(isotropic_8):
     basis = jf.natural_mode_basis(isotropic_8, 6, families=1)
     np.testing.assert_array_equal(half_wave_numbers(isotropic_8, basis.right),
                                   [[m, 1] for m in range(1, 7)])
+    odd = jf.modal_basis(isotropic_8, "nm:2x1,3")
+    assert sorted(map(tuple, half_wave_numbers(isotropic_8, odd.right))) == [
+        (1, 1), (1, 3), (2, 1), (2, 3)]
     ratio = (np.asarray(basis.frequencies_rad_s) / basis.frequencies_rad_s[0])
     np.testing.assert_allclose(ratio[:3], [(m * m + 1) / 2 for m in (1, 2, 3)], rtol=2e-3)
     M = np.asarray(isotropic_8.mass)
