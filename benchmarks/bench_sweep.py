@@ -156,7 +156,7 @@ def main(argv=None):
           "jaxflutter at rtol 1e-12\n")
     print("| method | time for all λ, s | vs jaxflutter | max rel. error |")
     print("| --- | --- | --- | --- |")
-    print(f"| jaxflutter `lco_sweep` (Dopri8, one vmap; compile {compile_time:.1f} s apart) | "
+    print(f"| jaxflutter `lco_sweep` (Dopri8, one solve of the vmapped stacked ROMs; compile {compile_time:.1f} s apart) | "
           f"{jax_time:.2f} | 1 | {jax_err:.1e} |")
     print(f"| SciPy solve_ivp DOP853 loop (timed on {args.scipy_subset} λ, median × "
           f"{args.points}) | {scipy_total:.1f} | {scipy_total / jax_time:.0f}× slower | "

@@ -70,7 +70,7 @@ def _isotropic_lco_study(out: Path, quick: bool, lam_c: float) -> tuple[dict, li
     model = assemble(case.panel)
     settings = LCOSettings()
     lams = np.linspace(550.0, 1400.0, 6 if quick else 18)
-    ref_lams = lams[:: 5 if quick else 3]
+    ref_lams = lams[::5] if quick else lams[1::4]  # 600, 800, …, 1400: large bases are slow
     bases = {
         "2 AEMs": aeroelastic_modes(model, 2, yaw, lambda_coalescence=lam_c),
         "6 × 1 NMs": natural_mode_basis(model, 6, families=1),

@@ -1,11 +1,13 @@
 """Time integration of the reduced model: limit-cycle oscillations and their measures.
 
-**Solver.** diffrax `Dopri8` (8th order, embedded 7th) with a PID step-size controller,
-rtol 1e-8, atol 1e-10 on the state (q̂, q̂') in τ = ω0 t. The LCO amplitude is a property of
-the attractor, not of the phase, so these tolerances are far tighter than the amplitudes need
-(measured: W_max/h moves < 1e-6 relative between rtol 1e-8 and 1e-10); an 8th-order method
-takes several times fewer steps than a 5th-order one at them, and in a vmapped sweep every
-member runs as many steps as the slowest (DESIGN.md).
+**Solver.** diffrax `Dopri8` (8th order, embedded 7th) with a PID step-size controller in the
+max norm, rtol 1e-8, atol 1e-10 on the state (q̂, q̂') in τ = ω0 t. The LCO amplitude is a
+property of the attractor, not of the phase, so these tolerances are tighter than the
+amplitudes need (measured at λ = 800, 2 AEMs: W_max/h moves 1e-8 relative between rtol 1e-8 and
+1e-10, 3e-7 at rtol 1e-6); an 8th-order method takes several times fewer steps than a
+5th-order one at them. A batch of runs (`lco_batch`, `lco_sweep`) is one solve of the stacked
+systems with shared steps, so every member takes as many steps as the most demanding one
+(DESIGN.md).
 
 **Measures** over the last window of the run (`LCOSettings.window`, in τ):
 
@@ -29,6 +31,7 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import optimistix as optx
 from jaxtyping import Array, Float, Int
 
 from ._checks import check_finite, check_nonnegative, check_positive
@@ -106,31 +109,50 @@ class LCOResponse(eqx.Module):
         return STATUS_NAMES[int(self.status)]
 
 
-def _vector_field(t, x, args):
-    rom, lam, yaw, ca = args
-    return rom.state_derivative(x, lam, yaw, ca)
+def _solve(rom: ReducedModel, x0: Float[Array, "B 2n"], ts: Float[Array, " T"], lams, yaws,
+           ca, settings: LCOSettings):
+    """One diffrax solve of the B stacked systems (vmapped vector field, shared steps).
+
+    The step-size controller uses the max norm, so every member meets the tolerances. A member
+    whose max |q̂| reaches the divergence bound is frozen there (its derivative set to zero), so
+    it cannot stall the others. Returns the states at `ts` (T, B, 2n) and whether the solver
+    itself succeeded.
+    """
+    n = rom.size
+    bound = settings.divergence_bound
+    field = jax.vmap(rom.state_derivative, in_axes=(0, 0, 0, None))
+
+    def vector_field(t, x, args):
+        lams, yaws, ca = args
+        alive = jnp.max(jnp.abs(x[:, :n]), axis=1) < bound
+        return jnp.where(alive[:, None], field(x, lams, yaws, ca), 0.0)
+
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(vector_field), diffrax.Dopri8(), t0=0.0, t1=ts[-1], dt0=None,
+        y0=x0, args=(lams, yaws, ca), saveat=diffrax.SaveAt(ts=ts),
+        stepsize_controller=diffrax.PIDController(rtol=settings.rtol, atol=settings.atol,
+                                                  norm=optx.max_norm),
+        max_steps=settings.max_steps, throw=False)
+    return sol.ys, sol.result == diffrax.RESULTS.successful
+
+
+def _member_success(ys, solved, bound, n):
+    """(T, 2n) states of one member → it stayed finite and inside the bound."""
+    return solved & jnp.all(jnp.isfinite(ys)) & (jnp.max(jnp.abs(ys[:, :n])) < bound)
 
 
 def simulate(rom: ReducedModel, x0: Float[Array, " 2n"], ts: Float[Array, " T"], lam,
              yaw_deg=0.0, ca=0.0, settings: LCOSettings = LCOSettings()) -> Trajectory:
     """Integrate the open-loop reduced model from state `x0` = (q̂, q̂') at τ = 0 and return the
-    states at the increasing times `ts` (τ). Stops early (`success` False, later states inf) if
-    max |q̂| exceeds `settings.divergence_bound`."""
+    states at the increasing times `ts` (τ); `success` is False if the solver failed or max |q̂|
+    reached `settings.divergence_bound` (the state is then held there)."""
     n = rom.size
-    bound = settings.divergence_bound
-
-    def left_bound(t, y, args, **kwargs):
-        return jnp.max(jnp.abs(y[:n])) > bound
-
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(_vector_field), diffrax.Dopri8(), t0=0.0, t1=ts[-1], dt0=None,
-        y0=jnp.asarray(x0, dtype=float), args=(rom, lam, yaw_deg, ca),
-        saveat=diffrax.SaveAt(ts=ts),
-        stepsize_controller=diffrax.PIDController(rtol=settings.rtol, atol=settings.atol),
-        event=diffrax.Event(left_bound), max_steps=settings.max_steps, throw=False)
-    ys = sol.ys
-    success = (sol.result == diffrax.RESULTS.successful) & jnp.all(jnp.isfinite(ys))
-    return Trajectory(ts, ys[:, :n], ys[:, n:], success)
+    ys, solved = _solve(rom, jnp.asarray(x0, dtype=float)[None], jnp.asarray(ts, dtype=float),
+                        jnp.asarray(lam, dtype=float)[None],
+                        jnp.asarray(yaw_deg, dtype=float)[None], ca, settings)
+    ys = ys[:, 0]
+    return Trajectory(ts, ys[:, :n], ys[:, n:],
+                      _member_success(ys, solved, settings.divergence_bound, n))
 
 
 def _zero_crossing_frequency(ts, w):
@@ -146,17 +168,13 @@ def _zero_crossing_frequency(ts, w):
     return jnp.where(count >= 2, 2 * jnp.pi / period, jnp.nan)
 
 
-def lco_response(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0,
-                 settings: LCOSettings = LCOSettings()) -> LCOResponse:
-    """Run from a small deflection of mode 1 for `settings.duration` and measure the last window
-    (module docstring). jit/vmap friendly in `lam`, `yaw_deg`, `ca`; validate inputs with
-    `check_lco_inputs` outside of traced code."""
+def _measure(rom: ReducedModel, ts, ys, solved, lam, yaw, settings: LCOSettings) -> LCOResponse:
+    """The measures of one member's window states `ys` (T, 2n)."""
     n = rom.size
     s = settings
-    ts = jnp.linspace(s.duration - s.window, s.duration, s.samples)
-    x0 = jnp.zeros(2 * n).at[0].set(s.initial_deflection)
-    traj = simulate(rom, x0, ts, lam, yaw_deg, ca, s)
-    q = jnp.where(traj.success, traj.q, 0.0)  # keep a diverged member's NaN/inf out of the maths
+    success = _member_success(ys, solved, s.divergence_bound, n)
+    ys = jnp.where(success, ys, 0.0)  # keep a diverged member's inf out of the maths
+    q, q_dot = ys[:, :n], ys[:, n:]
     w = q @ rom.output[0]
     half = s.samples // 2
     amp_first, amp_second = jnp.max(jnp.abs(w[:half])), jnp.max(jnp.abs(w[half:]))
@@ -166,18 +184,46 @@ def lco_response(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0,
     omega = _zero_crossing_frequency(ts, w)
     steady = jnp.abs(amp_second - amp_first) <= s.steady_rtol * amp_second
     status = jnp.where(
-        ~traj.success, DIVERGED,
+        ~success, DIVERGED,
         jnp.where(jnp.max(jnp.abs(q)) < s.flat_tolerance, FLAT,
                   jnp.where(steady & jnp.isfinite(omega), LCO, NOT_PERIODIC)))
     nan = jnp.nan
     bad = status == DIVERGED
     return LCOResponse(
-        lam=jnp.asarray(lam, dtype=float), yaw=jnp.asarray(yaw_deg, dtype=float),
+        lam=lam, yaw=yaw,
         w_max_over_h=jnp.where(bad, nan, amplitude),
         w_max_over_h_panel=jnp.where(bad, nan, jnp.max(panel)),
         frequency_rad_s=jnp.where(status == LCO, omega * rom.omega0, nan),
         participation=jnp.where(bad, nan, qmax / jnp.maximum(jnp.sum(qmax), 1e-300)),
-        status=status, window=traj, w=w)
+        status=status, window=Trajectory(ts, q, q_dot, success), w=w)
+
+
+def lco_batch(rom: ReducedModel, lams: Float[Array, " B"], yaws: Float[Array, " B"], ca=0.0,
+              settings: LCOSettings = LCOSettings()) -> LCOResponse:
+    """`lco_response` for B pairs (λ, yaw) at once: one solve of the stacked systems (a vmapped
+    vector field with shared, max-norm-controlled steps — far cheaper on CPU than a vmapped
+    solver, whose per-member step bookkeeping dominates for small models), then the measures
+    vmapped over the members. Every field of the result gets a leading axis B."""
+    n = rom.size
+    s = settings
+    lams = jnp.asarray(lams, dtype=float)
+    yaws = jnp.broadcast_to(jnp.asarray(yaws, dtype=float), lams.shape)
+    ts = jnp.linspace(s.duration - s.window, s.duration, s.samples)
+    x0 = jnp.zeros((lams.shape[0], 2 * n)).at[:, 0].set(s.initial_deflection)
+    ys, solved = _solve(rom, x0, ts, lams, yaws, ca, s)
+    return jax.vmap(_measure, in_axes=(None, None, 1, None, 0, 0, None))(
+        rom, ts, ys, solved, lams, yaws, s)
+
+
+def lco_response(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0,
+                 settings: LCOSettings = LCOSettings()) -> LCOResponse:
+    """Run from a small deflection of mode 1 for `settings.duration` and measure the last window
+    (module docstring). jit/grad friendly; for many λ use `lco_batch` or
+    `jaxflutter.lco_sweep` rather than `vmap` of this function. Validate inputs with
+    `check_lco_inputs` outside of traced code."""
+    batch = lco_batch(rom, jnp.asarray(lam, dtype=float)[None],
+                      jnp.asarray(yaw_deg, dtype=float)[None], ca, settings)
+    return jax.tree_util.tree_map(lambda v: v[0], batch)
 
 
 def check_lco_inputs(lam, yaw_deg, ca) -> None:

@@ -1,7 +1,8 @@
-"""Vectorised LCO sweeps over dynamic pressure λ (and yaw): one jitted `vmap` of
-`jaxflutter.simulate.lco_response`, run in chunks with a progress bar; each finished chunk is
-written to the output file (`.npz`, replaced atomically), and a sweep restarted with the same
-file and inputs resumes after the last finished chunk.
+"""Vectorised LCO sweeps over dynamic pressure λ (and yaw), run in chunks with a progress bar.
+Each chunk is one jitted solve of the stacked reduced models (`jaxflutter.simulate.lco_batch`,
+a vmapped vector field); each finished chunk is written to the output file (`.npz`, replaced
+atomically), and a sweep restarted with the same file and inputs resumes after the last
+finished chunk.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .rom import ReducedModel
-from .simulate import STATUS_NAMES, LCOSettings, check_lco_inputs, lco_response
+from .simulate import STATUS_NAMES, LCOSettings, check_lco_inputs, lco_batch
 
 _FIELDS = ("w_max_over_h", "w_max_over_h_panel", "frequency_rad_s", "participation", "status")
 
@@ -60,11 +61,8 @@ class SweepResult:
 
 @eqx.filter_jit
 def _batch(rom, lams, yaws, ca, settings):
-    def one(lam, yaw):
-        r = lco_response(rom, lam, yaw, ca, settings)
-        return {f: getattr(r, f) for f in _FIELDS}
-
-    return jax.vmap(one)(lams, yaws)
+    r = lco_batch(rom, lams, yaws, ca, settings)
+    return {f: getattr(r, f) for f in _FIELDS}
 
 
 def _fingerprint(rom: ReducedModel, ca: float, settings: LCOSettings, inputs) -> str:

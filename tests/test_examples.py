@@ -9,8 +9,11 @@ import pytest
 EXAMPLES = Path(__file__).parent.parent / "examples"
 
 
-@pytest.mark.parametrize("script, args", [("flutter_boundary.py", ["4"])])
-def test_example_runs(script, args, monkeypatch, capsys):
+@pytest.mark.parametrize("script, args, expect", [
+    ("flutter_boundary.py", ["4"], "lambda_cr"),
+    ("lco_sweep.py", ["6", "8"], "W_max/h"),
+])
+def test_example_runs(script, args, expect, monkeypatch, capsys):
     monkeypatch.setattr(sys, "argv", [script, *args])
     runpy.run_path(str(EXAMPLES / script), run_name="__main__")
-    assert "lambda_cr" in capsys.readouterr().out
+    assert expect in capsys.readouterr().out

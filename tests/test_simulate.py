@@ -52,7 +52,8 @@ def test_sweep_equals_single_runs_and_resumes(aem2_8, tmp_path, monkeypatch):
     out = tmp_path / "sweep.npz"
     full = jf.lco_sweep(aem2_8, lams, 0.0, CA, chunk_size=2, out=out, progress=False)
     single = jf.limit_cycle(aem2_8, 700.0, 0.0, CA)
-    np.testing.assert_allclose(full.w_max_over_h[1], float(single.w_max_over_h), rtol=1e-10)
+    # A batch shares its steps, so a member agrees with its single run to the solver tolerance.
+    np.testing.assert_allclose(full.w_max_over_h[1], float(single.w_max_over_h), rtol=1e-7)
     # An interrupted sweep (only the first chunk on file) resumes with the second chunk only.
     with np.load(out) as f:
         saved = dict(f)
