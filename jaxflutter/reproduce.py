@@ -4,11 +4,12 @@
   (and the composite at Λ = −60°), beside the paper's numbers where it gives them.
 - Nonlinear, `isotropic-ss` (paper Figs. 1–3, Table 1): W_max/h vs λ from 550 to 1400 with
   2 AEMs, the paper's 6 × 1 NMs, 6 AEMs and a converged NM basis (the 8 lowest modes of the
-  y-half-wave families n = 1 and 3; the convergence study behind that choice is in the issue
-  notes); the modal participation of 6 AEMs and 6 NMs at W_max/h = 0.57 and 1.07 (Table 1);
+  y-half-wave families n = 1 and 3, within 0.5 % of 24 modes with n = 5 added; not in
+  `quick`); the modal participation of 6 AEMs and 6 NMs at W_max/h = 0.57 and 1.07 (Table 1);
   the first AEM against the LCO shape at λ = 800 (Fig. 1) and the LCO at λ = 800 (Fig. 3).
-- With `all_cases`: `composite-clamped` at Λ = 0 (6 AEMs) and Λ = 60° (the 7-AEM multi-yaw
-  basis) against a converged NM basis (30 lowest modes) across λ.
+- With `all_cases`: the NM-basis convergence study of `isotropic-ss` behind the reference, and
+  `composite-clamped` at Λ = 0 (6 AEMs) and Λ = 60° (the 7-AEM multi-yaw basis) against a
+  converged NM basis (30 lowest modes) across λ.
 
 Everything is written to `summary.md`, `summary.json` and PNG figures in the output folder.
 """
@@ -59,6 +60,30 @@ def _fmt(v, spec=".4f"):
     return "—" if v is None or not np.isfinite(v) else format(float(v), spec)
 
 
+def _lam_for_amplitude(rom, sweep, target, yaw, ca, settings, tol=1e-3):
+    """The λ at which the LCO amplitude W_max/h equals `target`: bracketed by the sweep,
+    refined by regula falsi (Illinois) on single runs to |W_max/h − target| < `tol`."""
+    ok = sweep.status == STATUS_NAMES.index("lco")
+    lam, amp = sweep.lam[ok], sweep.w_max_over_h[ok]
+    above = np.flatnonzero(amp >= target)
+    if above.size == 0 or above[0] == 0:
+        raise RuntimeError(f"the sweep does not bracket W_max/h = {target}")
+    (lo, f_lo), (hi, f_hi) = ((lam[above[0] - 1], amp[above[0] - 1] - target),
+                              (lam[above[0]], amp[above[0]] - target))
+    for _ in range(30):
+        mid = hi - f_hi * (hi - lo) / (f_hi - f_lo)
+        r = limit_cycle(rom, mid, yaw, ca, settings)
+        f_mid = float(r.w_max_over_h) - target
+        if abs(f_mid) < tol:
+            return float(mid), r
+        if f_mid * f_hi < 0:
+            lo, f_lo = hi, f_hi
+        else:
+            f_lo = f_lo / 2  # Illinois: halve the stale end
+        hi, f_hi = mid, f_mid
+    raise RuntimeError(f"no λ with W_max/h = {target} found to {tol}")
+
+
 def _isotropic_lco_study(out: Path, quick: bool, lam_c: float) -> tuple[dict, list[str]]:
     """Figs. 1–3 and Table 1 for `isotropic-ss` (module docstring)."""
     from .plotting import plot_lco, plot_mode_vs_lco, plot_sweep
@@ -69,14 +94,15 @@ def _isotropic_lco_study(out: Path, quick: bool, lam_c: float) -> tuple[dict, li
     yaw, ca = float(case.yaw), float(case.ca)
     model = assemble(case.panel)
     settings = LCOSettings()
-    lams = np.linspace(550.0, 1400.0, 6 if quick else 18)
-    ref_lams = lams[::5] if quick else lams[1::4]  # 600, 800, …, 1400: large bases are slow
+    lams = np.linspace(550.0, 1400.0, 6 if quick else 18)  # default: steps of 50
+    ref_lams = lams[1::4]  # 600, 800, …, 1400: the large reference basis is slow
     bases = {
         "2 AEMs": aeroelastic_modes(model, 2, yaw, lambda_coalescence=lam_c),
         "6 × 1 NMs": natural_mode_basis(model, 6, families=1),
         "6 AEMs": aeroelastic_modes(model, 6, yaw, families=1, lambda_coalescence=lam_c),
-        f"converged NMs ({ISOTROPIC_REFERENCE})": modal_basis(model, ISOTROPIC_REFERENCE),
     }
+    if not quick:  # 16 modes with high-frequency members: minutes, not for the quick run
+        bases[f"converged NMs ({ISOTROPIC_REFERENCE})"] = modal_basis(model, ISOTROPIC_REFERENCE)
     roms, sweeps = {}, {}
     for label, basis in tqdm(bases.items(), desc="isotropic-ss LCO sweeps", unit="basis"):
         roms[label] = reduced_model(model, basis)
@@ -90,10 +116,7 @@ def _isotropic_lco_study(out: Path, quick: bool, lam_c: float) -> tuple[dict, li
     table1 = []
     for target in (0.57, 1.07):
         for kind, label in (("AEM", "6 AEMs"), ("NM", "6 × 1 NMs")):
-            sw = sweeps[label]
-            ok = sw.status == STATUS_NAMES.index("lco")
-            lam_t = float(np.interp(target, sw.w_max_over_h[ok], sw.lam[ok]))
-            r = limit_cycle(roms[label], lam_t, yaw, ca, settings)
+            lam_t, r = _lam_for_amplitude(roms[label], sweeps[label], target, yaw, ca, settings)
             table1.append({"target": target, "basis": kind, "lam": lam_t,
                            "w_max_over_h": float(r.w_max_over_h), "status": r.status_name,
                            "participation": [float(p) for p in r.participation],
@@ -144,6 +167,36 @@ def _isotropic_lco_study(out: Path, quick: bool, lam_c: float) -> tuple[dict, li
             "table1": table1, "lco_800": {"w_max_over_h": float(r800.w_max_over_h),
                                           "frequency_rad_s": float(r800.frequency_rad_s)}}
     return data, lines
+
+
+#: NM bases of the isotropic convergence study (`--all`), smallest first.
+CONVERGENCE_BASES = ("nm:6x1", "nm:8x1", "nm:10x1", "nm:6x1,3", "nm:8x1,3", "nm:6x1,3,5",
+                     "nm:8x1,3,5")
+
+
+def _isotropic_convergence_study(quick: bool) -> tuple[dict, list[str]]:
+    """W_max/h at λ = 600, 1000, 1400 for growing NM bases: which modes converge the LCO."""
+    case = load_case("isotropic-ss")
+    if quick:
+        case = case.replace(mesh=(8, 8))
+    model = assemble(case.panel)
+    lams = np.array([600.0, 1000.0, 1400.0])
+    specs = CONVERGENCE_BASES[:3] if quick else CONVERGENCE_BASES
+    rows = {}
+    for spec in tqdm(specs, desc="NM convergence", unit="basis"):
+        rom = reduced_model(model, modal_basis(model, spec))
+        rows[spec] = lco_sweep(rom, lams, float(case.yaw), float(case.ca), progress=False)
+    last = rows[specs[-1]].w_max_over_h
+    lines = ["", "## isotropic-ss: NM basis convergence (W_max/h)", "",
+             f"Mesh {case.panel.mesh[0]}×{case.panel.mesh[1]}; `nm:MxF` = the M lowest modes of "
+             "each y-half-wave family (listed, or 1…F); the even families are not excited at "
+             f"Λ = 0. Differences are against the largest basis, {specs[-1]}.", "",
+             "| basis | modes | " + " | ".join(f"λ = {v:g}" for v in lams) + " |",
+             "| --- | --- |" + " --- |" * lams.size]
+    for spec, res in rows.items():
+        cells = [f"{a:.4f} ({100 * (a / b - 1):+.2f} %)" for a, b in zip(res.w_max_over_h, last)]
+        lines.append(f"| {spec} | {res.participation.shape[1]} | " + " | ".join(cells) + " |")
+    return {spec: res.rows() for spec, res in rows.items()}, lines
 
 
 def _composite_lco_study(out: Path, quick: bool) -> tuple[dict, list[str]]:
@@ -236,6 +289,8 @@ def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False) -> dic
     summary["isotropic_lco"], more = _isotropic_lco_study(out, quick, iso["lambda_coalescence"])
     lines += more
     if all_cases:
+        summary["isotropic_convergence"], more = _isotropic_convergence_study(quick)
+        lines += more
         summary["composite_lco"], more = _composite_lco_study(out, quick)
         lines += more
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
