@@ -59,6 +59,11 @@ from .modes import (  # noqa: E402
     natural_modes as natural_modes,
 )
 
+from .riccati import (  # noqa: E402
+    lqr_gain as lqr_gain,
+    solve_continuous_are as solve_continuous_are,
+    solve_continuous_lyapunov as solve_continuous_lyapunov,
+)
 from .rom import (  # noqa: E402
     ModalBasis as ModalBasis,
     ReducedModel as ReducedModel,

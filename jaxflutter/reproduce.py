@@ -126,6 +126,13 @@ def _isotropic_lco_study(out: Path, quick: bool, lam_c: float) -> tuple[dict, li
     rom2 = roms["2 AEMs"]
     r800 = limit_cycle(rom2, 800.0, yaw, ca, settings)
     plot_mode_vs_lco(model, rom2, r800, out / "fig1_aem_vs_lco.png")
+    # How alike the first AEM and the LCO shape at its largest deflection are (Fig. 1), as a
+    # mass-weighted modal assurance criterion (1 = the same shape).
+    peak = int(np.argmax(np.abs(np.asarray(r800.w))))
+    lco_shape = rom2.shapes() @ r800.window.q[peak]
+    aem1 = rom2.shapes()[:, 0]
+    mac = float((aem1 @ model.mass @ lco_shape) ** 2
+                / ((aem1 @ model.mass @ aem1) * (lco_shape @ model.mass @ lco_shape)))
     x0 = np.zeros(2 * rom2.size)
     x0[0] = settings.initial_deflection
     history = simulate(rom2, x0, np.linspace(0.0, settings.duration, 8000), 800.0, yaw, ca,
@@ -141,7 +148,10 @@ def _isotropic_lco_study(out: Path, quick: bool, lam_c: float) -> tuple[dict, li
         f"τ = {settings.window:g} of a run of τ = {settings.duration:g} from w/h = "
         f"{settings.initial_deflection:g} in mode 1; Dopri8, rtol {settings.rtol:g}. The paper "
         "reports that 2 AEMs agree with its 6 × 1 NMs; its curve is a figure, not a table.",
-        "Figures: `fig2_lco_amplitude.png`, `fig1_aem_vs_lco.png`, `fig3_lco_800.png`.", "",
+        "Figures: `fig2_lco_amplitude.png`, `fig1_aem_vs_lco.png`, `fig3_lco_800.png`. At "
+        f"λ = 800 (2 AEMs): W_max/h = {float(r800.w_max_over_h):.4f}, LCO frequency "
+        f"{float(r800.frequency_rad_s):.2f} rad/s; the LCO shape at its largest deflection and "
+        f"the first AEM have a mass-weighted MAC of {mac:.4f} (Fig. 1).", "",
         "| λ | " + " | ".join(labels) + " |", "| --- |" + " --- |" * len(labels)]
     for k, lam in enumerate(lams):
         cells = []
@@ -165,7 +175,8 @@ def _isotropic_lco_study(out: Path, quick: bool, lam_c: float) -> tuple[dict, li
     data = {"mesh": list(case.panel.mesh), "lambda0": 0.9 * lam_c,
             "sweeps": {label: sw.rows() for label, sw in sweeps.items()},
             "table1": table1, "lco_800": {"w_max_over_h": float(r800.w_max_over_h),
-                                          "frequency_rad_s": float(r800.frequency_rad_s)}}
+                                          "frequency_rad_s": float(r800.frequency_rad_s),
+                                          "mac_aem1_lco_shape": mac}}
     return data, lines
 
 
