@@ -224,3 +224,30 @@ def build_reduced_model(case: Case, basis: str | None = None, lam0: float | None
     model = assemble(case.panel)
     spec = parse_basis(case.basis if basis is None else basis)
     return model, reduced_model(model, modal_basis(model, spec, float(case.yaw), lam0))
+
+
+def default_layout(case: Case, actuator: str = "pzt5a"):
+    """The documented default patch layout of a 12 × 12 preset until placement exists
+    (issue 4): patches at the leading edge and around the LCO's largest deflection at
+    (0.75 a, 0.5 b), symmetric about y = b/2.
+
+    - Actuator channel 0: elements i = 0, 1 (leading edge), j = 4…7; channel 1: i = 8, 9,
+      j = 4…7 (16 actuator elements, two voltage channels).
+    - Sensor channel 0: i = 3, j = 5, 6; channel 1: i = 10, 11, j = 5, 6 (6 elements) — 22 of
+      144 elements (15.3 %) for `isotropic-ss`. The composite presets add j = 4 to both sensor
+      groups (25 elements, 17.4 %).
+    - `actuator`: "pzt5a" or "mfc" (fibres along x).
+    """
+    from .materials import material
+    from .piezo import patch_layout
+
+    if tuple(case.panel.mesh) != (12, 12):
+        raise ValueError(f"layout: the default layout is defined on the 12 x 12 mesh, the case "
+                         f"has {case.panel.mesh}; give a layout")
+    if actuator not in ("pzt5a", "mfc"):
+        raise ValueError(f"actuator must be 'pzt5a' or 'mfc', got {actuator!r}")
+    actuators = [[(i, j) for i in (0, 1) for j in range(4, 8)],
+                 [(i, j) for i in (8, 9) for j in range(4, 8)]]
+    rows = (5, 6) if case.name == "isotropic-ss" else (4, 5, 6)
+    sensors = [[(3, j) for j in rows], [(i, j) for i in (10, 11) for j in rows]]
+    return patch_layout(case.panel.mesh, material(actuator), actuators, sensors)

@@ -9,7 +9,7 @@
   the first AEM against the LCO shape at λ = 800 (Fig. 1) and the LCO at λ = 800 (Fig. 3).
 - With `all_cases`: the NM-basis convergence study of `isotropic-ss` behind the reference, and
   `composite-clamped` at Λ = 0 (6 AEMs) and Λ = 60° (the 7-AEM multi-yaw basis) against a
-  converged NM basis (30 lowest modes) across λ.
+  converged NM basis (25 lowest modes) across λ.
 
 Everything is written to `summary.md`, `summary.json` and PNG figures in the output folder.
 """
@@ -52,8 +52,8 @@ PAPER_TABLE1 = {
 }
 #: The converged NM reference of the isotropic study (see the module docstring).
 ISOTROPIC_REFERENCE = "nm:8x1,3"
-#: The converged NM reference of the composite study (≥ 25 modes, issue 3).
-COMPOSITE_REFERENCE = "nm:30"
+#: The NM reference of the composite study (issue 3 asks for ≥ 25 modes).
+COMPOSITE_REFERENCE = "nm:25"
 
 
 def _fmt(v, spec=".4f"):

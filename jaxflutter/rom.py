@@ -372,6 +372,9 @@ class ReducedModel(eqx.Module):
     (D110/(ω0 a⁴)) G / ω0 (multiplied by √(λ C_a)); `quadratic` (n, n, n) and `cubic`
     (n, n, n, n) the nonlinear force per h², h³. `output` (p, n): w/h at `output_points`
     (p, 2) per unit q̂; `panel_output` (g, n): w/h on a uniform grid over the panel.
+    `actuation` (n, k): q̂'' gains `actuation @ V` for voltages V (k channels), i.e.
+    −M̄⁻¹ Φ_Lᵀ K_bφ / (h ω0²); `sensing` (s, n): the sensor charges q^s = `sensing @ q̂`, i.e.
+    −h K_φb Φ_R (paper eqs. 19, 21–22). Both have zero width without patches.
     `omega0` (rad/s), `h` (length), and the `basis` it was projected on.
     """
 
@@ -384,6 +387,8 @@ class ReducedModel(eqx.Module):
     output: Float[Array, "p n"]
     output_points: Float[Array, "p 2"]
     panel_output: Float[Array, "g n"]
+    actuation: Float[Array, "n k"]
+    sensing: Float[Array, "s n"]
     omega0: Float[Array, ""]
     h: Float[Array, ""]
     basis: ModalBasis
@@ -402,14 +407,24 @@ class ReducedModel(eqx.Module):
         return (jnp.einsum("rst,s,t->r", self.quadratic, q, q)
                 + jnp.einsum("rstu,s,t,u->r", self.cubic, q, q, q))
 
-    def state_derivative(self, x: Float[Array, " 2n"], lam, yaw_deg, ca
+    def state_derivative(self, x: Float[Array, " 2n"], lam, yaw_deg, ca, voltage=None
                          ) -> Float[Array, " 2n"]:
-        """dX/dτ of the open-loop state X = (q̂, q̂')."""
+        """dX/dτ of the state X = (q̂, q̂'), open loop or with actuator `voltage` (k,) in V."""
         n = self.size
         q, p = x[:n], x[n:]
         acc = -(jnp.sqrt(lam * ca) * (self.damping @ p) + self.linear_stiffness(lam, yaw_deg) @ q
                 + self.nonlinear_force(q))
+        if voltage is not None:
+            acc = acc + self.actuation @ voltage
         return jnp.concatenate([p, acc])
+
+    def input_matrix(self) -> Float[Array, "2n k"]:
+        """B of the state equation (paper eq. 26), per volt and unit τ."""
+        return jnp.concatenate([jnp.zeros_like(self.actuation), self.actuation], axis=0)
+
+    def output_matrix(self) -> Float[Array, "s 2n"]:
+        """C of the sensor equation (paper eq. 26): charges from the state."""
+        return jnp.concatenate([self.sensing, jnp.zeros_like(self.sensing)], axis=1)
 
     def linear_state_matrix(self, lam, yaw_deg, ca) -> Float[Array, "2n 2n"]:
         """The linear part A of the state equation (paper eq. 26), per unit τ."""
@@ -425,13 +440,16 @@ class ReducedModel(eqx.Module):
 
 
 def reduced_model(model: FEModel, basis: ModalBasis, output_points=None,
-                  panel_grid_per_element: int = 4) -> ReducedModel:
+                  panel_grid_per_element: int = 4, actuator_coupling=None,
+                  sensor_coupling=None) -> ReducedModel:
     """Project `model` on `basis` (eq. 19–20): linear matrices and the exact nonlinear modal
     tensors, computed once.
 
     **Arguments:** `output_points` (p, 2) panel coordinates of the deflection outputs (default
     the single point (0.75 a, 0.5 b)); `panel_grid_per_element`: grid intervals per element
-    side for the panel-wide maximum.
+    side for the panel-wide maximum; `actuator_coupling` K_bφ (nb, k) and `sensor_coupling`
+    K_φb (s, nb) of piezoelectric patches (`jaxflutter.piezo`), if any — `model` is then the
+    patched panel's.
     """
     if output_points is None:
         output_points = [[DEFAULT_OUTPUT_POINT[0] * float(model.a),
@@ -449,6 +467,12 @@ def reduced_model(model: FEModel, basis: ModalBasis, output_points=None,
     quadratic = jnp.einsum("rk,kst->rst", m_inv, tensors.quadratic) / (model.h * w0sq)
     cubic = jnp.einsum("rk,kstu->rstu", m_inv, tensors.cubic) / (model.h * w0sq)
     pts = np.atleast_2d(np.asarray(output_points, dtype=float))
+    nb, n = right.shape
+    kbp = jnp.zeros((nb, 0)) if actuator_coupling is None else jnp.asarray(actuator_coupling)
+    kpb = jnp.zeros((0, nb)) if sensor_coupling is None else jnp.asarray(sensor_coupling)
+    if kbp.shape[0] != nb or kpb.shape[1] != nb:
+        raise ValueError(f"actuator_coupling must be ({nb}, k) and sensor_coupling (s, {nb}); "
+                         f"got {kbp.shape} and {kpb.shape}")
     return ReducedModel(
         stiffness=project(model.linear_stiffness, w0sq),
         aero_x=project(model.d110 / model.a**3 * model.ax, w0sq),
@@ -459,6 +483,8 @@ def reduced_model(model: FEModel, basis: ModalBasis, output_points=None,
         output=deflection_matrix(model, pts) @ right,
         output_points=jnp.asarray(pts),
         panel_output=deflection_matrix(model, panel_grid(model, panel_grid_per_element)) @ right,
+        actuation=-(m_inv @ (left.T @ kbp)) / (model.h * w0sq),
+        sensing=-model.h * (kpb @ right),
         omega0=model.omega0, h=model.h, basis=basis)
 
 

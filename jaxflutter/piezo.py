@@ -1,0 +1,173 @@
+"""Piezoelectric patches: layouts, their mass and stiffness, actuator and sensor couplings
+(paper eqs. 2–4, 7–11, 19, 22).
+
+A patch is a pair of piezoelectric layers of thickness h_p bonded on the top and bottom faces of
+whole elements (z ∈ [h/2, h/2 + h_p] and [−h/2 − h_p, −h/2]); the pair is driven with equal
+and opposite voltages ±V, so its in-plane forces cancel (N_φ neglected) and it applies a bending
+moment per volt
+
+    M_φ = Q̄_p (d₁, d₂, 0)_θ · (h_p / e) · (h + h_p),
+
+with e the field length: h_p for a through-thickness field (PZT5A: E = V/h_p, so
+M_φ = Q̄_p d (h + h_p)) and the electrode spacing for a field along the fibres (MFC,
+interdigitated electrodes: E = V/e). (d₁, d₂, 0)_θ is the free piezoelectric strain per unit field
+in the layer's principal axes turned by the fibre angle θ into panel axes (engineering shear).
+
+The patch layers add their A, B, D contributions and mass to the elements they cover — for
+actuators and sensors alike — scaled by a per-element density ρ_e ∈ [0, 1] (1 = a patch; the
+design issue differentiates through ρ_e). The actuator coupling per volt is, per element,
+K_bφ = −∫ B_kᵀ M_φ dA with κ = B_k w_b (so M_b Ẅ + … + K W = −K_bφ V, paper eq. 10), and
+the sensor output is the charge q^s = −K_φb W_b with K_φb = K_bφᵀ (reciprocity, eq. 11).
+Elements are grouped into voltage channels (actuators) and charge channels (sensors): one
+column of K_bφ (one row of K_φb) per channel, summed over the channel's elements.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from .assembly import FEModel, Panel, assemble
+from .laminate import transformed_reduced_stiffness
+from .materials import Piezoelectric
+
+
+class PatchLayout(eqx.Module):
+    """Which elements carry a patch pair, with which role and channel.
+
+    `density` (nelem,) ∈ [0, 1]: patch presence (mass, stiffness and actuation scale with it);
+    `actuator_channel`, `sensor_channel` (nelem,): the voltage / charge channel of each element,
+    −1 for none (an element may be both: a self-sensing actuator). `material` the piezoelectric
+    layer, `fibre_angle` (degrees, x toward y) its principal axis 1. Element (i, j) has index
+    j nx + i (`jaxflutter.assembly`).
+    """
+
+    material: Piezoelectric
+    fibre_angle: Float[Array, ""]
+    density: Float[Array, " nelem"]
+    actuator_channel: Int[Array, " nelem"]
+    sensor_channel: Int[Array, " nelem"]
+    mesh: tuple[int, int] = eqx.field(static=True)
+    n_actuators: int = eqx.field(static=True)
+    n_sensors: int = eqx.field(static=True)
+
+    @property
+    def covered(self) -> np.ndarray:
+        """Boolean (nelem,): elements with an actuator or a sensor."""
+        return (np.asarray(self.actuator_channel) >= 0) | (np.asarray(self.sensor_channel) >= 0)
+
+    @property
+    def area_fraction(self) -> float:
+        """Fraction of the panel area covered by patches (density-weighted)."""
+        return float(jnp.sum(jnp.where(jnp.asarray(self.covered), self.density, 0.0))
+                     / self.density.shape[0])
+
+
+def patch_layout(mesh: tuple[int, int], material: Piezoelectric,
+                 actuators: list[list[tuple[int, int]]], sensors: list[list[tuple[int, int]]],
+                 fibre_angle: float = 0.0, density=None) -> PatchLayout:
+    """A layout from channel groups of element indices (i, j) (i along x, j along y).
+
+    `actuators[c]` lists the elements of voltage channel c, `sensors[c]` those of charge
+    channel c. An element may appear in one actuator and one sensor channel at most.
+    """
+    nx, ny = mesh
+    nelem = nx * ny
+    act = np.full(nelem, -1)
+    sen = np.full(nelem, -1)
+    for name, groups, target in (("actuators", actuators, act), ("sensors", sensors, sen)):
+        for c, group in enumerate(groups):
+            if not group:
+                raise ValueError(f"{name}[{c}]: a channel needs at least one element")
+            for i, j in group:
+                if not (0 <= i < nx and 0 <= j < ny):
+                    raise ValueError(f"{name}[{c}]: element ({i}, {j}) lies outside the "
+                                     f"{nx} x {ny} mesh")
+                e = j * nx + i
+                if target[e] >= 0:
+                    raise ValueError(f"{name}: element ({i}, {j}) is in two channels")
+                target[e] = c
+    if density is None:
+        density = np.where((act >= 0) | (sen >= 0), 1.0, 0.0)
+    density = jnp.asarray(density, dtype=float)
+    if density.shape != (nelem,):
+        raise ValueError(f"density must have shape ({nelem},), got {density.shape}")
+    d = np.asarray(density) if not isinstance(density, jax.core.Tracer) else None
+    if d is not None and (np.any(d < 0) or np.any(d > 1)):
+        raise ValueError("density must lie in [0, 1]")
+    return PatchLayout(material, jnp.asarray(fibre_angle, dtype=float), density,
+                       jnp.asarray(act), jnp.asarray(sen), (nx, ny), len(actuators),
+                       len(sensors))
+
+
+def _patch_pair_abd(material: Piezoelectric, fibre_angle, h) -> Float[Array, "6 6"]:
+    """A, B, D of the two patch layers about the host mid-plane (B cancels for the pair)."""
+    qbar = transformed_reduced_stiffness(material.reduced_stiffness(), fibre_angle)
+    hp = material.thickness
+    z_top = (h / 2, h / 2 + hp)
+    z_bot = (-h / 2 - hp, -h / 2)
+    A = sum(qbar * (z1 - z0) for z0, z1 in (z_top, z_bot))
+    B = sum(qbar * (z1**2 - z0**2) / 2 for z0, z1 in (z_top, z_bot))
+    D = sum(qbar * (z1**3 - z0**3) / 3 for z0, z1 in (z_top, z_bot))
+    return jnp.block([[A, B], [B, D]])
+
+
+def moment_per_volt(material: Piezoelectric, fibre_angle, h) -> Float[Array, " 3"]:
+    """(M_x, M_y, M_xy) per volt of a top/bottom pair driven at ±V on a host of thickness h."""
+    t = jnp.deg2rad(fibre_angle)
+    m, n = jnp.cos(t), jnp.sin(t)
+    d1, d2 = material.d1, material.d2
+    # Free strain per unit field, principal axes (d1, d2, 0) → panel axes (engineering shear).
+    strain = jnp.stack([d1 * m * m + d2 * n * n, d1 * n * n + d2 * m * m, 2 * (d1 - d2) * m * n])
+    qbar = transformed_reduced_stiffness(material.reduced_stiffness(), fibre_angle)
+    hp = material.thickness
+    return qbar @ strain * (hp / material.electrode_spacing) * (h + hp)
+
+
+def patched_element_properties(panel: Panel, layout: PatchLayout
+                               ) -> tuple[Float[Array, "nelem 6 6"], Float[Array, " nelem"]]:
+    """Per-element ABD and mass per area of the panel with the layout's patches (density-scaled,
+    on every covered element: actuators and sensors alike)."""
+    if tuple(layout.mesh) != tuple(panel.mesh):
+        raise ValueError(f"layout: its mesh {layout.mesh} is not the panel's {panel.mesh}")
+    lam = panel.laminate
+    nelem = layout.density.shape[0]
+    rho = jnp.where(jnp.asarray(layout.covered), layout.density, 0.0)
+    pair = _patch_pair_abd(layout.material, layout.fibre_angle, lam.thickness)
+    abd = lam.abd_matrix()[None] + rho[:, None, None] * pair[None]
+    mass = lam.mass_per_area + rho * 2 * layout.material.rho * layout.material.thickness
+    return abd.reshape(nelem, 6, 6), mass
+
+
+def assemble_with_patches(panel: Panel, layout: PatchLayout, **kwargs) -> FEModel:
+    """`assemble` with the patches' mass and stiffness (normalisation stays the bare panel's)."""
+    abd, mass = patched_element_properties(panel, layout)
+    return assemble(panel, element_abd=abd, element_mass_per_area=mass, **kwargs)
+
+
+def _channel_matrix(model: FEModel, layout: PatchLayout, channel, n_channels
+                    ) -> Float[Array, "nb c"]:
+    """−∫ B_kᵀ M_φ dA per element, density-scaled, summed into channel columns."""
+    basis = model.basis
+    m_phi = moment_per_volt(layout.material, layout.fibre_angle, model.h)
+    per_element = -jnp.einsum("g,gik,i->k", basis.weights, basis.Bk, m_phi)  # (16,)
+    channel = np.asarray(channel)
+    onehot = (channel[:, None] == np.arange(n_channels)[None, :]).astype(float)  # (nelem, c)
+    weights = layout.density[:, None] * jnp.asarray(onehot)
+    contrib = per_element[None, :, None] * weights[:, None, :]  # (nelem, 16, c)
+    full = jnp.zeros((model.n_full_bending, n_channels))
+    full = full.at[model.element_bending_dofs].add(contrib)
+    return full[model.free_bending]
+
+
+def actuator_coupling(model: FEModel, layout: PatchLayout) -> Float[Array, "nb k"]:
+    """K_bφ (free bending DOF × voltage channels): M_b Ẅ + … + K W = −K_bφ V."""
+    return _channel_matrix(model, layout, layout.actuator_channel, layout.n_actuators)
+
+
+def sensor_coupling(model: FEModel, layout: PatchLayout) -> Float[Array, "s nb"]:
+    """K_φb (charge channels × free bending DOF) = K_bφᵀ of the sensor elements: q^s = −K_φb W_b."""
+    return _channel_matrix(model, layout, layout.sensor_channel, layout.n_sensors).T

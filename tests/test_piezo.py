@@ -1,0 +1,122 @@
+"""Piezoelectric patches: moment per volt by hand, mass/stiffness on covered elements,
+actuator/sensor reciprocity, the patched flutter boundary, and the reduced model's I/O."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxflutter as jf
+from jaxflutter import piezo
+from jaxflutter.cases import default_layout, load_case
+
+
+def test_moment_per_volt_by_hand():
+    pz = jf.pzt5a()
+    h = 0.054
+    q11 = 9.0e6 / (1 - 0.3**2)
+    expected = q11 * (1 + 0.3) * (-7.51e-9) * (h + 0.009)  # Q11 d31 + Q12 d32, times h + h_p
+    np.testing.assert_allclose(piezo.moment_per_volt(pz, 0.0, h), [expected, expected, 0.0],
+                               rtol=1e-12, atol=1e-18)
+    mfc = jf.mfc()
+    e1, e2, g12, nu12 = 5.29e6, 1.10e6, 2.12e6, 0.25
+    nu21 = nu12 * e2 / e1
+    q11, q22, q12 = e1 / (1 - nu12 * nu21), e2 / (1 - nu12 * nu21), nu12 * e2 / (1 - nu12 * nu21)
+    d11, d12 = 2.09e-8, -8.27e-9
+    scale = 0.009 / float(mfc.electrode_spacing) * (h + 0.009)
+    np.testing.assert_allclose(piezo.moment_per_volt(mfc, 0.0, h),
+                               [(q11 * d11 + q12 * d12) * scale, (q12 * d11 + q22 * d12) * scale,
+                                0.0], rtol=1e-12, atol=1e-18)
+    turned = piezo.moment_per_volt(mfc, 90.0, h)  # fibres along y: the components swap
+    np.testing.assert_allclose(turned[:2], [(q12 * d11 + q22 * d12) * scale,
+                                            (q11 * d11 + q12 * d12) * scale], rtol=1e-10)
+    assert abs(float(turned[2])) < 1e-10 * abs(float(turned[0]))
+
+
+@pytest.fixture(scope="module")
+def patched():
+    case = load_case("isotropic-ss")
+    layout = default_layout(case, "pzt5a")
+    return case, layout, piezo.assemble_with_patches(case.panel, layout)
+
+
+def test_default_layout_covers_22_elements(patched):
+    case, layout, model = patched
+    assert int(layout.covered.sum()) == 22
+    np.testing.assert_allclose(layout.area_fraction, 22 / 144)
+    abd, mass = piezo.patched_element_properties(case.panel, layout)
+    bare = case.panel.laminate
+    covered = layout.covered
+    np.testing.assert_allclose(mass[~covered], bare.mass_per_area)
+    np.testing.assert_allclose(mass[covered], bare.mass_per_area + 2 * 7.10e-4 * 0.009)
+    assert np.all(np.asarray(abd[covered, 3, 3]) > float(bare.abd_matrix()[3, 3]))
+    # Normalisation stays the bare panel's.
+    assert float(model.d110) == pytest.approx(float(bare.d110))
+    assert float(model.rho_h) == pytest.approx(float(bare.mass_per_area))
+
+
+def test_sensor_is_the_transpose_of_the_actuator(patched):
+    case, _, model = patched
+    pz = jf.pzt5a()
+    groups = [[(i, j) for i in (2, 3) for j in (5, 6)], [(9, 6)]]
+    both = piezo.patch_layout((12, 12), pz, groups, groups)  # self-sensing patches
+    np.testing.assert_array_equal(piezo.sensor_coupling(model, both),
+                                  piezo.actuator_coupling(model, both).T)
+    # Doubling the density doubles the coupling (linear in density).
+    half = piezo.patch_layout((12, 12), pz, groups, groups, density=0.5 * both.density)
+    np.testing.assert_allclose(piezo.actuator_coupling(model, half),
+                               0.5 * piezo.actuator_coupling(model, both))
+
+
+def test_uniform_moment_does_no_work_on_rigid_free_motion():
+    """∫ B_kᵀ M dA is the work-conjugate of curvature: on a free element it vanishes for the
+    rigid modes 1, x, y (zero curvature)."""
+    basis = jf.ElementBasis(1.0, 1.0)
+    m = jnp.array([1.0, 0.7, 0.2])
+    f = jnp.einsum("g,gik,i->k", basis.weights, basis.Bk, m)
+    x = jnp.array([0.0, 1.0, 1.0, 0.0])
+    y = jnp.array([0.0, 0.0, 1.0, 1.0])
+    rigid = [jnp.stack([jnp.ones(4), jnp.zeros(4), jnp.zeros(4), jnp.zeros(4)], 1).ravel(),
+             jnp.stack([x, jnp.ones(4), jnp.zeros(4), jnp.zeros(4)], 1).ravel(),
+             jnp.stack([y, jnp.zeros(4), jnp.ones(4), jnp.zeros(4)], 1).ravel()]
+    for r in rigid:
+        assert abs(float(f @ r)) < 1e-12
+    # and for w = x²/2 (κ_x = −1) it is −M_x times the area.
+    wq = jnp.stack([x**2 / 2, x, jnp.zeros(4), jnp.zeros(4)], 1).ravel()
+    np.testing.assert_allclose(float(f @ wq), -1.0, rtol=1e-12)
+
+
+def test_patches_raise_the_flutter_boundary(patched):
+    _, _, model = patched
+    fb = jf.flutter_boundary(model, 0.0, 0.01)
+    assert 560.0 < fb.lambda_cr < 640.0  # bare 514.9; the paper's own layout: 512 → 612
+
+
+def test_reduced_model_inputs_and_outputs(patched):
+    case, layout, model = patched
+    kbp = piezo.actuator_coupling(model, layout)
+    kpb = piezo.sensor_coupling(model, layout)
+    basis = jf.natural_mode_basis(model, 2, families=1)
+    rom = jf.reduced_model(model, basis, actuator_coupling=kbp, sensor_coupling=kpb)
+    assert rom.input_matrix().shape == (4, 2) and rom.output_matrix().shape == (2, 4)
+    # A static voltage: the modal equilibrium K q̂ = actuation V equals the FE solution
+    # K_L W = −K_bφ V projected on the basis (Galerkin NMs, λ = 0).
+    v = jnp.array([100.0, -50.0])
+    q = jnp.linalg.solve(rom.stiffness, rom.actuation @ v)
+    R = basis.right
+    k_modal = R.T @ model.linear_stiffness @ R
+    q_ref = jnp.linalg.solve(k_modal, -(R.T @ kbp @ v)) / model.h
+    np.testing.assert_allclose(q, q_ref, rtol=1e-10)
+    np.testing.assert_allclose(rom.output_matrix()[:, :2] @ q, -model.h * (kpb @ R @ q),
+                               rtol=1e-12)
+
+
+def test_bad_layouts():
+    pz = jf.pzt5a()
+    with pytest.raises(ValueError, match="outside"):
+        piezo.patch_layout((4, 4), pz, [[(4, 0)]], [])
+    with pytest.raises(ValueError, match="two channels"):
+        piezo.patch_layout((4, 4), pz, [[(1, 1)], [(1, 1)]], [])
+    with pytest.raises(ValueError, match="density"):
+        piezo.patch_layout((4, 4), pz, [[(1, 1)]], [], density=np.full(16, 1.5))
+    with pytest.raises(ValueError, match="actuator"):
+        default_layout(load_case("isotropic-ss"), "quartz")
