@@ -23,6 +23,12 @@ from .assembly import (  # noqa: E402
     assemble as assemble,
     deflection_matrix as deflection_matrix,
 )
+from .control import (  # noqa: E402
+    ClosedLoopResponse as ClosedLoopResponse,
+    ControlWeights as ControlWeights,
+    closed_loop as closed_loop,
+    controller_gain as controller_gain,
+)
 from .element import (  # noqa: E402
     ElementBasis as ElementBasis,
     element_matrices as element_matrices,
@@ -59,6 +65,13 @@ from .modes import (  # noqa: E402
     natural_modes as natural_modes,
 )
 
+from .piezo import (  # noqa: E402
+    PatchLayout as PatchLayout,
+    actuator_coupling as actuator_coupling,
+    assemble_with_patches as assemble_with_patches,
+    patch_layout as patch_layout,
+    sensor_coupling as sensor_coupling,
+)
 from .riccati import (  # noqa: E402
     lqr_gain as lqr_gain,
     solve_continuous_are as solve_continuous_are,

@@ -1,13 +1,15 @@
 """The `jaxflutter` command line: thin — parses, calls the library, prints and saves.
 
 Subcommands: `flutter` (linear flutter boundaries of a case), `lco` (one limit-cycle run),
-`sweep` (a vectorised λ sweep of LCO amplitudes) and `reproduce` (the main job: the paper's
-study on the built-in cases, written to a folder).
+`sweep` (a vectorised λ sweep of LCO amplitudes), `control` (LQR + EKF suppression of the LCO
+with piezoelectric patches) and `reproduce` (the main job: the paper's study on the built-in
+cases, written to a folder).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -187,6 +189,84 @@ def _cmd_sweep(args) -> int:
     return 0
 
 
+def control_report(case: Case, lam: float, actuator: str, layout_file: str | None = None,
+                   plot: str | None = None) -> dict:
+    """Suppress the LCO of `case` at `lam` with `actuator` patches (default layout unless a
+    layout file is given): LQR designed at `lam`, EKF on the sensor charges, V clipped at the
+    material's V_max."""
+    import tomllib
+
+    from .cases import default_layout
+    from .control import ControlWeights, closed_loop, controller_gain
+    from .piezo import (
+        actuator_coupling,
+        assemble_with_patches,
+        layout_from_dict,
+        sensor_coupling,
+    )
+    from .rom import modal_basis, reduced_model
+
+    check_lco_inputs(lam, float(case.yaw), float(case.ca))
+    if actuator not in ("pzt5a", "mfc"):
+        raise ValueError(f"--actuator must be pzt5a or mfc, got {actuator!r}")
+    if layout_file is None:
+        layout = default_layout(case, actuator)
+    else:
+        try:
+            data = tomllib.loads(Path(layout_file).read_text())
+        except (OSError, tomllib.TOMLDecodeError) as err:
+            raise ValueError(f"--layout: cannot read {layout_file}: {err}") from None
+        layout = layout_from_dict(data, case.panel.mesh, actuator)
+    model = assemble_with_patches(case.panel, layout)
+    basis = modal_basis(model, case.basis, float(case.yaw))  # AEMs of the patched panel
+    rom = reduced_model(model, basis, actuator_coupling=actuator_coupling(model, layout),
+                        sensor_coupling=sensor_coupling(model, layout))
+    weights = ControlWeights()
+    gain = controller_gain(rom, lam, float(case.yaw), float(case.ca), weights)
+    v_max = float(layout.material.v_max)
+    r = closed_loop(rom, gain, lam, float(case.yaw), float(case.ca), v_max=v_max,
+                    weights=weights)
+    status = ("diverged" if not bool(r.success)
+              else "suppressed" if bool(r.suppressed) else "not_suppressed")
+    ok = bool(r.success)
+    report = {
+        "case": case.name, "lam": lam, "actuator": actuator, "basis": case.basis,
+        "w_max_over_h_open_loop": _finite_or_none(r.w_max_over_h_open_loop),
+        "w_max_over_h_controlled": _finite_or_none(r.w_max_over_h_controlled) if ok else None,
+        "v_peak": _finite_or_none(r.v_peak) if ok else None,
+        "v_peak_demanded": _finite_or_none(r.v_peak_demanded) if ok else None,
+        "v_max": v_max, "estimation_error": _finite_or_none(r.estimation_error) if ok else None,
+        "status": status, "area_fraction": layout.area_fraction,
+        "actuator_channels": layout.n_actuators, "sensor_channels": layout.n_sensors,
+        "weights": dataclasses.asdict(weights), "inputs": case.inputs(),
+    }
+    if plot:
+        from .plotting import plot_control
+
+        report["plot"] = str(plot_control(r, v_max, plot, f"{case.name}, {actuator}, λ = "
+                                          f"{lam:g}: {status}"))
+    return report
+
+
+def _cmd_control(args) -> int:
+    case = _case_from_args(args)
+    report = control_report(case, _parse_float("--lam", args.lam), args.actuator, args.layout,
+                            args.plot)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        print(f"case {case.name}, {args.actuator} ({report['area_fraction']:.1%} of the area, "
+              f"{report['actuator_channels']} voltage channels), lambda {report['lam']:g}: "
+              f"{report['status']}")
+        print(f"W_max/h open loop {report['w_max_over_h_open_loop']:.4f} -> controlled "
+              + ("-" if report["w_max_over_h_controlled"] is None
+                 else f"{report['w_max_over_h_controlled']:.2e}"))
+        if report["v_peak"] is not None:
+            print(f"peak voltage applied {report['v_peak']:.1f} V (clip {report['v_max']:g} V), "
+                  f"demanded {report['v_peak_demanded']:.1f} V")
+    return 0
+
+
 def _cmd_reproduce(args) -> int:
     from .reproduce import reproduce
 
@@ -228,6 +308,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lam", required=True, help="START:STOP:N (N points, both ends included)")
     p.add_argument("--out", help="a .npz file: written as chunks finish, resumed if present")
     p.set_defaults(func=_cmd_sweep)
+
+    p = sub.add_parser("control", help="LQR + EKF suppression of the LCO with piezo patches")
+    nonlinear_options(p)
+    p.add_argument("--lam", required=True, help="dynamic pressure lambda")
+    p.add_argument("--actuator", required=True, choices=("pzt5a", "mfc"))
+    p.add_argument("--layout", help="a TOML layout file (default: the case's default layout)")
+    p.set_defaults(func=_cmd_control)
 
     p = sub.add_parser("reproduce", help="the paper's study on the built-in cases")
     p.add_argument("--out", default="reproduce-out", help="output folder")

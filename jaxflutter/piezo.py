@@ -171,3 +171,47 @@ def actuator_coupling(model: FEModel, layout: PatchLayout) -> Float[Array, "nb k
 def sensor_coupling(model: FEModel, layout: PatchLayout) -> Float[Array, "s nb"]:
     """K_φb (charge channels × free bending DOF) = K_bφᵀ of the sensor elements: q^s = −K_φb W_b."""
     return _channel_matrix(model, layout, layout.sensor_channel, layout.n_sensors).T
+
+
+def _channel_elements(where: str, entry, mesh) -> list[tuple[int, int]]:
+    """A channel of a layout file: a list of [i, j] pairs, or a rectangle {i = [lo, hi],
+    j = [lo, hi]} (inclusive)."""
+    if isinstance(entry, dict):
+        if set(entry) != {"i", "j"}:
+            raise ValueError(f"{where}: a rectangle needs exactly i = [lo, hi] and j = [lo, hi]")
+        (i0, i1), (j0, j1) = entry["i"], entry["j"]
+        return [(i, j) for i in range(int(i0), int(i1) + 1) for j in range(int(j0), int(j1) + 1)]
+    if not isinstance(entry, list) or not all(isinstance(p, list) and len(p) == 2 for p in entry):
+        raise ValueError(f"{where}: a channel is a list of [i, j] element pairs or a rectangle")
+    return [(int(i), int(j)) for i, j in entry]
+
+
+def layout_from_dict(data: dict, mesh: tuple[int, int], material_name: str | None = None
+                     ) -> PatchLayout:
+    """A layout from the parsed contents of a layout file (TOML)::
+
+        material = "pzt5a"            # or "mfc"; optional when the caller gives one
+        fibre_angle = 0.0             # degrees, x toward y (MFC)
+        actuators = [ [[0, 4], [0, 5]], { i = [8, 9], j = [4, 7] } ]   # one entry per channel
+        sensors = [ [[3, 5], [3, 6]] ]
+    """
+    from .materials import material
+
+    allowed = {"material", "fibre_angle", "actuators", "sensors"}
+    unknown = set(data) - allowed
+    if unknown:
+        raise ValueError(f"layout: unknown key(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
+    name = data.get("material", material_name)
+    if name not in ("pzt5a", "mfc"):
+        raise ValueError(f"layout.material must be 'pzt5a' or 'mfc', got {name!r}")
+    groups = {}
+    for key in ("actuators", "sensors"):
+        entries = data.get(key, [])
+        if not isinstance(entries, list):
+            raise ValueError(f"layout.{key} must be a list of channels")
+        groups[key] = [_channel_elements(f"layout.{key}[{c}]", e, mesh)
+                       for c, e in enumerate(entries)]
+    if not groups["actuators"]:
+        raise ValueError("layout.actuators: at least one actuator channel is needed")
+    return patch_layout(mesh, material(name), groups["actuators"], groups["sensors"],
+                        float(data.get("fibre_angle", 0.0)))

@@ -13,6 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .assembly import FEModel, deflection_matrix  # noqa: E402
+from .control import ClosedLoopResponse  # noqa: E402
 from .rom import ReducedModel  # noqa: E402
 from .simulate import STATUS_NAMES, LCOResponse, Trajectory  # noqa: E402
 from .sweep import SweepResult  # noqa: E402
@@ -88,4 +89,27 @@ def plot_mode_vs_lco(model: FEModel, rom: ReducedModel, response: LCOResponse, p
         axis.grid(alpha=0.3)
         axis.legend()
     fig.suptitle(f"first AEM vs LCO shape, λ = {float(response.lam):g}")
+    return _save(fig, path)
+
+
+def plot_control(response: ClosedLoopResponse, v_max: float, path, title: str = "") -> Path:
+    """Paper Fig. 5: w/h at the output point, demanded and applied voltages, and the EKF's
+    relative estimation error, against τ after switch-on."""
+    ts = np.asarray(response.ts)
+    fig, ax = plt.subplots(3, 1, figsize=(8, 9), sharex=True, layout="constrained")
+    ax[0].plot(ts, np.asarray(response.w), lw=0.7)
+    ax[0].set(ylabel="w/h at output point", title=title or "closed loop")
+    for k in range(response.voltage_applied.shape[1]):
+        line, = ax[1].plot(ts, np.asarray(response.voltage_applied)[:, k], lw=0.8,
+                           label=f"channel {k + 1} applied")
+        ax[1].plot(ts, np.asarray(response.voltage_demanded)[:, k], lw=0.5, ls="--",
+                   color=line.get_color(), label=f"channel {k + 1} demanded")
+    for v in (-v_max, v_max):
+        ax[1].axhline(v, color="k", lw=0.5, ls=":")
+    ax[1].set(ylabel="voltage (V)")
+    ax[1].legend(fontsize=7)
+    x, xh = np.asarray(response.q), np.asarray(response.q_estimate)
+    err = np.linalg.norm(x - xh, axis=1) / np.maximum(np.linalg.norm(x, axis=1), 1e-300)
+    ax[2].semilogy(ts, np.maximum(err, 1e-16), lw=0.7)
+    ax[2].set(xlabel="τ after switch-on", ylabel="EKF relative error (q̂)")
     return _save(fig, path)

@@ -37,3 +37,25 @@ def aem2_8(isotropic_8, isotropic_8_coalescence):
     """2 AEMs (Λ = 0, default λ0) of the 8 × 8 isotropic panel and their reduced model."""
     basis = jf.aeroelastic_modes(isotropic_8, 2, 0.0, lambda_coalescence=isotropic_8_coalescence)
     return jf.reduced_model(isotropic_8, basis)
+
+
+@pytest.fixture(scope="session")
+def patched():
+    """`isotropic-ss` (12 × 12) with the default PZT5A layout: (case, layout, FEModel)."""
+    from jaxflutter.cases import default_layout
+    from jaxflutter.piezo import assemble_with_patches
+
+    case = load_case("isotropic-ss")
+    layout = default_layout(case, "pzt5a")
+    return case, layout, assemble_with_patches(case.panel, layout)
+
+
+@pytest.fixture(scope="session")
+def controlled_rom(patched):
+    """2 AEMs of the patched panel with its actuator and sensor couplings."""
+    from jaxflutter.piezo import actuator_coupling, sensor_coupling
+
+    _, layout, model = patched
+    basis = jf.aeroelastic_modes(model, 2, 0.0)
+    return jf.reduced_model(model, basis, actuator_coupling=actuator_coupling(model, layout),
+                            sensor_coupling=sensor_coupling(model, layout))

@@ -144,3 +144,39 @@ def test_lco_and_sweep_json(tmp_path, capsys):
     assert rows[0]["frequency_rad_s"] is None
     assert abs(rows[2]["w_max_over_h"] - out["w_max_over_h"]) < 1e-9
     assert sweep_file.exists() and (tmp_path / "sweep.png").exists()
+
+
+LAYOUT = """
+material = "pzt5a"
+actuators = [ { i = [0, 1], j = [4, 7] }, { i = [8, 9], j = [4, 7] } ]
+sensors = [ [[3, 5], [3, 6]], { i = [10, 11], j = [5, 6] } ]
+"""
+
+
+@pytest.mark.slow
+def test_control_json_with_a_layout_file(tmp_path, capsys):
+    layout = _write(tmp_path, LAYOUT, "layout.toml")
+    assert cli.main(["control", "isotropic-ss", "--lam", "1400", "--actuator", "pzt5a",
+                     "--layout", layout, "--json", "--plot", str(tmp_path / "c.png")]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in ("w_max_over_h_open_loop", "w_max_over_h_controlled", "v_peak",
+                "v_peak_demanded", "status"):
+        assert key in out
+    assert out["status"] == "suppressed" and out["w_max_over_h_controlled"] < 0.01
+    assert out["v_peak"] == pytest.approx(820.0) and out["v_peak_demanded"] > 820.0
+    assert out["area_fraction"] == pytest.approx(22 / 144)  # the default layout, as a file
+    assert (tmp_path / "c.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize("text, field", [
+    ('material = "quartz"\nactuators = [[[0, 0]]]', "layout.material"),
+    ('actuators = [[[20, 0]]]', "outside"),
+    ('actuators = []', "layout.actuators"),
+    ('actuators = [[[0, 0]]]\nvoltage = 3', "unknown"),
+])
+def test_bad_layout_files(tmp_path, capsys, text, field):
+    layout = _write(tmp_path, text, "layout.toml")
+    assert cli.main(["control", "isotropic-ss", "--lam", "800", "--actuator", "pzt5a",
+                     "--layout", layout]) == 2
+    err = capsys.readouterr().err.strip()
+    assert field in err and len(err.splitlines()) == 1

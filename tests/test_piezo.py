@@ -18,7 +18,7 @@ def test_moment_per_volt_by_hand():
     np.testing.assert_allclose(piezo.moment_per_volt(pz, 0.0, h), [expected, expected, 0.0],
                                rtol=1e-12, atol=1e-18)
     mfc = jf.mfc()
-    e1, e2, g12, nu12 = 5.29e6, 1.10e6, 2.12e6, 0.25
+    e1, e2, nu12 = 5.29e6, 1.10e6, 0.25
     nu21 = nu12 * e2 / e1
     q11, q22, q12 = e1 / (1 - nu12 * nu21), e2 / (1 - nu12 * nu21), nu12 * e2 / (1 - nu12 * nu21)
     d11, d12 = 2.09e-8, -8.27e-9
@@ -30,13 +30,6 @@ def test_moment_per_volt_by_hand():
     np.testing.assert_allclose(turned[:2], [(q12 * d11 + q22 * d12) * scale,
                                             (q11 * d11 + q12 * d12) * scale], rtol=1e-10)
     assert abs(float(turned[2])) < 1e-10 * abs(float(turned[0]))
-
-
-@pytest.fixture(scope="module")
-def patched():
-    case = load_case("isotropic-ss")
-    layout = default_layout(case, "pzt5a")
-    return case, layout, piezo.assemble_with_patches(case.panel, layout)
 
 
 def test_default_layout_covers_22_elements(patched):

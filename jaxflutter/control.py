@@ -1,0 +1,180 @@
+"""LQR state feedback with an extended Kalman–Bucy filter on the sensor charges, voltage
+saturation, and the closed-loop suppression run (paper section III, eqs. 24–36, Fig. 5).
+
+**Units and time scale.** Everything runs in the reduced model's units (`jaxflutter.rom`):
+state X = (q̂, q̂') with q̂ = q/h, time τ = ω0 t, voltages U in volts, sensor charges Y = C X in
+the charge units of the piezoelectric constants. The weights of eqs. 38–39 are written with
+separate constants (with one c for both, as printed, c cancels from the gain; DESIGN.md):
+
+- LQR: Q = c_Q diag(ω̂_r, ω̂_r), R = c_R I, with ω̂_r = ω_r/ω0 the basis frequencies (the
+  paper's ρh is 1 in these units: the modal mass matrix is the identity).
+- EKF: Q_e = c_e I (process noise intensity on X), R_e = C Cᵀ + ε tr(C Cᵀ)/s I (the paper's
+  C Cᵀ, regularised by `r_e_regularisation` ε so that it stays invertible; with at most as many
+  sensor channels as modes C Cᵀ is already regular and ε only guards round-off).
+
+**EKF** (eqs. 31–36): dX̂/dτ = f(X̂, U) + K_e (Y − C X̂), dP_e/dτ = F P_e + P_e Fᵀ −
+P_e Cᵀ R_e⁻¹ C P_e + Q_e, K_e = P_e Cᵀ R_e⁻¹, F = ∂f/∂X at X̂ from `jax.jacfwd` of the
+nonlinear reduced dynamics with U held fixed. Initial estimate X̂ = 0 (the controller knows
+nothing of the LCO when switched on), P_e(0) = `p0` I.
+
+**Closed loop** (Fig. 5): an open-loop run to the developed LCO, then — one diffrax solve —
+plant + EKF + Riccati ODE with U = −K X̂ applied clipped at ±V_max (hard clip; `smooth=True`
+uses V_max tanh(U/V_max) for gradients). Demanded and applied voltages are both reported.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import optimistix as optx
+from jaxtyping import Array, Float
+
+from ._checks import check_nonnegative, check_positive
+from .riccati import lqr_gain
+from .rom import ReducedModel
+from .simulate import LCOSettings, lco_response
+
+#: Flatness threshold of a suppressed response (W_max/h over the final window; DESIGN.md).
+SUPPRESSED_TOLERANCE = 0.01
+
+
+@dataclasses.dataclass(frozen=True)
+class ControlWeights:
+    """c_Q, c_R (LQR), c_e (EKF process noise), the R_e regularisation ε and the initial
+    covariance p0 (module docstring). The default c_R/c_Q = 1e-4 (V⁻² per unit state weight)
+    makes the demanded peak voltage a few times V_max on `isotropic-ss` at λ = 1400 with the
+    default PZT5A layout, so the clip is active, as in the paper's Fig. 5; much smaller values
+    give gains so large that the filter/plant loop becomes too stiff for the explicit solver
+    (reported as a failed run, never as a number). With R_e = C Cᵀ the measurement weight is of
+    the order of the signal itself; c_e = 1e3 makes the filter converge from X̂ = 0 to < 1 %
+    within about three LCO cycles at λ = 800 (c_e = 1: some 25 cycles) while the loop at
+    λ = 1400 is flat (W/h < 0.01) after about 8 cycles; c_e = 1e4 converges faster still but
+    makes the demanded voltage ten times larger and the suppression four times slower."""
+
+    c_q: float = 1.0
+    c_r: float = 1e-4
+    c_e: float = 1e3
+    r_e_regularisation: float = 1e-9
+    p0: float = 1.0
+
+    def __post_init__(self):
+        for name in ("c_q", "c_r", "c_e", "p0"):
+            check_positive(name, getattr(self, name))
+        check_nonnegative("r_e_regularisation", self.r_e_regularisation)
+
+
+def lqr_weights(rom: ReducedModel, weights: ControlWeights = ControlWeights()):
+    """(Q, R) of eq. 38 in the reduced model's units (module docstring)."""
+    w = rom.basis.frequencies_rad_s / rom.omega0
+    Q = weights.c_q * jnp.diag(jnp.concatenate([w, w]))
+    R = weights.c_r * jnp.eye(rom.actuation.shape[1])
+    return Q, R
+
+
+def controller_gain(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0,
+                    weights: ControlWeights = ControlWeights()) -> Float[Array, "k 2n"]:
+    """The LQR gain K (volts per unit state) designed on the linear model at `lam`."""
+    if rom.actuation.shape[1] == 0:
+        raise ValueError("the reduced model has no actuators: build it with actuator_coupling")
+    Q, R = lqr_weights(rom, weights)
+    return lqr_gain(rom.linear_state_matrix(lam, yaw_deg, ca), rom.input_matrix(), Q, R)
+
+
+def kalman_weights(rom: ReducedModel, weights: ControlWeights = ControlWeights()):
+    """(Q_e, R_e) of eq. 39 (module docstring)."""
+    C = rom.output_matrix()
+    if C.shape[0] == 0:
+        raise ValueError("the reduced model has no sensors: build it with sensor_coupling")
+    cc = C @ C.T
+    s = cc.shape[0]
+    R_e = cc + weights.r_e_regularisation * jnp.trace(cc) / s * jnp.eye(s)
+    return weights.c_e * jnp.eye(C.shape[1]), R_e
+
+
+def _saturate(u, v_max, smooth):
+    return v_max * jnp.tanh(u / v_max) if smooth else jnp.clip(u, -v_max, v_max)
+
+
+class ClosedLoopResponse(eqx.Module):
+    """A suppression run. Arrays over the closed-loop samples `ts` (τ, from switch-on):
+    `q` (T, n) plant, `q_estimate` (T, n) EKF, `voltage_demanded`, `voltage_applied` (T, k),
+    `w` (T,) w/h at the output point. Scalars: `w_max_over_h_open_loop` (the developed LCO
+    before switch-on), `w_max_over_h_controlled` (max |w|/h over the final `settle_window`),
+    `v_peak` (applied), `v_peak_demanded`, `estimation_error` (relative state error at the end),
+    `suppressed` (controlled amplitude below `SUPPRESSED_TOLERANCE`), `success` (the solver
+    finished)."""
+
+    ts: Float[Array, " T"]
+    q: Float[Array, "T n"]
+    q_estimate: Float[Array, "T n"]
+    voltage_demanded: Float[Array, "T k"]
+    voltage_applied: Float[Array, "T k"]
+    w: Float[Array, " T"]
+    w_max_over_h_open_loop: Float[Array, ""]
+    w_max_over_h_controlled: Float[Array, ""]
+    v_peak: Float[Array, ""]
+    v_peak_demanded: Float[Array, ""]
+    estimation_error: Float[Array, ""]
+    suppressed: Array
+    success: Array
+
+
+def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0, ca=0.0, *,
+                v_max, weights: ControlWeights = ControlWeights(), duration: float = 10.0,
+                settle_window: float = 2.0, samples: int = 4000,
+                open_loop: LCOSettings = LCOSettings(), smooth: bool = False,
+                x_on: Float[Array, " 2n"] | None = None) -> ClosedLoopResponse:
+    """Develop the LCO open loop (`open_loop` settings), switch the LQR + EKF controller on and
+    run `duration` (τ) closed loop; `x_on` overrides the switch-on state (e.g. a stored one for
+    gradient studies). Measures as in `ClosedLoopResponse`."""
+    n = rom.size
+    if x_on is None:
+        developed = lco_response(rom, lam, yaw_deg, ca, open_loop)
+        x_on = jnp.concatenate([developed.window.q[-1], developed.window.q_dot[-1]])
+        w_open = developed.w_max_over_h
+    else:
+        w_open = jnp.nan
+    C = rom.output_matrix()
+    Q_e, R_e = kalman_weights(rom, weights)
+    R_e_inv = jnp.linalg.inv(R_e)
+    m = 2 * n
+
+    def plant(x, u):
+        return rom.state_derivative(x, lam, yaw_deg, ca, u)
+
+    def field(t, y, args):
+        x, xh, P = y
+        u = _saturate(-gain @ xh, v_max, smooth)
+        F = jax.jacfwd(plant)(xh, u)
+        K_e = P @ C.T @ R_e_inv
+        dx = plant(x, u)
+        dxh = plant(xh, u) + K_e @ (C @ x - C @ xh)
+        dP = F @ P + P @ F.T - K_e @ C @ P + Q_e
+        return dx, dxh, 0.5 * (dP + dP.T)
+
+    y0 = (x_on, jnp.zeros(m), weights.p0 * jnp.eye(m))
+    ts = jnp.linspace(0.0, duration, samples)
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(field), diffrax.Dopri8(), 0.0, duration, None, y0,
+        saveat=diffrax.SaveAt(ts=ts),
+        stepsize_controller=diffrax.PIDController(rtol=open_loop.rtol, atol=open_loop.atol,
+                                                  norm=optx.max_norm),
+        max_steps=open_loop.max_steps, throw=False)
+    x, xh, _ = sol.ys
+    demanded = -xh @ gain.T
+    applied = _saturate(demanded, v_max, smooth)
+    w = x[:, :n] @ rom.output[0]
+    settle = ts >= duration - settle_window
+    controlled = jnp.max(jnp.where(settle, jnp.abs(w), 0.0))
+    err = jnp.linalg.norm(x[-1] - xh[-1]) / jnp.maximum(jnp.linalg.norm(x[-1]), 1e-300)
+    success = (sol.result == diffrax.RESULTS.successful) & jnp.all(jnp.isfinite(x))
+    return ClosedLoopResponse(
+        ts=ts, q=x[:, :n], q_estimate=xh[:, :n], voltage_demanded=demanded,
+        voltage_applied=applied, w=w, w_max_over_h_open_loop=w_open,
+        w_max_over_h_controlled=controlled, v_peak=jnp.max(jnp.abs(applied)),
+        v_peak_demanded=jnp.max(jnp.abs(demanded)), estimation_error=err,
+        suppressed=success & (controlled < SUPPRESSED_TOLERANCE), success=success)

@@ -1,0 +1,52 @@
+"""The EKF tracking an LCO from a wrong estimate, and the saturated LQR + EKF closed loop
+suppressing the LCO of `isotropic-ss` at λ = 1400 (paper Fig. 5)."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxflutter import control
+
+CA = 0.01
+
+
+def test_ekf_tracks_the_lco_from_a_wrong_estimate(controlled_rom):
+    rom = controlled_rom
+    zero_gain = jnp.zeros((rom.actuation.shape[1], 2 * rom.size))  # no control: pure estimation
+    r = control.closed_loop(rom, zero_gain, 800.0, 0.0, CA, v_max=820.0, duration=3.0,
+                            samples=1500)
+    assert bool(r.success)
+    q = np.asarray(r.q)
+    err = np.linalg.norm(q - np.asarray(r.q_estimate), axis=1) / np.max(np.linalg.norm(q, axis=1))
+    assert err[0] > 0.5  # started from X̂ = 0
+    period = 2 * np.pi * float(rom.omega0) / 232.0  # τ per LCO cycle at λ = 800
+    first = float(r.ts[np.argmax(err < 0.01)])
+    assert np.all(err[np.asarray(r.ts) >= first] < 0.01)
+    assert first < 5 * period, f"< 1 % after {first / period:.1f} cycles"
+    np.testing.assert_allclose(float(r.w_max_over_h_controlled), float(r.w_max_over_h_open_loop),
+                               rtol=1e-3)  # the LCO itself is untouched
+
+
+def test_lco_at_1400_is_suppressed_with_clipped_voltage(controlled_rom):
+    rom = controlled_rom
+    gain = control.controller_gain(rom, 1400.0, 0.0, CA)
+    r = control.closed_loop(rom, gain, 1400.0, 0.0, CA, v_max=820.0)
+    assert bool(r.success) and bool(r.suppressed)
+    assert float(r.w_max_over_h_open_loop) > 1.5
+    np.testing.assert_allclose(float(r.v_peak), 820.0)  # the clip is active …
+    assert float(r.v_peak_demanded) > 820.0  # … the controller asked for more
+    period = 2 * np.pi * float(rom.omega0) / 311.0  # τ per LCO cycle at λ = 1400
+    after = np.asarray(r.ts) > 20 * period
+    assert np.max(np.abs(np.asarray(r.w)[after])) < 0.01  # flat within 20 cycles
+    smooth = control.closed_loop(rom, gain, 1400.0, 0.0, CA, v_max=820.0, smooth=True,
+                                 duration=5.0)
+    assert float(smooth.v_peak) < 820.0 and bool(smooth.suppressed)
+
+
+def test_control_needs_actuators_and_sensors(aem2_8):
+    with pytest.raises(ValueError, match="actuators"):
+        control.controller_gain(aem2_8, 800.0)
+    with pytest.raises(ValueError, match="sensors"):
+        control.kalman_weights(aem2_8)
+    with pytest.raises(ValueError, match="c_r"):
+        control.ControlWeights(c_r=0.0)
