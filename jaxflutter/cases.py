@@ -29,6 +29,10 @@ yaw = 0.0                      # degrees, from x toward y
 ca = 0.01                      # aerodynamic damping coefficient C_a
 [model]                        # optional
 basis = "aem:2"                # nm:N, aem:N, nm:MxF, aem:N@yaw,M@yaw,... (default aem:6)
+[patches]                      # optional: piezo patch pairs (top + bottom) on whole elements
+material = "pzt5a"             # or "mfc" (then fibre_angle = degrees from x toward y)
+actuators = [ { i = [0, 1], j = [4, 7] } ]   # one entry per voltage channel: a rectangle of
+sensors = [ [[3, 5], [3, 6]] ]               # elements (inclusive) or a list of [i, j]
 [materials.my_alloy]           # optional: E, nu, rho (isotropic; G optional)
 E = 10.0e6                     # or E1, E2, G12, nu12, rho (orthotropic)
 nu = 0.33
@@ -38,6 +42,7 @@ rho = 2.5e-4
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from pathlib import Path
@@ -67,8 +72,10 @@ class Case(eqx.Module):
     yaw: Float[Array, ""]
     ca: Float[Array, ""]
     basis: str = eqx.field(static=True)
+    patches: str | None = eqx.field(static=True)
 
-    def __init__(self, name: str, panel: Panel, yaw=0.0, ca=0.0, basis: str = DEFAULT_BASIS):
+    def __init__(self, name: str, panel: Panel, yaw=0.0, ca=0.0, basis: str = DEFAULT_BASIS,
+                 patches: dict | None = None):
         check_finite("flow.yaw", yaw)
         check_nonnegative("flow.ca", ca)
         self.name = name
@@ -76,12 +83,19 @@ class Case(eqx.Module):
         self.yaw = jnp.asarray(yaw, dtype=float)
         self.ca = jnp.asarray(ca, dtype=float)
         self.basis = str(parse_basis(basis))
+        if patches is not None:  # validated now, kept as JSON (a static, hashable field)
+            from .piezo import layout_from_dict
+
+            layout_from_dict(patches, panel.mesh, "pzt5a")
+        self.patches = None if patches is None else json.dumps(patches, sort_keys=True)
 
     def replace(self, *, mesh=None, yaw=None, ca=None, basis=None) -> Case:
         """A copy with another mesh, yaw, C_a or basis."""
         panel = self.panel if mesh is None else self.panel.with_mesh(mesh)
+        patches = None if self.patches is None else json.loads(self.patches)
         return Case(self.name, panel, self.yaw if yaw is None else yaw,
-                    self.ca if ca is None else ca, self.basis if basis is None else basis)
+                    self.ca if ca is None else ca, self.basis if basis is None else basis,
+                    patches)
 
     def inputs(self) -> dict:
         """The case as plain data (what a result records as its inputs)."""
@@ -151,7 +165,8 @@ def _check_keys(where: str, table: dict, allowed: set, required: set) -> None:
 
 def case_from_dict(data: dict) -> Case:
     """A `Case` from the parsed contents of a case file."""
-    _check_keys("case file", data, {"name", "panel", "flow", "materials", "model"}, {"panel"})
+    _check_keys("case file", data, {"name", "panel", "flow", "materials", "model", "patches"},
+                {"panel"})
     mats = {}
     for mname, table in data.get("materials", {}).items():
         if not isinstance(table, dict):
@@ -193,8 +208,11 @@ def case_from_dict(data: dict) -> Case:
     basis = model.get("basis", DEFAULT_BASIS)
     if not isinstance(basis, str):
         raise ValueError(f"model.basis must be a string such as \"aem:2\", got {basis!r}")
+    patches = data.get("patches")
+    if patches is not None and not isinstance(patches, dict):
+        raise ValueError("patches must be a table (see jaxflutter.piezo.layout_from_dict)")
     return Case(str(data.get("name", "case")), p, _number("flow.yaw", flow.get("yaw", 0.0)),
-                _number("flow.ca", flow.get("ca", 0.0)), basis)
+                _number("flow.ca", flow.get("ca", 0.0)), basis, patches)
 
 
 def load_case(name_or_path: str | Path) -> Case:
@@ -224,6 +242,16 @@ def build_reduced_model(case: Case, basis: str | None = None, lam0: float | None
     model = assemble(case.panel)
     spec = parse_basis(case.basis if basis is None else basis)
     return model, reduced_model(model, modal_basis(model, spec, float(case.yaw), lam0))
+
+
+def case_layout(case: Case, actuator: str = "pzt5a"):
+    """The case file's `[patches]` layout if it has one (its `material`, else `actuator`),
+    otherwise `default_layout(case, actuator)`."""
+    if case.patches is not None:
+        from .piezo import layout_from_dict
+
+        return layout_from_dict(json.loads(case.patches), case.panel.mesh, actuator)
+    return default_layout(case, actuator)
 
 
 def default_layout(case: Case, actuator: str = "pzt5a"):

@@ -196,7 +196,7 @@ def control_report(case: Case, lam: float, actuator: str, layout_file: str | Non
     material's V_max."""
     import tomllib
 
-    from .cases import default_layout
+    from .cases import case_layout
     from .control import ControlWeights, closed_loop, controller_gain
     from .piezo import (
         actuator_coupling,
@@ -210,7 +210,7 @@ def control_report(case: Case, lam: float, actuator: str, layout_file: str | Non
     if actuator not in ("pzt5a", "mfc"):
         raise ValueError(f"--actuator must be pzt5a or mfc, got {actuator!r}")
     if layout_file is None:
-        layout = default_layout(case, actuator)
+        layout = case_layout(case, actuator)
     else:
         try:
             data = tomllib.loads(Path(layout_file).read_text())
@@ -313,7 +313,8 @@ def build_parser() -> argparse.ArgumentParser:
     nonlinear_options(p)
     p.add_argument("--lam", required=True, help="dynamic pressure lambda")
     p.add_argument("--actuator", required=True, choices=("pzt5a", "mfc"))
-    p.add_argument("--layout", help="a TOML layout file (default: the case's default layout)")
+    p.add_argument("--layout", help="a TOML layout file (default: the case file's [patches], "
+                                    "else the preset's default layout)")
     p.set_defaults(func=_cmd_control)
 
     p = sub.add_parser("reproduce", help="the paper's study on the built-in cases")

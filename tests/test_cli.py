@@ -57,6 +57,8 @@ def test_flutter_json_on_a_case_file(tmp_path, capsys):
     (("nu = 0.33", "nu = 0.7"), "nu"),
     (("[flow]", "[flow]\nmach = 2.0"), "flow"),
     (("[flow]", "[model]\nbasis = \"aem:x\"\n[flow]"), "basis"),
+    (("[flow]", "[patches]\nactuators = [[[9, 0]]]\n[flow]"), "outside"),
+    (("[flow]", "[patches]\nmaterial = \"mfc\"\n[flow]"), "layout.actuators"),
 ])
 def test_bad_case_file_gets_one_clear_message(tmp_path, capsys, edit, field):
     path = _write(tmp_path, SMALL_CASE.replace(*edit))
@@ -180,3 +182,16 @@ def test_bad_layout_files(tmp_path, capsys, text, field):
                      "--layout", layout]) == 2
     err = capsys.readouterr().err.strip()
     assert field in err and len(err.splitlines()) == 1
+
+
+def test_case_file_patches_section(tmp_path):
+    from jaxflutter.cases import case_layout
+
+    text = SMALL_CASE.replace("[flow]", '[patches]\nmaterial = "mfc"\nfibre_angle = 30.0\n'
+                              'actuators = [{ i = [0, 1], j = [2, 3] }]\n'
+                              'sensors = [[[3, 3]]]\n[flow]')
+    case = load_case(_write(tmp_path, text))
+    layout = case_layout(case, "pzt5a")
+    assert layout.material.name == "mfc" and float(layout.fibre_angle) == 30.0
+    assert int(layout.covered.sum()) == 5 and layout.n_actuators == 1 and layout.n_sensors == 1
+    assert case.replace(yaw=10.0).patches == case.patches
