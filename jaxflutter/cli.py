@@ -267,6 +267,68 @@ def _cmd_control(args) -> int:
     return 0
 
 
+def placement_report(case: Case, actuator: str, area: float, lam: float | None = None,
+                     symmetric: bool = True, out: str | None = None, plot: str | None = None
+                     ) -> dict:
+    """NFCG/NKFEG maps of `case` at the design λ (default 1.5 × λ_coalescence) and the layout
+    they select for `area` of the panel (see `jaxflutter.placement`)."""
+    from .flutter import lambda_coalescence
+    from .materials import material
+    from .placement import ACTUATOR_SHARE, layout_from_maps, nfcg_map, nkfeg_map
+    from .rom import modal_basis, reduced_model
+
+    if actuator not in ("pzt5a", "mfc"):
+        raise ValueError(f"--actuator must be pzt5a or mfc, got {actuator!r}")
+    if not 0.0 < area <= 1.0:
+        raise ValueError(f"--area must lie in (0, 1], got {area!r}")
+    model = assemble(case.panel)
+    yaw, ca = float(case.yaw), float(case.ca)
+    if lam is None:
+        lam = 1.5 * lambda_coalescence(model, yaw)
+    elif lam <= 0:
+        raise ValueError(f"design lambda must be positive, got {lam!r}")
+    rom = reduced_model(model, modal_basis(model, case.basis, yaw))
+    piezo_material = material(actuator)
+    nfcg = np.asarray(nfcg_map(model, rom, piezo_material, lam, yaw, ca))
+    nkfeg = np.asarray(nkfeg_map(model, rom, piezo_material, lam, yaw, ca))
+    layout, data = layout_from_maps(case.panel.mesh, piezo_material, nfcg, nkfeg, area,
+                                    symmetric)
+    report = {"case": case.name, "actuator": actuator, "design_lam": lam,
+              "area_fraction": layout.area_fraction, "elements": int(layout.covered.sum()),
+              "actuator_share": ACTUATOR_SHARE, "symmetric": symmetric, "layout": data,
+              "nfcg": nfcg.tolist(), "nkfeg": nkfeg.tolist(), "inputs": case.inputs()}
+    if out:
+        lines = [f'material = "{data["material"]}"', f'fibre_angle = {data["fibre_angle"]}',
+                 f"actuators = {json.dumps(data['actuators'])}",
+                 f"sensors = {json.dumps(data['sensors'])}"]
+        Path(out).write_text("\n".join(lines) + "\n")
+        report["out"] = out
+    if plot:
+        from .plotting import plot_placement
+
+        report["plot"] = str(plot_placement(case.panel.mesh, nfcg, nkfeg, layout, plot,
+                                            f"{case.name}, {actuator}, design λ = {lam:.0f}"))
+    return report
+
+
+def _cmd_placement(args) -> int:
+    case = _case_from_args(args)
+    lam = None if args.lam is None else _parse_float("--lam", args.lam)
+    report = placement_report(case, args.actuator, _parse_float("--area", args.area), lam,
+                              not args.asymmetric, args.out, args.plot)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        print(f"case {case.name}, {args.actuator}, design lambda {report['design_lam']:.2f}: "
+              f"{report['elements']} elements ({report['area_fraction']:.1%})")
+        for key in ("actuators", "sensors"):
+            for c, group in enumerate(report["layout"][key]):
+                print(f"  {key[:-1]} channel {c}: " + " ".join(f"({i},{j})" for i, j in group))
+        if args.out:
+            print(f"layout written to {args.out}")
+    return 0
+
+
 def _cmd_reproduce(args) -> int:
     from .reproduce import reproduce
 
@@ -316,6 +378,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--layout", help="a TOML layout file (default: the case file's [patches], "
                                     "else the preset's default layout)")
     p.set_defaults(func=_cmd_control)
+
+    p = sub.add_parser("placement", help="NFCG/NKFEG maps and the layout they select")
+    nonlinear_options(p)
+    p.add_argument("--actuator", required=True, choices=("pzt5a", "mfc"))
+    p.add_argument("--area", required=True, help="patch area as a fraction of the panel")
+    p.add_argument("--lam", help="design lambda (default 1.5 x lambda_coalescence)")
+    p.add_argument("--asymmetric", action="store_true", help="do not mirror about y = b/2")
+    p.add_argument("--out", metavar="LAYOUT.toml", help="write the layout (for control --layout)")
+    p.set_defaults(func=_cmd_placement)
 
     p = sub.add_parser("reproduce", help="the paper's study on the built-in cases")
     p.add_argument("--out", default="reproduce-out", help="output folder")

@@ -113,3 +113,30 @@ def plot_control(response: ClosedLoopResponse, v_max: float, path, title: str = 
     ax[2].semilogy(ts, np.maximum(err, 1e-16), lw=0.7)
     ax[2].set(xlabel="τ after switch-on", ylabel="EKF relative error (q̂)")
     return _save(fig, path)
+
+
+def plot_placement(mesh, nfcg, nkfeg, layout, path, title: str = "") -> Path:
+    """Paper Figs. 4, 6, 8, 11: the NFCG and NKFEG maps over the elements and the selected
+    layout (actuators A, sensors S)."""
+    nx, ny = mesh
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4), layout="constrained")
+    for a, values, name in ((ax[0], nfcg, "NFCG ‖K_LQR‖"), (ax[1], nkfeg, "NKFEG ‖K_Kalman‖")):
+        im = a.imshow(np.asarray(values).reshape(ny, nx), origin="lower", cmap="viridis")
+        fig.colorbar(im, ax=a, shrink=0.8)
+        a.set(title=name, xlabel="element i (x, flow →)", ylabel="element j (y)")
+    roles = np.zeros((ny, nx))
+    act = np.asarray(layout.actuator_channel).reshape(ny, nx)
+    sen = np.asarray(layout.sensor_channel).reshape(ny, nx)
+    roles[act >= 0] = 1
+    roles[sen >= 0] = 2
+    ax[2].imshow(roles, origin="lower", cmap="Pastel1", vmin=0, vmax=8)
+    for j in range(ny):
+        for i in range(nx):
+            if act[j, i] >= 0:
+                ax[2].text(i, j, f"A{act[j, i] + 1}", ha="center", va="center", fontsize=7)
+            elif sen[j, i] >= 0:
+                ax[2].text(i, j, f"S{sen[j, i] + 1}", ha="center", va="center", fontsize=7)
+    ax[2].set(title=f"layout ({layout.area_fraction:.1%} of the area)", xlabel="element i",
+              ylabel="element j")
+    fig.suptitle(title)
+    return _save(fig, path)
