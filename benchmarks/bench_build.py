@@ -8,22 +8,13 @@ from __future__ import annotations
 
 import os
 import platform
-import statistics
 import time
 
 import jax
+from _timing import median_time
 
 import jaxflutter as jf
 from jaxflutter.cases import load_case
-
-
-def _median_time(fn, repeat):
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
 
 
 def main():
@@ -39,7 +30,7 @@ def main():
         model = jf.assemble(panel)
         model.bending.block_until_ready()
         first = time.perf_counter() - t
-        compiled = _median_time(lambda: jf.assemble(panel).bending.block_until_ready(), 5)
+        compiled = median_time(lambda: jf.assemble(panel).bending.block_until_ready(), 5)
         if n <= 16:
             t = time.perf_counter()
             fb = jf.flutter_boundary(model, 0.0, 0.01)

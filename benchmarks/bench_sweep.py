@@ -24,6 +24,7 @@ import time
 import jax
 import numpy as np
 import scipy.integrate
+from _timing import median_time
 
 import jaxflutter as jf
 from jaxflutter.cases import build_reduced_model, load_case
@@ -92,14 +93,6 @@ def _rk4_amplitudes(r, lams, ca, settings, substeps):
     return amp
 
 
-def _median(fn, repeat):
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
-
 
 def main(argv=None):
     ap = argparse.ArgumentParser()
@@ -125,7 +118,7 @@ def main(argv=None):
     t = time.perf_counter()
     run_jax(lams)
     first = time.perf_counter() - t
-    jax_time = _median(lambda: run_jax(lams), args.repeat)
+    jax_time = median_time(lambda: run_jax(lams), args.repeat)
     compile_time = max(first - jax_time, 0.0)
 
     reference = run_jax(subset, jf.LCOSettings(rtol=1e-12, atol=1e-14, max_steps=2_000_000))
@@ -147,7 +140,7 @@ def main(argv=None):
         if rk_err <= target or substeps >= 64:
             break
         substeps *= 2
-    rk_time = _median(lambda: _rk4_amplitudes(r, lams, ca, settings, substeps), 1)
+    rk_time = median_time(lambda: _rk4_amplitudes(r, lams, ca, settings, substeps), 1)
     dt = settings.window / (settings.samples - 1) / substeps
 
     print(f"\n{args.points} λ in [550, 1400], 2 AEMs, horizon τ = {settings.duration:g}, window "
@@ -156,8 +149,8 @@ def main(argv=None):
           "jaxflutter at rtol 1e-12\n")
     print("| method | time for all λ, s | vs jaxflutter | max rel. error |")
     print("| --- | --- | --- | --- |")
-    print(f"| jaxflutter `lco_sweep` (Dopri8, one solve of the vmapped stacked ROMs; compile {compile_time:.1f} s apart) | "
-          f"{jax_time:.2f} | 1 | {jax_err:.1e} |")
+    print(f"| jaxflutter `lco_sweep` (Dopri8, one solve of the stacked ROMs; compile "
+          f"{compile_time:.1f} s apart) | {jax_time:.2f} | 1 | {jax_err:.1e} |")
     print(f"| SciPy solve_ivp DOP853 loop (timed on {args.scipy_subset} λ, median × "
           f"{args.points}) | {scipy_total:.1f} | {scipy_total / jax_time:.0f}× slower | "
           f"{scipy_err:.1e} |")

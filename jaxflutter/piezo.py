@@ -148,12 +148,18 @@ def assemble_with_patches(panel: Panel, layout: PatchLayout, **kwargs) -> FEMode
     return assemble(panel, element_abd=abd, element_mass_per_area=mass, **kwargs)
 
 
+def element_coupling_vector(model: FEModel, material: Piezoelectric, fibre_angle
+                            ) -> Float[Array, " 16"]:
+    """−∫ B_kᵀ M_φ dA of a unit-density pair on one element (its 16 bending DOF), per volt."""
+    basis = model.basis
+    m_phi = moment_per_volt(material, fibre_angle, model.h)
+    return -jnp.einsum("g,gik,i->k", basis.weights, basis.Bk, m_phi)
+
+
 def _channel_matrix(model: FEModel, layout: PatchLayout, channel, n_channels
                     ) -> Float[Array, "nb c"]:
-    """−∫ B_kᵀ M_φ dA per element, density-scaled, summed into channel columns."""
-    basis = model.basis
-    m_phi = moment_per_volt(layout.material, layout.fibre_angle, model.h)
-    per_element = -jnp.einsum("g,gik,i->k", basis.weights, basis.Bk, m_phi)  # (16,)
+    """The element vectors, density-scaled, summed into channel columns."""
+    per_element = element_coupling_vector(model, layout.material, layout.fibre_angle)
     channel = np.asarray(channel)
     onehot = (channel[:, None] == np.arange(n_channels)[None, :]).astype(float)  # (nelem, c)
     weights = layout.density[:, None] * jnp.asarray(onehot)

@@ -27,7 +27,7 @@ from ._checks import check_positive
 from .assembly import FEModel
 from .control import ControlWeights, lqr_weights
 from .materials import Piezoelectric
-from .piezo import moment_per_volt
+from .piezo import element_coupling_vector
 from .riccati import solve_continuous_are
 from .rom import ReducedModel
 
@@ -35,9 +35,7 @@ from .rom import ReducedModel
 def element_couplings(model: FEModel, material: Piezoelectric, fibre_angle=0.0
                       ) -> Float[Array, "nelem nb"]:
     """K_bφ of a unit-density patch pair on each element alone (row e: element e)."""
-    basis = model.basis
-    m_phi = moment_per_volt(material, fibre_angle, model.h)
-    per_element = -jnp.einsum("g,gik,i->k", basis.weights, basis.Bk, m_phi)  # (16,)
+    per_element = element_coupling_vector(model, material, fibre_angle)
     nelem = model.element_bending_dofs.shape[0]
     full = jnp.zeros((nelem, model.n_full_bending))
     full = full.at[jnp.arange(nelem)[:, None], model.element_bending_dofs].add(per_element[None])
