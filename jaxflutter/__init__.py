@@ -26,8 +26,10 @@ from .assembly import (  # noqa: E402
 from .control import (  # noqa: E402
     ClosedLoopResponse as ClosedLoopResponse,
     ControlWeights as ControlWeights,
+    LambdaMax as LambdaMax,
     closed_loop as closed_loop,
     controller_gain as controller_gain,
+    lambda_max as lambda_max,
 )
 from .element import (  # noqa: E402
     ElementBasis as ElementBasis,

@@ -178,3 +178,82 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
         w_max_over_h_controlled=controlled, v_peak=jnp.max(jnp.abs(applied)),
         v_peak_demanded=jnp.max(jnp.abs(demanded)), estimation_error=err,
         suppressed=success & (controlled < SUPPRESSED_TOLERANCE), success=success)
+
+
+@dataclasses.dataclass(frozen=True)
+class LambdaMax:
+    """The maximum flutter-free dynamic pressure and how it was found: `lambda_max` (the
+    largest λ found suppressed; the next bracket point `lambda_fail` was not), `lambda_cr` (with
+    the patches), `ratio`, `redesigned` (controller redesigned at each λ, else fixed at
+    `design_lam`), `runs` ((λ, suppressed, W/h controlled, demanded peak V), …)."""
+
+    lambda_max: float
+    lambda_fail: float
+    lambda_cr: float
+    ratio: float
+    redesigned: bool
+    design_lam: float | None
+    runs: tuple
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def suppression_boundary(suppressed, lam_start: float, *, growth: float = 1.25,
+                         rtol: float = 5e-3, lam_limit: float = 1e5):
+    """The largest λ ≥ `lam_start` with `suppressed(λ)` True, for a predicate that is True up to
+    a boundary and False beyond: bracket by multiplying λ by `growth`, then bisect to `rtol`.
+    Returns (lam_ok, lam_fail, calls); `lam_ok` = None if `lam_start` itself fails."""
+    check_positive("lam_start", lam_start)
+    calls = []
+
+    def test(lam):
+        ok = bool(suppressed(lam))
+        calls.append((float(lam), ok))
+        return ok
+
+    if not test(lam_start):
+        return None, float(lam_start), calls
+    lo, hi = float(lam_start), float(lam_start) * growth
+    while test(hi):
+        lo, hi = hi, hi * growth
+        if hi > lam_limit:
+            raise ValueError(f"still suppressed at lam_limit = {lam_limit:g}")
+    while hi - lo > rtol * lo:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if test(mid) else (lo, mid)
+    return lo, hi, calls
+
+
+_closed_loop_jit = eqx.filter_jit(closed_loop)
+_gain_jit = eqx.filter_jit(controller_gain)
+
+
+def lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float, yaw_deg: float = 0.0,
+               ca: float = 0.0, weights: ControlWeights = ControlWeights(),
+               design_lam: float | None = None, start: float = 1.1, rtol: float = 5e-3,
+               **loop_options) -> LambdaMax:
+    """λ_max (DESIGN.md): at each λ, develop the open-loop LCO, switch LQR + EKF on, clip at
+    `v_max`, and call the run suppressed if W_max/h < 0.01 over the final settle window (and
+    the solver finished). The controller is redesigned at each λ, or fixed at `design_lam` if
+    given. Bracketing from `start` × λ_cr upward by ×1.25, then bisection to `rtol`.
+    `loop_options` go to `closed_loop` (duration, settle_window, …)."""
+    runs = []
+    fixed = None if design_lam is None else _gain_jit(rom, jnp.asarray(float(design_lam)),
+                                                       yaw_deg, ca, weights)
+
+    def suppressed(lam):
+        lam_a = jnp.asarray(float(lam))
+        gain = fixed if fixed is not None else _gain_jit(rom, lam_a, yaw_deg, ca, weights)
+        r = _closed_loop_jit(rom, gain, lam_a, yaw_deg, ca, v_max=v_max, weights=weights,
+                             **loop_options)
+        ok = bool(r.suppressed)
+        runs.append((float(lam), ok, float(r.w_max_over_h_controlled),
+                     float(r.v_peak_demanded)))
+        return ok
+
+    lo, hi, _ = suppression_boundary(suppressed, start * lambda_cr, rtol=rtol)
+    if lo is None:
+        raise ValueError(f"not suppressed even at {start:g} x lambda_cr = {start * lambda_cr:g}")
+    return LambdaMax(lo, hi, float(lambda_cr), lo / lambda_cr, design_lam is None,
+                     design_lam, tuple(runs))

@@ -50,3 +50,16 @@ def test_control_needs_actuators_and_sensors(aem2_8):
         control.kalman_weights(aem2_8)
     with pytest.raises(ValueError, match="c_r"):
         control.ControlWeights(c_r=0.0)
+
+
+def test_suppression_boundary_brackets_and_bisects():
+    threshold = 1234.5
+    lo, hi, calls = control.suppression_boundary(lambda lam: lam <= threshold, 600.0, rtol=1e-4)
+    assert lo <= threshold < hi and (hi - lo) <= 1e-4 * lo
+    assert calls[0] == (600.0, True) and len(calls) < 30
+    lo, hi, _ = control.suppression_boundary(lambda lam: False, 600.0)
+    assert lo is None and hi == 600.0
+    with pytest.raises(ValueError, match="lam_limit"):
+        control.suppression_boundary(lambda lam: True, 600.0, lam_limit=1e4)
+    with pytest.raises(ValueError, match="lam_start"):
+        control.suppression_boundary(lambda lam: True, -1.0)
