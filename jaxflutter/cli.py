@@ -2,8 +2,8 @@
 
 Subcommands: `flutter` (linear flutter boundaries of a case), `lco` (one limit-cycle run),
 `sweep` (a vectorised λ sweep of LCO amplitudes), `control` (LQR + EKF suppression of the LCO
-with piezoelectric patches) and `reproduce` (the main job: the paper's study on the built-in
-cases, written to a folder).
+with piezoelectric patches), `placement` (NFCG/NKFEG maps and the layout they select) and
+`reproduce` (the main job: the paper's study on the built-in cases, written to a folder).
 """
 
 from __future__ import annotations
@@ -190,7 +190,7 @@ def _cmd_sweep(args) -> int:
 
 
 def control_report(case: Case, lam: float, actuator: str, layout_file: str | None = None,
-                   plot: str | None = None) -> dict:
+                   plot: str | None = None, settings: LCOSettings = LCOSettings()) -> dict:
     """Suppress the LCO of `case` at `lam` with `actuator` patches (default layout unless a
     layout file is given): LQR designed at `lam`, EKF on the sensor charges, V clipped at the
     material's V_max."""
@@ -225,7 +225,7 @@ def control_report(case: Case, lam: float, actuator: str, layout_file: str | Non
     gain = controller_gain(rom, lam, float(case.yaw), float(case.ca), weights)
     v_max = float(layout.material.v_max)
     r = closed_loop(rom, gain, lam, float(case.yaw), float(case.ca), v_max=v_max,
-                    weights=weights)
+                    weights=weights, open_loop=settings)
     status = ("diverged" if not bool(r.success)
               else "suppressed" if bool(r.suppressed) else "not_suppressed")
     ok = bool(r.success)
@@ -251,7 +251,7 @@ def control_report(case: Case, lam: float, actuator: str, layout_file: str | Non
 def _cmd_control(args) -> int:
     case = _case_from_args(args)
     report = control_report(case, _parse_float("--lam", args.lam), args.actuator, args.layout,
-                            args.plot)
+                            args.plot, _settings(args))
     if args.json:
         print(json.dumps(report, indent=2))
     else:
