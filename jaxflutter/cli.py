@@ -3,7 +3,8 @@
 Subcommands: `flutter` (linear flutter boundaries of a case), `lco` (one limit-cycle run),
 `sweep` (a vectorised λ sweep of LCO amplitudes), `control` (LQR + EKF suppression of the LCO
 with piezoelectric patches), `placement` (NFCG/NKFEG maps and the layout they select) and
-`reproduce` (the main job: the paper's study on the built-in cases, written to a folder).
+`lambda-max` (the maximum flutter-free dynamic pressure with control) and `reproduce` (the main
+job: the paper's study on the built-in cases, written to a folder).
 """
 
 from __future__ import annotations
@@ -189,15 +190,13 @@ def _cmd_sweep(args) -> int:
     return 0
 
 
-def control_report(case: Case, lam: float, actuator: str, layout_file: str | None = None,
-                   plot: str | None = None, settings: LCOSettings = LCOSettings()) -> dict:
-    """Suppress the LCO of `case` at `lam` with `actuator` patches (default layout unless a
-    layout file is given): LQR designed at `lam`, EKF on the sensor charges, V clipped at the
-    material's V_max."""
+def _patched_reduced_model(case: Case, actuator: str, layout_file: str | None):
+    """(layout, patched FEModel, ROM with actuation and sensing) for `control`/`lambda-max`:
+    the layout file, else the case file's [patches], else the preset's default layout; the
+    case's basis computed on the patched panel."""
     import tomllib
 
     from .cases import case_layout
-    from .control import ControlWeights, closed_loop, controller_gain
     from .piezo import (
         actuator_coupling,
         assemble_with_patches,
@@ -206,7 +205,6 @@ def control_report(case: Case, lam: float, actuator: str, layout_file: str | Non
     )
     from .rom import modal_basis, reduced_model
 
-    check_lco_inputs(lam, float(case.yaw), float(case.ca))
     if actuator not in ("pzt5a", "mfc"):
         raise ValueError(f"--actuator must be pzt5a or mfc, got {actuator!r}")
     if layout_file is None:
@@ -221,6 +219,56 @@ def control_report(case: Case, lam: float, actuator: str, layout_file: str | Non
     basis = modal_basis(model, case.basis, float(case.yaw))  # AEMs of the patched panel
     rom = reduced_model(model, basis, actuator_coupling=actuator_coupling(model, layout),
                         sensor_coupling=sensor_coupling(model, layout))
+    return layout, model, rom
+
+
+def lambda_max_report(case: Case, actuator: str, layout_file: str | None = None,
+                      design_lam: float | None = None) -> dict:
+    """λ_cr with the patches on, λ_max and their ratio (`jaxflutter.control.lambda_max`)."""
+    from .control import ControlWeights, lambda_max
+
+    if design_lam is not None and design_lam <= 0:
+        raise ValueError(f"--design-lam must be positive, got {design_lam!r}")
+    layout, model, rom = _patched_reduced_model(case, actuator, layout_file)
+    yaw, ca = float(case.yaw), float(case.ca)
+    lambda_cr = flutter_boundary(model, yaw, ca).lambda_cr
+    weights = ControlWeights()
+    result = lambda_max(rom, lambda_cr, v_max=float(layout.material.v_max), yaw_deg=yaw, ca=ca,
+                        weights=weights, design_lam=design_lam)
+    return {"case": case.name, "actuator": actuator, "lambda_cr": lambda_cr,
+            "lambda_max": result.lambda_max, "ratio": result.ratio,
+            "lambda_fail": result.lambda_fail,
+            "choices": {"basis": case.basis, "controller": "redesigned at each lambda"
+                        if design_lam is None else f"fixed, designed at lambda {design_lam:g}",
+                        "v_max": float(layout.material.v_max), "suppressed_if": "W_max/h < 0.01 "
+                        "over the last tau = 2 of tau = 10 after switch-on",
+                        "area_fraction": layout.area_fraction, "weights":
+                        dataclasses.asdict(weights), "bisection_rtol": 5e-3},
+            "runs": [list(r) for r in result.runs], "inputs": case.inputs()}
+
+
+def _cmd_lambda_max(args) -> int:
+    case = _case_from_args(args)
+    design = None if args.design_lam is None else _parse_float("--design-lam", args.design_lam)
+    report = lambda_max_report(case, args.actuator, args.layout, design)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        print(f"case {case.name}, {args.actuator}: lambda_cr {report['lambda_cr']:.2f}, "
+              f"lambda_max {report['lambda_max']:.2f}, ratio {report['ratio']:.3f} "
+              f"({report['choices']['controller']})")
+    return 0
+
+
+def control_report(case: Case, lam: float, actuator: str, layout_file: str | None = None,
+                   plot: str | None = None, settings: LCOSettings = LCOSettings()) -> dict:
+    """Suppress the LCO of `case` at `lam` with `actuator` patches (default layout unless a
+    layout file is given): LQR designed at `lam`, EKF on the sensor charges, V clipped at the
+    material's V_max."""
+    from .control import ControlWeights, closed_loop, controller_gain
+
+    check_lco_inputs(lam, float(case.yaw), float(case.ca))
+    layout, model, rom = _patched_reduced_model(case, actuator, layout_file)
     weights = ControlWeights()
     gain = controller_gain(rom, lam, float(case.yaw), float(case.ca), weights)
     v_max = float(layout.material.v_max)
@@ -378,6 +426,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--layout", help="a TOML layout file (default: the case file's [patches], "
                                     "else the preset's default layout)")
     p.set_defaults(func=_cmd_control)
+
+    p = sub.add_parser("lambda-max", help="maximum flutter-free dynamic pressure with control")
+    p.add_argument("case", help=f"a preset ({', '.join(CASES)}) or a TOML case file")
+    p.add_argument("--actuator", required=True, choices=("pzt5a", "mfc"))
+    p.add_argument("--layout", help="a TOML layout file (default: as for control)")
+    p.add_argument("--design-lam", help="fix the controller at this lambda (default: redesign "
+                                        "at each lambda)")
+    p.add_argument("--basis", help="reduced-order basis (default: the case's)")
+    p.add_argument("--mesh", help="elements along x and y, e.g. 12x12")
+    p.add_argument("--yaw", help="flow yaw angle in degrees (from x toward y)")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(func=_cmd_lambda_max)
 
     p = sub.add_parser("placement", help="NFCG/NKFEG maps and the layout they select")
     nonlinear_options(p)

@@ -195,3 +195,13 @@ def test_case_file_patches_section(tmp_path):
     assert layout.material.name == "mfc" and float(layout.fibre_angle) == 30.0
     assert int(layout.covered.sum()) == 5 and layout.n_actuators == 1 and layout.n_sensors == 1
     assert case.replace(yaw=10.0).patches == case.patches
+
+
+@pytest.mark.parametrize("extra, field", [
+    (["--design-lam=-5"], "--design-lam"),
+    (["--layout", "no-such-layout.toml"], "--layout"),
+])
+def test_bad_lambda_max_arguments(capsys, extra, field):
+    assert cli.main(["lambda-max", "isotropic-ss", "--actuator", "pzt5a", *extra]) == 2
+    err = capsys.readouterr().err.strip()
+    assert field in err and len(err.splitlines()) == 1
