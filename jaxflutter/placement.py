@@ -29,7 +29,7 @@ from .control import ControlWeights, lqr_weights
 from .materials import Piezoelectric
 from .piezo import element_coupling_vector
 from .riccati import solve_continuous_are
-from .rom import ReducedModel
+from .rom import ReducedModel, modal_input_output
 
 
 def element_couplings(model: FEModel, material: Piezoelectric, fibre_angle=0.0
@@ -45,11 +45,8 @@ def element_couplings(model: FEModel, material: Piezoelectric, fibre_angle=0.0
 def _candidate_io(model: FEModel, rom: ReducedModel, material, fibre_angle):
     """Per-element modal actuation (nelem, n) and sensing (nelem, n) of unit-density pairs."""
     couplings = element_couplings(model, material, fibre_angle)
-    basis = rom.basis
-    m_inv = jnp.linalg.inv(basis.left.T @ model.mass @ basis.right)
-    act = -(couplings @ basis.left @ m_inv.T) / (model.h * model.omega0**2)
-    sens = -model.h * (couplings @ basis.right)
-    return act, sens
+    act, sens = modal_input_output(model, rom.basis, couplings.T, couplings)
+    return act.T, sens
 
 
 def nfcg_map(model: FEModel, rom: ReducedModel, material: Piezoelectric, lam, yaw_deg=0.0,

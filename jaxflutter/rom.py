@@ -117,16 +117,21 @@ def _nodal_w(model: FEModel, vectors: np.ndarray) -> np.ndarray:
     return full[0::4].T.reshape(-1, ny + 1, nx + 1)
 
 
-def half_wave_numbers(model: FEModel, vectors) -> np.ndarray:
-    """(m, n): the dominant half-wave numbers along x and y of each column of `vectors`
-    (nb, k), from a sine series of w on the nodes. Shape (k, 2)."""
+def _sine_coefficients(model: FEModel, vectors: np.ndarray) -> np.ndarray:
+    """Sine-series coefficients c[k, m−1, n−1] of w on the nodes for each column k."""
     nx, ny = model.mesh
     w = _nodal_w(model, np.asarray(vectors))
     x = np.linspace(0.0, 1.0, nx + 1)
     y = np.linspace(0.0, 1.0, ny + 1)
     sx = np.sin(np.pi * np.arange(1, nx + 1)[:, None] * x[None, :])  # (m, i)
     sy = np.sin(np.pi * np.arange(1, ny + 1)[:, None] * y[None, :])  # (n, j)
-    c = np.einsum("kji,mi,nj->kmn", w, sx, sy)
+    return np.einsum("kji,mi,nj->kmn", w, sx, sy)
+
+
+def half_wave_numbers(model: FEModel, vectors) -> np.ndarray:
+    """(m, n): the dominant half-wave numbers along x and y of each column of `vectors`
+    (nb, k), from a sine series of w on the nodes. Shape (k, 2)."""
+    c = _sine_coefficients(model, vectors)
     flat = np.abs(c).reshape(c.shape[0], -1).argmax(axis=1)
     m, n = np.unravel_index(flat, c.shape[1:])
     return np.stack([m + 1, n + 1], axis=1)
@@ -135,7 +140,6 @@ def half_wave_numbers(model: FEModel, vectors) -> np.ndarray:
 def _purify_degenerate(model: FEModel, omega2: np.ndarray, shapes: np.ndarray) -> np.ndarray:
     """Rotate every degenerate cluster of natural modes (e.g. (2,1)/(1,2) of a square) onto
     vectors of one half-wave family each; eigh returns an arbitrary mix of them."""
-    nx, ny = model.mesh
     mass = np.asarray(model.mass)
     out = shapes.copy()
     k = 0
@@ -145,12 +149,7 @@ def _purify_degenerate(model: FEModel, omega2: np.ndarray, shapes: np.ndarray) -
             end += 1
         if end - k > 1:
             v = shapes[:, k:end]
-            w = _nodal_w(model, v)
-            x = np.linspace(0.0, 1.0, nx + 1)
-            y = np.linspace(0.0, 1.0, ny + 1)
-            sx = np.sin(np.pi * np.arange(1, nx + 1)[:, None] * x[None, :])
-            sy = np.sin(np.pi * np.arange(1, ny + 1)[:, None] * y[None, :])
-            c = np.einsum("kji,mi,nj->kmn", w, sx, sy).reshape(end - k, -1)
+            c = _sine_coefficients(model, v).reshape(end - k, -1)
             strongest = np.argsort(-np.sum(c**2, axis=0))[: end - k]
             v = v @ np.linalg.inv(c[:, strongest].T)  # each column one (m, n)
             # Löwdin M-orthonormalisation keeps the columns as close to pure as possible.
@@ -439,6 +438,14 @@ class ReducedModel(eqx.Module):
         return self.basis.right
 
 
+def modal_input_output(model: FEModel, basis: ModalBasis, actuator_coupling, sensor_coupling):
+    """(actuation (n, k), sensing (s, n)) in the reduced model's units (`ReducedModel`):
+    −M̄⁻¹ Φ_Lᵀ K_bφ / (h ω0²) and −h K_φb Φ_R."""
+    m_inv = jnp.linalg.inv(basis.left.T @ model.mass @ basis.right)
+    actuation = -(m_inv @ (basis.left.T @ actuator_coupling)) / (model.h * model.omega0**2)
+    return actuation, -model.h * (sensor_coupling @ basis.right)
+
+
 def reduced_model(model: FEModel, basis: ModalBasis, output_points=None,
                   panel_grid_per_element: int = 4, actuator_coupling=None,
                   sensor_coupling=None) -> ReducedModel:
@@ -473,6 +480,7 @@ def reduced_model(model: FEModel, basis: ModalBasis, output_points=None,
     if kbp.shape[0] != nb or kpb.shape[1] != nb:
         raise ValueError(f"actuator_coupling must be ({nb}, k) and sensor_coupling (s, {nb}); "
                          f"got {kbp.shape} and {kpb.shape}")
+    actuation, sensing = modal_input_output(model, basis, kbp, kpb)
     return ReducedModel(
         stiffness=project(model.linear_stiffness, w0sq),
         aero_x=project(model.d110 / model.a**3 * model.ax, w0sq),
@@ -483,8 +491,7 @@ def reduced_model(model: FEModel, basis: ModalBasis, output_points=None,
         output=deflection_matrix(model, pts) @ right,
         output_points=jnp.asarray(pts),
         panel_output=deflection_matrix(model, panel_grid(model, panel_grid_per_element)) @ right,
-        actuation=-(m_inv @ (left.T @ kbp)) / (model.h * w0sq),
-        sensing=-model.h * (kpb @ right),
+        actuation=actuation, sensing=sensing,
         omega0=model.omega0, h=model.h, basis=basis)
 
 

@@ -41,6 +41,11 @@ def test_default_layout_covers_22_elements(patched):
     covered = layout.covered
     np.testing.assert_allclose(mass[~covered], bare.mass_per_area)
     np.testing.assert_allclose(mass[covered], bare.mass_per_area + 2 * 7.10e-4 * 0.009)
+    # Independent: the covered elements' ABD is that of the stack [PZT5A, host, PZT5A].
+    pz = jf.pzt5a()
+    stack = jf.Laminate([jf.Ply(pz, 0.009), *bare.plies, jf.Ply(pz, 0.009)])
+    np.testing.assert_allclose(abd[covered], np.broadcast_to(stack.abd_matrix(), (22, 6, 6)),
+                               rtol=1e-12, atol=1e-9 * float(stack.abd_matrix().max()))
     assert np.all(np.asarray(abd[covered, 3, 3]) > float(bare.abd_matrix()[3, 3]))
     # Normalisation stays the bare panel's.
     assert float(model.d110) == pytest.approx(float(bare.d110))
