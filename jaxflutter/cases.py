@@ -33,6 +33,8 @@ basis = "aem:2"                # nm:N, aem:N, nm:MxF, aem:N@yaw,M@yaw,... (defau
 material = "pzt5a"             # or "mfc" (then fibre_angle = degrees from x toward y)
 actuators = [ { i = [0, 1], j = [4, 7] } ]   # one entry per voltage channel: a rectangle of
 sensors = [ [[3, 5], [3, 6]] ]               # elements (inclusive) or a list of [i, j]
+embedded_depth = 0.002         # optional: layers embedded this far below each face (they
+                               # replace host plies there); absent: bonded on the faces
 [materials.my_alloy]           # optional: E, nu, rho (isotropic; G optional)
 E = 10.0e6                     # or E1, E2, G12, nu12, rho (orthotropic)
 nu = 0.33

@@ -89,6 +89,30 @@ class Laminate(eqx.Module):
             D = D + qbar * (z1**3 - z0**3) / 3.0
         return A, B, D
 
+    def _overlaps(self, z0, z1):
+        """Per ply: the part of [z0, z1] inside it, as (lower, upper) arrays (empty: lower = upper)."""
+        z = self.interfaces()
+        lower = jnp.clip(z0, z[:-1], z[1:])
+        upper = jnp.clip(z1, z[:-1], z[1:])
+        return lower, upper
+
+    def abd_between(self, z0, z1) -> Float[Array, "6 6"]:
+        """[[A, B], [B, D]] of the material of this stack lying in z ∈ [z0, z1] only (the part
+        an embedded layer replaces)."""
+        lower, upper = self._overlaps(z0, z1)
+        out = jnp.zeros((6, 6))
+        for k, ply in enumerate(self.plies):
+            qbar = transformed_reduced_stiffness(ply.material.reduced_stiffness(), ply.angle)
+            a, b = lower[k], upper[k]
+            out = out + jnp.block([[qbar * (b - a), qbar * (b**2 - a**2) / 2],
+                                   [qbar * (b**2 - a**2) / 2, qbar * (b**3 - a**3) / 3]])
+        return out
+
+    def mass_between(self, z0, z1) -> Float[Array, ""]:
+        """Σ ρ_k × (thickness of ply k inside z ∈ [z0, z1])."""
+        lower, upper = self._overlaps(z0, z1)
+        return sum(p.material.rho * (upper[k] - lower[k]) for k, p in enumerate(self.plies))
+
     def abd_matrix(self) -> Float[Array, "6 6"]:
         """[[A, B], [B, D]] acting on (ε⁰, κ)."""
         A, B, D = self.abd()

@@ -1,25 +1,29 @@
 """Piezoelectric patches: layouts, their mass and stiffness, actuator and sensor couplings
 (paper eqs. 2–4, 7–11, 19, 22).
 
-A patch is a pair of piezoelectric layers of thickness h_p bonded on the top and bottom faces of
-whole elements (z ∈ [h/2, h/2 + h_p] and [−h/2 − h_p, −h/2]); the pair is driven with equal
-and opposite voltages ±V, so its in-plane forces cancel (N_φ neglected) and it applies a bending
-moment per volt
+A patch is a pair of piezoelectric layers of thickness h_p on whole elements, symmetric about
+the host mid-plane: the top layer occupies z ∈ [z_i, z_i + h_p], the bottom one
+[−z_i − h_p, −z_i]. *Bonded* on the faces (the default), z_i = h/2 and the layers add to the
+host. *Embedded* in the laminate at a depth d below each face (`embedded_depth`), the layers
+replace the host material in z ∈ [h/2 − d − h_p, h/2 − d] (and its mirror), so the thickness stays
+h: z_i = h/2 − d − h_p ≥ 0. The pair is driven with equal and opposite voltages ±V, so its
+in-plane forces cancel (N_φ neglected) and it applies a bending moment per volt
 
-    M_φ = Q̄_p (d₁, d₂, 0)_θ · (h_p / e) · (h + h_p),
+    M_φ = ∫ Q̄_p d E z dz = Q̄_p (d₁, d₂, 0)_θ · (h_p / e) · (2 z_i + h_p),
 
-with e the field length: h_p for a through-thickness field (PZT5A: E = V/h_p, so
-M_φ = Q̄_p d (h + h_p)) and the electrode spacing for a field along the fibres (MFC,
-interdigitated electrodes: E = V/e). (d₁, d₂, 0)_θ is the free piezoelectric strain per unit field
-in the layer's principal axes turned by the fibre angle θ into panel axes (engineering shear).
+(h + h_p for bonded layers) with e the field length: h_p for a through-thickness field (PZT5A:
+E = V/h_p) and the electrode spacing for a field along the fibres (MFC, interdigitated
+electrodes: E = V/e). (d₁, d₂, 0)_θ is the free piezoelectric strain per unit field in the
+layer's principal axes turned by the fibre angle θ into panel axes (engineering shear).
 
-The patch layers add their A, B, D contributions and mass to the elements they cover — for
-actuators and sensors alike — scaled by a per-element density ρ_e ∈ [0, 1] (1 = a patch; the
-design issue differentiates through ρ_e). The actuator coupling per volt is, per element,
-K_bφ = −∫ B_kᵀ M_φ dA with κ = B_k w_b (so M_b Ẅ + … + K W = −K_bφ V, paper eq. 10), and
-the sensor output is the charge q^s = −K_φb W_b with K_φb = K_bφᵀ (reciprocity, eq. 11).
-Elements are grouped into voltage channels (actuators) and charge channels (sensors): one
-column of K_bφ (one row of K_φb) per channel, summed over the channel's elements.
+The patch layers add their A, B, D contributions and mass to the elements they cover (less those
+of the host material they replace, when embedded) — for actuators and sensors alike — scaled by a
+per-element density ρ_e ∈ [0, 1] (1 = a patch; the design issue differentiates through ρ_e). The
+actuator coupling per volt is, per element, K_bφ = −∫ B_kᵀ M_φ dA with κ = B_k w_b (so
+M_b Ẅ + … + K W = −K_bφ V, paper eq. 10), and the sensor output is the charge q^s = −K_φb W_b
+with K_φb = K_bφᵀ (reciprocity, eq. 11). Elements are grouped into voltage channels (actuators)
+and charge channels (sensors): one column of K_bφ (one row of K_φb) per channel, summed over the
+channel's elements.
 """
 
 from __future__ import annotations
@@ -42,7 +46,9 @@ class PatchLayout(eqx.Module):
     `actuator_channel`, `sensor_channel` (nelem,): the voltage / charge channel of each element,
     −1 for none (an element may be both: a self-sensing actuator). `material` the piezoelectric
     layer, `fibre_angle` (degrees, x toward y) its principal axis 1. Element (i, j) has index
-    j nx + i (`jaxflutter.assembly`).
+    j nx + i (`jaxflutter.assembly`). `embedded_depth` (length units of the panel): None for
+    layers bonded on the faces, else the depth of the embedded layers below each face (module
+    docstring).
     """
 
     material: Piezoelectric
@@ -53,6 +59,7 @@ class PatchLayout(eqx.Module):
     mesh: tuple[int, int] = eqx.field(static=True)
     n_actuators: int = eqx.field(static=True)
     n_sensors: int = eqx.field(static=True)
+    embedded_depth: float | None = eqx.field(static=True, default=None)
 
     @property
     def covered(self) -> np.ndarray:
@@ -68,12 +75,18 @@ class PatchLayout(eqx.Module):
 
 def patch_layout(mesh: tuple[int, int], material: Piezoelectric,
                  actuators: list[list[tuple[int, int]]], sensors: list[list[tuple[int, int]]],
-                 fibre_angle: float = 0.0, density=None) -> PatchLayout:
+                 fibre_angle: float = 0.0, density=None,
+                 embedded_depth: float | None = None) -> PatchLayout:
     """A layout from channel groups of element indices (i, j) (i along x, j along y).
 
     `actuators[c]` lists the elements of voltage channel c, `sensors[c]` those of charge
     channel c. An element may appear in one actuator and one sensor channel at most.
+    `embedded_depth`: None (bonded on the faces) or the embedded layers' depth below each face.
     """
+    if embedded_depth is not None:
+        embedded_depth = float(embedded_depth)
+        if not np.isfinite(embedded_depth) or embedded_depth < 0:
+            raise ValueError(f"layout.embedded_depth must be >= 0, got {embedded_depth}")
     nx, ny = mesh
     nelem = nx * ny
     act = np.full(nelem, -1)
@@ -100,23 +113,38 @@ def patch_layout(mesh: tuple[int, int], material: Piezoelectric,
         raise ValueError("density must lie in [0, 1]")
     return PatchLayout(material, jnp.asarray(fibre_angle, dtype=float), density,
                        jnp.asarray(act), jnp.asarray(sen), (nx, ny), len(actuators),
-                       len(sensors))
+                       len(sensors), embedded_depth)
 
 
-def _patch_pair_abd(material: Piezoelectric, fibre_angle, h) -> Float[Array, "6 6"]:
-    """A, B, D of the two patch layers about the host mid-plane (B cancels for the pair)."""
+def _inner_face(material: Piezoelectric, h, embedded_depth):
+    """z_i of the top layer's inner face (module docstring); embedded layers must fit in h/2."""
+    if embedded_depth is None:
+        return h / 2
+    z_i = h / 2 - embedded_depth - material.thickness
+    try:
+        fits = float(z_i) >= -1e-12 * float(h)
+    except jax.errors.ConcretizationTypeError:
+        fits = True  # traced host thickness: checked when called with numbers
+    if not fits:
+        raise ValueError(f"layout.embedded_depth = {embedded_depth:g}: two {material.name} layers "
+                         f"of {float(material.thickness):g} at that depth do not fit in the "
+                         f"host's thickness {float(h):g}")
+    return jnp.maximum(z_i, 0.0)
+
+
+def _layer_pair_abd(material: Piezoelectric, fibre_angle, z_i) -> Float[Array, "6 6"]:
+    """A, B, D of the two piezoelectric layers about the host mid-plane (B cancels)."""
     qbar = transformed_reduced_stiffness(material.reduced_stiffness(), fibre_angle)
-    hp = material.thickness
-    z_top = (h / 2, h / 2 + hp)
-    z_bot = (-h / 2 - hp, -h / 2)
-    A = sum(qbar * (z1 - z0) for z0, z1 in (z_top, z_bot))
-    B = sum(qbar * (z1**2 - z0**2) / 2 for z0, z1 in (z_top, z_bot))
-    D = sum(qbar * (z1**3 - z0**3) / 3 for z0, z1 in (z_top, z_bot))
-    return jnp.block([[A, B], [B, D]])
+    z_o = z_i + material.thickness
+    A = 2 * qbar * (z_o - z_i)
+    D = 2 * qbar * (z_o**3 - z_i**3) / 3
+    return jnp.block([[A, jnp.zeros((3, 3))], [jnp.zeros((3, 3)), D]])
 
 
-def moment_per_volt(material: Piezoelectric, fibre_angle, h) -> Float[Array, " 3"]:
-    """(M_x, M_y, M_xy) per volt of a top/bottom pair driven at ±V on a host of thickness h."""
+def moment_per_volt(material: Piezoelectric, fibre_angle, h, embedded_depth=None
+                    ) -> Float[Array, " 3"]:
+    """(M_x, M_y, M_xy) per volt of a top/bottom pair driven at ±V on a host of thickness h,
+    bonded on its faces or embedded `embedded_depth` below them."""
     t = jnp.deg2rad(fibre_angle)
     m, n = jnp.cos(t), jnp.sin(t)
     d1, d2 = material.d1, material.d2
@@ -124,21 +152,30 @@ def moment_per_volt(material: Piezoelectric, fibre_angle, h) -> Float[Array, " 3
     strain = jnp.stack([d1 * m * m + d2 * n * n, d1 * n * n + d2 * m * m, 2 * (d1 - d2) * m * n])
     qbar = transformed_reduced_stiffness(material.reduced_stiffness(), fibre_angle)
     hp = material.thickness
-    return qbar @ strain * (hp / material.electrode_spacing) * (h + hp)
+    z_i = _inner_face(material, h, embedded_depth)
+    return qbar @ strain * (hp / material.electrode_spacing) * (2 * z_i + hp)
 
 
 def patched_element_properties(panel: Panel, layout: PatchLayout
                                ) -> tuple[Float[Array, "nelem 6 6"], Float[Array, " nelem"]]:
     """Per-element ABD and mass per area of the panel with the layout's patches (density-scaled,
-    on every covered element: actuators and sensors alike)."""
+    on every covered element: actuators and sensors alike; embedded layers replace host
+    material)."""
     if tuple(layout.mesh) != tuple(panel.mesh):
         raise ValueError(f"layout: its mesh {layout.mesh} is not the panel's {panel.mesh}")
     lam = panel.laminate
+    material = layout.material
     nelem = layout.density.shape[0]
     rho = jnp.where(jnp.asarray(layout.covered), layout.density, 0.0)
-    pair = _patch_pair_abd(layout.material, layout.fibre_angle, lam.thickness)
-    abd = lam.abd_matrix()[None] + rho[:, None, None] * pair[None]
-    mass = lam.mass_per_area + rho * 2 * layout.material.rho * layout.material.thickness
+    z_i = _inner_face(material, lam.thickness, layout.embedded_depth)
+    added_abd = _layer_pair_abd(material, layout.fibre_angle, z_i)
+    added_mass = 2 * material.rho * material.thickness
+    if layout.embedded_depth is not None:
+        z_o = z_i + material.thickness
+        added_abd = added_abd - lam.abd_between(z_i, z_o) - lam.abd_between(-z_o, -z_i)
+        added_mass = added_mass - lam.mass_between(z_i, z_o) - lam.mass_between(-z_o, -z_i)
+    abd = lam.abd_matrix()[None] + rho[:, None, None] * added_abd[None]
+    mass = lam.mass_per_area + rho * added_mass
     return abd.reshape(nelem, 6, 6), mass
 
 
@@ -148,18 +185,19 @@ def assemble_with_patches(panel: Panel, layout: PatchLayout, **kwargs) -> FEMode
     return assemble(panel, element_abd=abd, element_mass_per_area=mass, **kwargs)
 
 
-def element_coupling_vector(model: FEModel, material: Piezoelectric, fibre_angle
-                            ) -> Float[Array, " 16"]:
+def element_coupling_vector(model: FEModel, material: Piezoelectric, fibre_angle,
+                            embedded_depth=None) -> Float[Array, " 16"]:
     """−∫ B_kᵀ M_φ dA of a unit-density pair on one element (its 16 bending DOF), per volt."""
     basis = model.basis
-    m_phi = moment_per_volt(material, fibre_angle, model.h)
+    m_phi = moment_per_volt(material, fibre_angle, model.h, embedded_depth)
     return -jnp.einsum("g,gik,i->k", basis.weights, basis.Bk, m_phi)
 
 
 def _channel_matrix(model: FEModel, layout: PatchLayout, channel, n_channels
                     ) -> Float[Array, "nb c"]:
     """The element vectors, density-scaled, summed into channel columns."""
-    per_element = element_coupling_vector(model, layout.material, layout.fibre_angle)
+    per_element = element_coupling_vector(model, layout.material, layout.fibre_angle,
+                                          layout.embedded_depth)
     channel = np.asarray(channel)
     onehot = (channel[:, None] == np.arange(n_channels)[None, :]).astype(float)  # (nelem, c)
     weights = layout.density[:, None] * jnp.asarray(onehot)
@@ -198,12 +236,14 @@ def layout_from_dict(data: dict, mesh: tuple[int, int], material_name: str | Non
 
         material = "pzt5a"            # or "mfc"; optional when the caller gives one
         fibre_angle = 0.0             # degrees, x toward y (MFC)
+        embedded_depth = 0.002        # optional: embedded this far below each face (length
+                                      # units of the panel); absent: bonded on the faces
         actuators = [ [[0, 4], [0, 5]], { i = [8, 9], j = [4, 7] } ]   # one entry per channel
         sensors = [ [[3, 5], [3, 6]] ]
     """
     from .materials import material
 
-    allowed = {"material", "fibre_angle", "actuators", "sensors"}
+    allowed = {"material", "fibre_angle", "actuators", "sensors", "embedded_depth"}
     unknown = set(data) - allowed
     if unknown:
         raise ValueError(f"layout: unknown key(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
@@ -220,4 +260,5 @@ def layout_from_dict(data: dict, mesh: tuple[int, int], material_name: str | Non
     if not groups["actuators"]:
         raise ValueError("layout.actuators: at least one actuator channel is needed")
     return patch_layout(mesh, material(name), groups["actuators"], groups["sensors"],
-                        float(data.get("fibre_angle", 0.0)))
+                        float(data.get("fibre_angle", 0.0)),
+                        embedded_depth=data.get("embedded_depth"))

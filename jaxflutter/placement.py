@@ -32,29 +32,31 @@ from .riccati import solve_continuous_are
 from .rom import ReducedModel, modal_input_output
 
 
-def element_couplings(model: FEModel, material: Piezoelectric, fibre_angle=0.0
-                      ) -> Float[Array, "nelem nb"]:
-    """K_bφ of a unit-density patch pair on each element alone (row e: element e)."""
-    per_element = element_coupling_vector(model, material, fibre_angle)
+def element_couplings(model: FEModel, material: Piezoelectric, fibre_angle=0.0,
+                      embedded_depth=None) -> Float[Array, "nelem nb"]:
+    """K_bφ of a unit-density patch pair on each element alone (row e: element e); bonded, or
+    embedded `embedded_depth` below the faces (`jaxflutter.piezo`)."""
+    per_element = element_coupling_vector(model, material, fibre_angle, embedded_depth)
     nelem = model.element_bending_dofs.shape[0]
     full = jnp.zeros((nelem, model.n_full_bending))
     full = full.at[jnp.arange(nelem)[:, None], model.element_bending_dofs].add(per_element[None])
     return full[:, model.free_bending]
 
 
-def _candidate_io(model: FEModel, rom: ReducedModel, material, fibre_angle):
+def _candidate_io(model: FEModel, rom: ReducedModel, material, fibre_angle,
+                  embedded_depth=None):
     """Per-element modal actuation (nelem, n) and sensing (nelem, n) of unit-density pairs."""
-    couplings = element_couplings(model, material, fibre_angle)
+    couplings = element_couplings(model, material, fibre_angle, embedded_depth)
     act, sens = modal_input_output(model, rom.basis, couplings.T, couplings)
     return act.T, sens
 
 
 def nfcg_map(model: FEModel, rom: ReducedModel, material: Piezoelectric, lam, yaw_deg=0.0,
-             ca=0.0, weights: ControlWeights = ControlWeights(), fibre_angle=0.0
-             ) -> Float[Array, " nelem"]:
+             ca=0.0, weights: ControlWeights = ControlWeights(), fibre_angle=0.0,
+             embedded_depth=None) -> Float[Array, " nelem"]:
     """NFCG of every element (module docstring); `rom` is projected on `model`'s basis."""
     check_positive("design lambda", lam)
-    act, _ = _candidate_io(model, rom, material, fibre_angle)
+    act, _ = _candidate_io(model, rom, material, fibre_angle, embedded_depth)
     A = rom.linear_state_matrix(lam, yaw_deg, ca)
     Q, _ = lqr_weights(rom, weights)
     B = jnp.concatenate([jnp.zeros_like(act.T), act.T])  # (2n, nelem)
@@ -64,11 +66,11 @@ def nfcg_map(model: FEModel, rom: ReducedModel, material: Piezoelectric, lam, ya
 
 
 def nkfeg_map(model: FEModel, rom: ReducedModel, material: Piezoelectric, lam, yaw_deg=0.0,
-              ca=0.0, weights: ControlWeights = ControlWeights(), fibre_angle=0.0
-              ) -> Float[Array, " nelem"]:
+              ca=0.0, weights: ControlWeights = ControlWeights(), fibre_angle=0.0,
+              embedded_depth=None) -> Float[Array, " nelem"]:
     """NKFEG of every element with the common R_e = r_e I (module docstring)."""
     check_positive("design lambda", lam)
-    _, sens = _candidate_io(model, rom, material, fibre_angle)
+    _, sens = _candidate_io(model, rom, material, fibre_angle, embedded_depth)
     A = rom.linear_state_matrix(lam, yaw_deg, ca)
     C = jnp.concatenate([sens, jnp.zeros_like(sens)], axis=1)  # (nelem, 2n)
     r_e = jnp.median(jnp.sum(sens**2, axis=1))
@@ -135,7 +137,8 @@ def _channels(elements: np.ndarray, nx: int, n_channels: int) -> list[list[tuple
 
 def layout_from_maps(mesh: tuple[int, int], material: Piezoelectric, nfcg, nkfeg,
                      area_fraction: float, symmetric: bool = True, fibre_angle: float = 0.0,
-                     actuator_share: float = ACTUATOR_SHARE, channels: int = CHANNELS):
+                     actuator_share: float = ACTUATOR_SHARE, channels: int = CHANNELS,
+                     embedded_depth: float | None = None):
     """A layout covering exactly round(`area_fraction` × nelem) elements: the
     `actuator_share` of them with the highest NFCG as actuators, then the highest NKFEG among
     the rest as sensors; each group split streamwise into `channels` channels. Returns the
@@ -163,5 +166,7 @@ def layout_from_maps(mesh: tuple[int, int], material: Piezoelectric, nfcg, nkfeg
     data = {"material": material.name, "fibre_angle": float(fibre_angle),
             "actuators": [[list(p) for p in g] for g in groups["actuators"]],
             "sensors": [[list(p) for p in g] for g in groups["sensors"]]}
+    if embedded_depth is not None:
+        data["embedded_depth"] = float(embedded_depth)
     return patch_layout(mesh, material, groups["actuators"], groups["sensors"],
-                        fibre_angle), data
+                        fibre_angle, embedded_depth=embedded_depth), data

@@ -7,6 +7,7 @@ import pytest
 
 import jaxflutter as jf
 from jaxflutter import piezo
+from jaxflutter.laminate import transformed_reduced_stiffness
 from jaxflutter.cases import default_layout, load_case
 
 
@@ -50,6 +51,54 @@ def test_default_layout_covers_22_elements(patched):
     # Normalisation stays the bare panel's.
     assert float(model.d110) == pytest.approx(float(bare.d110))
     assert float(model.rho_h) == pytest.approx(float(bare.mass_per_area))
+
+
+def test_embedded_layers_replace_host_material():
+    """Embedded pairs: the covered elements' ABD and mass are those of the laminate with the
+    piezoelectric layers in place of the host plies, and the moment per volt is the through-
+    thickness integral of Q̄ d E z over the two layers."""
+    pz, mfc = jf.pzt5a(), jf.mfc()
+    # Flush with the faces of the aluminium panel: the stack [PZT5A, Al (h − 2 h_p), PZT5A],
+    # i.e. the pair bonded on a host 2 h_p thinner.
+    iso = load_case("isotropic-ss").replace(mesh=(4, 4))
+    h, hp = 0.054, 0.009
+    flush = piezo.patch_layout((4, 4), pz, [[(1, 1)]], [[(2, 2)]], embedded_depth=0.0)
+    abd, mass = piezo.patched_element_properties(iso.panel, flush)
+    al = iso.panel.laminate.plies[0].material
+    stack = jf.Laminate([jf.Ply(pz, hp), jf.Ply(al, h - 2 * hp), jf.Ply(pz, hp)])
+    np.testing.assert_allclose(abd[flush.covered], np.broadcast_to(stack.abd_matrix(), (2, 6, 6)),
+                               rtol=1e-12, atol=1e-9 * float(stack.abd_matrix().max()))
+    np.testing.assert_allclose(mass[flush.covered], stack.mass_per_area, rtol=1e-12)
+    np.testing.assert_allclose(mass[~flush.covered], iso.panel.laminate.mass_per_area)
+    np.testing.assert_allclose(piezo.moment_per_volt(pz, 0.0, h, 0.0),
+                               piezo.moment_per_volt(pz, 0.0, h - 2 * hp), rtol=1e-12)
+    # Across a ply interface of the [−40/40/−40] panel (plies 0.016 thick), MFC at 30°:
+    # layers at 0.010 below the faces span z = ±[0.005, 0.014].
+    comp = load_case("composite-clamped").replace(mesh=(4, 4))
+    ge = comp.panel.laminate.plies[0].material
+    deep = piezo.patch_layout((4, 4), mfc, [[(0, 0)]], [], fibre_angle=30.0,
+                              embedded_depth=0.010)
+    abd, mass = piezo.patched_element_properties(comp.panel, deep)
+    stack = jf.Laminate([jf.Ply(ge, 0.010, -40.0), jf.Ply(mfc, hp, 30.0), jf.Ply(ge, 0.010, 40.0),
+                         jf.Ply(mfc, hp, 30.0), jf.Ply(ge, 0.010, -40.0)])
+    np.testing.assert_allclose(abd[0], stack.abd_matrix(), rtol=1e-12,
+                               atol=1e-9 * float(stack.abd_matrix().max()))
+    np.testing.assert_allclose(mass[0], stack.mass_per_area, rtol=1e-12)
+    # M_φ = Σ_layers ∫ Q̄ d_θ (±V/e) z dz, by quadrature.
+    z = np.linspace(0.005, 0.014, 2001)
+    qbar = np.asarray(transformed_reduced_stiffness(mfc.reduced_stiffness(), 30.0))
+    t = np.deg2rad(30.0)
+    d1, d2 = float(mfc.d1), float(mfc.d2)
+    d = np.array([d1 * np.cos(t)**2 + d2 * np.sin(t)**2, d1 * np.sin(t)**2 + d2 * np.cos(t)**2,
+                  2 * (d1 - d2) * np.sin(t) * np.cos(t)])
+    by_quadrature = 2 * qbar @ d / float(mfc.electrode_spacing) * np.trapezoid(z, z)
+    np.testing.assert_allclose(piezo.moment_per_volt(mfc, 30.0, 0.048, 0.010), by_quadrature,
+                               rtol=1e-10)
+    with pytest.raises(ValueError, match="embedded_depth"):
+        piezo.patched_element_properties(
+            comp.panel, piezo.patch_layout((4, 4), mfc, [[(0, 0)]], [], embedded_depth=0.02))
+    with pytest.raises(ValueError, match="embedded_depth"):
+        piezo.patch_layout((4, 4), mfc, [[(0, 0)]], [], embedded_depth=-0.001)
 
 
 def test_sensor_is_the_transpose_of_the_actuator(patched):
