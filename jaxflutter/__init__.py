@@ -24,6 +24,7 @@ from .assembly import (  # noqa: E402
     deflection_matrix as deflection_matrix,
 )
 from .control import (  # noqa: E402
+    ClosedLoopNoise as ClosedLoopNoise,
     ClosedLoopResponse as ClosedLoopResponse,
     ControlWeights as ControlWeights,
     LambdaMax as LambdaMax,

@@ -20,6 +20,17 @@ nothing of the LCO when switched on), P_e(0) = `p0` I.
 **Closed loop** (Fig. 5): an open-loop run to the developed LCO, then — one diffrax solve —
 plant + EKF + Riccati ODE with U = −K X̂ applied clipped at ±V_max (hard clip; `smooth=True`
 uses V_max tanh(U/V_max) for gradients). Demanded and applied voltages are both reported.
+
+**Noise** (optional, seeded: `ClosedLoopNoise`): process noise on the plant's modal
+accelerations, dq̂'/dτ += σ_p w_p(τ), and measurement noise on the sensor charges the filter
+sees, Y = C X + σ_m L w_m(τ) with L Lᵀ = R_e, where w_p, w_m approximate unit-intensity white
+noise by independent N(0, 1/Δτ) samples every Δτ, linearly interpolated (band-limited to about
+π/Δτ rad per unit τ; the default Δτ = 0.01 puts that at four times the LCO frequency of
+`isotropic-ss` at λ = 1400, and the residual RMS no longer changes from Δτ = 0.02 down; the
+solver steps on the sample grid, so each step sees a smooth input). σ_m = 1 is the
+measurement noise the filter's R_e assumes; σ_p² = c_e that its Q_e assumes on the velocity
+states. The ODE stays deterministic for a given seed, so the adaptive solver and its gradients
+apply unchanged.
 """
 
 from __future__ import annotations
@@ -30,6 +41,7 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Float
 
@@ -95,6 +107,37 @@ def kalman_weights(rom: ReducedModel, weights: ControlWeights = ControlWeights()
     return weights.c_e * jnp.eye(C.shape[1]), R_e
 
 
+class ClosedLoopNoise(eqx.Module):
+    """Seeded process and measurement noise for `closed_loop` (module docstring): `seed` (int)
+    or a `jax.random` key, `process` σ_p ≥ 0 (modal acceleration, per √τ), `measurement`
+    σ_m ≥ 0 (in units of the filter's R_e), `interval` Δτ > 0 between samples."""
+
+    key: Array
+    process: Float[Array, ""]
+    measurement: Float[Array, ""]
+    interval: float = eqx.field(static=True)
+
+    def __init__(self, seed, process=0.0, measurement=0.0, interval: float = 0.01):
+        check_nonnegative("noise.process", process)
+        check_nonnegative("noise.measurement", measurement)
+        check_positive("noise.interval", interval)
+        self.key = jax.random.key(seed) if isinstance(seed, int) else seed
+        self.process = jnp.asarray(process, dtype=float)
+        self.measurement = jnp.asarray(measurement, dtype=float)
+        self.interval = float(interval)
+
+    def samples(self, duration: float, n_modes: int, R_e) -> tuple[Array, Array]:
+        """The sample times (N,) and the noise (N, n_modes + s): process, then measurement."""
+        count = int(np.ceil(duration / self.interval)) + 1
+        ts = jnp.arange(count) * self.interval
+        key_p, key_m = jax.random.split(self.key)
+        scale = 1.0 / np.sqrt(self.interval)
+        w_p = self.process * scale * jax.random.normal(key_p, (count, n_modes))
+        L = jnp.linalg.cholesky(R_e)
+        w_m = self.measurement * scale * jax.random.normal(key_m, (count, R_e.shape[0])) @ L.T
+        return ts, jnp.concatenate([w_p, w_m], axis=1)
+
+
 def _saturate(u, v_max, smooth):
     return v_max * jnp.tanh(u / v_max) if smooth else jnp.clip(u, -v_max, v_max)
 
@@ -127,10 +170,12 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
                 v_max, weights: ControlWeights = ControlWeights(), duration: float = 10.0,
                 settle_window: float = 2.0, samples: int = 4000,
                 open_loop: LCOSettings = LCOSettings(), smooth: bool = False,
-                x_on: Float[Array, " 2n"] | None = None) -> ClosedLoopResponse:
+                x_on: Float[Array, " 2n"] | None = None,
+                noise: ClosedLoopNoise | None = None) -> ClosedLoopResponse:
     """Develop the LCO open loop (`open_loop` settings), switch the LQR + EKF controller on and
     run `duration` (τ) closed loop; `x_on` overrides the switch-on state (e.g. a stored one for
-    gradient studies). Measures as in `ClosedLoopResponse`."""
+    gradient studies); `noise` adds seeded process and measurement noise from switch-on.
+    Measures as in `ClosedLoopResponse`."""
     n = rom.size
     if x_on is None:
         developed = lco_response(rom, lam, yaw_deg, ca, open_loop)
@@ -146,13 +191,28 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
     def plant(x, u):
         return rom.state_derivative(x, lam, yaw_deg, ca, u)
 
+    controller = diffrax.PIDController(rtol=open_loop.rtol, atol=open_loop.atol,
+                                       norm=optx.max_norm)
+    if noise is None:
+        def disturbance(t):
+            return jnp.zeros(n), jnp.zeros(C.shape[0])
+    else:
+        noise_ts, noise_values = noise.samples(duration, n, R_e)
+        path = diffrax.LinearInterpolation(noise_ts, noise_values)
+        controller = diffrax.ClipStepSizeController(controller, step_ts=noise_ts)
+
+        def disturbance(t):
+            d = path.evaluate(t)
+            return d[:n], d[n:]
+
     def field(t, y, args):
         x, xh, P = y
         u = _saturate(-gain @ xh, v_max, smooth)
         F = jax.jacfwd(plant)(xh, u)
         K_e = P @ C.T @ R_e_inv
-        dx = plant(x, u)
-        dxh = plant(xh, u) + K_e @ (C @ x - C @ xh)
+        w_p, w_m = disturbance(t)
+        dx = plant(x, u) + jnp.concatenate([jnp.zeros(n), w_p])
+        dxh = plant(xh, u) + K_e @ (C @ x + w_m - C @ xh)
         dP = F @ P + P @ F.T - K_e @ C @ P + Q_e
         return dx, dxh, 0.5 * (dP + dP.T)
 
@@ -160,9 +220,7 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
     ts = jnp.linspace(0.0, duration, samples)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(field), diffrax.Dopri8(), 0.0, duration, None, y0,
-        saveat=diffrax.SaveAt(ts=ts),
-        stepsize_controller=diffrax.PIDController(rtol=open_loop.rtol, atol=open_loop.atol,
-                                                  norm=optx.max_norm),
+        saveat=diffrax.SaveAt(ts=ts), stepsize_controller=controller,
         max_steps=open_loop.max_steps, throw=False)
     x, xh, _ = sol.ys
     demanded = -xh @ gain.T

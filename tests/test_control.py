@@ -43,6 +43,53 @@ def test_lco_at_1400_is_suppressed_with_clipped_voltage(controlled_rom):
     assert float(smooth.v_peak) < 820.0 and bool(smooth.suppressed)
 
 
+def test_noise_samples_have_the_stated_intensity(controlled_rom):
+    _, R_e = control.kalman_weights(controlled_rom)
+    noise = control.ClosedLoopNoise(3, process=0.2, measurement=0.5, interval=0.01)
+    ts, values = noise.samples(400.0, 2, R_e)
+    assert ts.shape == (40001,) and values.shape == (40001, 4)
+    np.testing.assert_allclose(float(ts[-1]), 400.0)
+    cov = np.cov(np.asarray(values).T) * 0.01  # × Δτ: the white-noise intensity
+    np.testing.assert_allclose(np.diag(cov[:2, :2]), 0.2**2, rtol=0.05)
+    np.testing.assert_allclose(cov[2:, 2:], 0.5**2 * np.asarray(R_e), rtol=0.05)
+    assert abs(cov[0, 1]) < 0.05 * 0.2**2 and np.all(np.abs(cov[:2, 2:]) < 0.05 * np.sqrt(
+        0.2**2 * 0.5**2 * np.diag(np.asarray(R_e))))
+    again = control.ClosedLoopNoise(3, process=0.2, measurement=0.5).samples(400.0, 2, R_e)[1]
+    other = control.ClosedLoopNoise(4, process=0.2, measurement=0.5).samples(400.0, 2, R_e)[1]
+    np.testing.assert_array_equal(again, values)
+    assert not np.allclose(other, values)
+    for field, kwargs in (("process", {"process": -1.0}), ("measurement", {"measurement": -1.0}),
+                          ("interval", {"interval": 0.0})):
+        with pytest.raises(ValueError, match=field):
+            control.ClosedLoopNoise(0, **kwargs)
+
+
+def test_closed_loop_under_noise(controlled_rom):
+    """Zero noise is the noiseless run; process noise at σ_p = 0.01 is rejected; the residual
+    motion under measurement noise grows linearly with σ_m (the loop is linear near w = 0)."""
+    rom = controlled_rom
+    gain = control.controller_gain(rom, 1400.0, 0.0, CA)
+    options = dict(v_max=820.0, duration=5.0, samples=2000)
+    quiet = control._closed_loop_jit(rom, gain, 1400.0, 0.0, CA, **options)
+
+    def run(process, measurement):
+        return control._closed_loop_jit(rom, gain, 1400.0, 0.0, CA, **options,
+                                        noise=control.ClosedLoopNoise(7, process, measurement))
+
+    silent = run(0.0, 0.0)
+    np.testing.assert_allclose(np.asarray(silent.w), np.asarray(quiet.w), atol=1e-6)
+    shaken = run(0.01, 0.0)
+    assert bool(shaken.suppressed)
+    rms = []
+    for sigma in (1e-3, 2e-3):
+        r = run(0.0, sigma)
+        assert bool(r.success)
+        late = np.asarray(r.ts) > 2.0
+        rms.append(np.sqrt(np.mean(np.asarray(r.w)[late] ** 2)))
+    assert rms[0] > 1e-3  # measurement noise drives the loop …
+    np.testing.assert_allclose(rms[1] / rms[0], 2.0, rtol=0.05)  # … linearly
+
+
 def test_control_needs_actuators_and_sensors(aem2_8):
     with pytest.raises(ValueError, match="actuators"):
         control.controller_gain(aem2_8, 800.0)
