@@ -261,19 +261,24 @@ def _cmd_lambda_max(args) -> int:
 
 
 def control_report(case: Case, lam: float, actuator: str, layout_file: str | None = None,
-                   plot: str | None = None, settings: LCOSettings = LCOSettings()) -> dict:
+                   plot: str | None = None, settings: LCOSettings = LCOSettings(),
+                   noise: tuple[float, float, int] | None = None) -> dict:
     """Suppress the LCO of `case` at `lam` with `actuator` patches (default layout unless a
     layout file is given): LQR designed at `lam`, EKF on the sensor charges, V clipped at the
-    material's V_max."""
-    from .control import ControlWeights, closed_loop, controller_gain
+    material's V_max; `noise` = (σ_p, σ_m, seed) adds seeded process and measurement noise
+    (`jaxflutter.control.ClosedLoopNoise`)."""
+    from .control import ClosedLoopNoise, ControlWeights, closed_loop, controller_gain
 
     check_lco_inputs(lam, float(case.yaw), float(case.ca))
     layout, model, rom = _patched_reduced_model(case, actuator, layout_file)
     weights = ControlWeights()
     gain = controller_gain(rom, lam, float(case.yaw), float(case.ca), weights)
     v_max = float(layout.material.v_max)
+    disturbance = None
+    if noise is not None and (noise[0] > 0 or noise[1] > 0):
+        disturbance = ClosedLoopNoise(int(noise[2]), noise[0], noise[1])
     r = closed_loop(rom, gain, lam, float(case.yaw), float(case.ca), v_max=v_max,
-                    weights=weights, open_loop=settings)
+                    weights=weights, open_loop=settings, noise=disturbance)
     status = ("diverged" if not bool(r.success)
               else "suppressed" if bool(r.suppressed) else "not_suppressed")
     ok = bool(r.success)
@@ -287,6 +292,9 @@ def control_report(case: Case, lam: float, actuator: str, layout_file: str | Non
         "status": status, "area_fraction": layout.area_fraction,
         "actuator_channels": layout.n_actuators, "sensor_channels": layout.n_sensors,
         "weights": dataclasses.asdict(weights), "inputs": case.inputs(),
+        "noise": None if disturbance is None else {
+            "process": noise[0], "measurement": noise[1], "seed": int(noise[2]),
+            "interval": disturbance.interval},
     }
     if plot:
         from .plotting import plot_control
@@ -298,8 +306,14 @@ def control_report(case: Case, lam: float, actuator: str, layout_file: str | Non
 
 def _cmd_control(args) -> int:
     case = _case_from_args(args)
+    noise = [_parse_float(flag, text) for flag, text in (
+        ("--process-noise", args.process_noise), ("--measurement-noise", args.measurement_noise))]
+    for flag, value in zip(("--process-noise", "--measurement-noise"), noise):
+        if value < 0:
+            raise ValueError(f"{flag} must be >= 0, got {value:g}")
+    noise = (*noise, args.seed)
     report = control_report(case, _parse_float("--lam", args.lam), args.actuator, args.layout,
-                            args.plot, _settings(args))
+                            args.plot, _settings(args), noise)
     if args.json:
         print(json.dumps(report, indent=2))
     else:
@@ -425,6 +439,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--actuator", required=True, choices=("pzt5a", "mfc"))
     p.add_argument("--layout", help="a TOML layout file (default: the case file's [patches], "
                                     "else the preset's default layout)")
+    p.add_argument("--process-noise", default="0", metavar="SIGMA_P",
+                   help="white noise on the modal accelerations, per sqrt(tau) (default 0)")
+    p.add_argument("--measurement-noise", default="0", metavar="SIGMA_M",
+                   help="white noise on the sensor charges, in units of the filter's R_e "
+                        "(default 0)")
+    p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     p.set_defaults(func=_cmd_control)
 
     p = sub.add_parser("lambda-max", help="maximum flutter-free dynamic pressure with control")

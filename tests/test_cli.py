@@ -189,12 +189,24 @@ def test_case_file_patches_section(tmp_path):
 
     text = SMALL_CASE.replace("[flow]", '[patches]\nmaterial = "mfc"\nfibre_angle = 30.0\n'
                               'actuators = [{ i = [0, 1], j = [2, 3] }]\n'
-                              'sensors = [[[3, 3]]]\n[flow]')
+                              'sensors = [[[3, 3]]]\nembedded_depth = 0.001\n[flow]')
     case = load_case(_write(tmp_path, text))
     layout = case_layout(case, "pzt5a")
     assert layout.material.name == "mfc" and float(layout.fibre_angle) == 30.0
+    assert layout.embedded_depth == 0.001
     assert int(layout.covered.sum()) == 5 and layout.n_actuators == 1 and layout.n_sensors == 1
     assert case.replace(yaw=10.0).patches == case.patches
+
+
+@pytest.mark.parametrize("extra, field", [
+    (["--process-noise=-1"], "--process-noise"),
+    (["--measurement-noise", "nan"], "--measurement-noise"),
+])
+def test_bad_control_noise(capsys, extra, field):
+    assert cli.main(["control", "isotropic-ss", "--lam", "800", "--actuator", "pzt5a",
+                     *extra]) == 2
+    err = capsys.readouterr().err.strip()
+    assert field in err and len(err.splitlines()) == 1
 
 
 @pytest.mark.parametrize("extra, field", [
