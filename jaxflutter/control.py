@@ -176,6 +176,11 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
     run `duration` (τ) closed loop; `x_on` overrides the switch-on state (e.g. a stored one for
     gradient studies); `noise` adds seeded process and measurement noise from switch-on.
     Measures as in `ClosedLoopResponse`."""
+    check_positive("v_max", v_max)
+    check_positive("duration", duration)
+    check_positive("settle_window", settle_window)
+    if not isinstance(settle_window, jax.core.Tracer) and settle_window > duration:
+        raise ValueError(f"settle_window ({settle_window:g}) exceeds duration ({duration:g})")
     n = rom.size
     if x_on is None:
         developed = lco_response(rom, lam, yaw_deg, ca, open_loop)

@@ -97,6 +97,11 @@ def test_control_needs_actuators_and_sensors(aem2_8):
         control.kalman_weights(aem2_8)
     with pytest.raises(ValueError, match="c_r"):
         control.ControlWeights(c_r=0.0)
+    gain = jnp.zeros((1, 2 * aem2_8.size))
+    for kwargs, field in (({"v_max": 0.0}, "v_max"), ({"v_max": -820.0}, "v_max"),
+                          ({"v_max": 820.0, "settle_window": 20.0}, "settle_window")):
+        with pytest.raises(ValueError, match=field):
+            control.closed_loop(aem2_8, gain, 800.0, **kwargs)
 
 
 def test_suppression_boundary_brackets_and_bisects():
