@@ -28,9 +28,11 @@ from .control import (  # noqa: E402
     ClosedLoopResponse as ClosedLoopResponse,
     ControlWeights as ControlWeights,
     LambdaMax as LambdaMax,
+    SuppressionSweep as SuppressionSweep,
     closed_loop as closed_loop,
     controller_gain as controller_gain,
     lambda_max as lambda_max,
+    suppression_sweep as suppression_sweep,
 )
 from .element import (  # noqa: E402
     ElementBasis as ElementBasis,

@@ -292,14 +292,55 @@ _closed_loop_jit = eqx.filter_jit(closed_loop)
 _gain_jit = eqx.filter_jit(controller_gain)
 
 
+class SuppressionSweep(eqx.Module):
+    """Closed-loop runs at many λ (arrays over λ): `lams`, `suppressed`, `success`,
+    `w_max_over_h_open_loop`, `w_max_over_h_controlled`, `v_peak_demanded`."""
+
+    lams: Float[Array, " m"]
+    suppressed: Array
+    success: Array
+    w_max_over_h_open_loop: Float[Array, " m"]
+    w_max_over_h_controlled: Float[Array, " m"]
+    v_peak_demanded: Float[Array, " m"]
+
+
+@eqx.filter_jit
+def _sweep(rom, lams, design_lam, yaw_deg, ca, weights, v_max, loop_options):
+    def one(lam):
+        gain = controller_gain(rom, lam if design_lam is None else design_lam, yaw_deg, ca,
+                               weights)
+        r = closed_loop(rom, gain, lam, yaw_deg, ca, v_max=v_max, weights=weights,
+                        **dict(loop_options))
+        return (r.suppressed, r.success, r.w_max_over_h_open_loop, r.w_max_over_h_controlled,
+                r.v_peak_demanded)
+
+    return jax.vmap(one)(lams)
+
+
+def suppression_sweep(rom: ReducedModel, lams, *, v_max: float, yaw_deg: float = 0.0,
+                      ca: float = 0.0, weights: ControlWeights = ControlWeights(),
+                      design_lam: float | None = None, **loop_options) -> SuppressionSweep:
+    """The closed loop of `lambda_max` at every λ of `lams` at once (one vmapped solve): the
+    controller redesigned at each λ, or fixed at `design_lam`."""
+    lams = jnp.atleast_1d(jnp.asarray(lams, dtype=float))
+    check_positive("lams", lams)
+    check_positive("v_max", v_max)
+    design = None if design_lam is None else jnp.asarray(float(design_lam))
+    out = _sweep(rom, lams, design, yaw_deg, ca, weights, v_max,
+                 tuple(sorted(loop_options.items())))
+    return SuppressionSweep(lams, *out)
+
+
 def lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float, yaw_deg: float = 0.0,
                ca: float = 0.0, weights: ControlWeights = ControlWeights(),
                design_lam: float | None = None, start: float = 1.1, rtol: float = 5e-3,
-               **loop_options) -> LambdaMax:
+               check_points: int = 0, **loop_options) -> LambdaMax:
     """λ_max (DESIGN.md): at each λ, develop the open-loop LCO, switch LQR + EKF on, clip at
     `v_max`, and call the run suppressed if W_max/h < 0.01 over the final settle window (and
     the solver finished). The controller is redesigned at each λ, or fixed at `design_lam` if
-    given. Bracketing from `start` × λ_cr upward by ×1.25, then bisection to `rtol`.
+    given. Bracketing from `start` × λ_cr upward by ×1.25, then bisection to `rtol`; with
+    `check_points` > 0 the boundary is checked by a vectorised sweep (`suppression_sweep`) at
+    that many λ evenly from `start` × λ_cr to 1.2 × the first failing λ.
     `loop_options` go to `closed_loop` (duration, settle_window, …)."""
     runs = []
     fixed = None if design_lam is None else _gain_jit(rom, jnp.asarray(float(design_lam)),
@@ -318,5 +359,13 @@ def lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float, yaw_deg: fl
     lo, hi, _ = suppression_boundary(suppressed, start * lambda_cr, rtol=rtol)
     if lo is None:
         raise ValueError(f"not suppressed even at {start:g} x lambda_cr = {start * lambda_cr:g}")
+    check, consistent = (), None
+    if check_points > 0:
+        lams = np.linspace(start * lambda_cr, 1.2 * hi, int(check_points))
+        sweep = suppression_sweep(rom, lams, v_max=v_max, yaw_deg=yaw_deg, ca=ca,
+                                  weights=weights, design_lam=design_lam, **loop_options)
+        ok = np.asarray(sweep.suppressed)
+        check = tuple((float(a), bool(b)) for a, b in zip(lams, ok))
+        consistent = bool(np.all(ok[lams <= lo]) and not np.any(ok[lams >= hi]))
     return LambdaMax(lo, hi, float(lambda_cr), lo / lambda_cr, design_lam is None,
-                     design_lam, tuple(runs))
+                     design_lam, tuple(runs), check, consistent)

@@ -90,6 +90,22 @@ def test_closed_loop_under_noise(controlled_rom):
     np.testing.assert_allclose(rms[1] / rms[0], 2.0, rtol=0.05)  # … linearly
 
 
+def test_suppression_sweep_matches_single_runs(controlled_rom):
+    """The vectorised λ check (`lambda_max(check_points=…)`) gives the single runs' results."""
+    rom = controlled_rom
+    options = dict(duration=5.0, samples=2000)
+    sweep = control.suppression_sweep(rom, [1400.0, 2600.0], v_max=820.0, ca=CA, **options)
+    for k, lam in enumerate((1400.0, 2600.0)):
+        gain = control.controller_gain(rom, lam, 0.0, CA)
+        single = control._closed_loop_jit(rom, gain, lam, 0.0, CA, v_max=820.0, **options)
+        assert bool(sweep.suppressed[k]) == bool(single.suppressed)
+        np.testing.assert_allclose(float(sweep.w_max_over_h_controlled[k]),
+                                   float(single.w_max_over_h_controlled), rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(float(sweep.v_peak_demanded[k]),
+                                   float(single.v_peak_demanded), rtol=1e-6)
+    assert bool(sweep.suppressed[0])
+
+
 def test_control_needs_actuators_and_sensors(aem2_8):
     with pytest.raises(ValueError, match="actuators"):
         control.controller_gain(aem2_8, 800.0)
