@@ -170,7 +170,7 @@ def _cmd_sweep(args) -> int:
     settings = _settings(args)
     model, rom = build_reduced_model(case)
     res = lco_sweep(rom, lams, float(case.yaw), float(case.ca), settings, out=args.out,
-                    progress=not args.json, inputs=case.inputs())
+                    progress=not args.json, inputs=case.inputs(), devices=args.devices)
     if args.plot:
         from .plotting import plot_sweep
 
@@ -244,7 +244,8 @@ def lambda_max_report(case: Case, actuator: str, layout_file: str | None = None,
                         "over the last tau = 2 of tau = 10 after switch-on",
                         "area_fraction": layout.area_fraction, "weights":
                         dataclasses.asdict(weights), "bisection_rtol": 5e-3},
-            "runs": [list(r) for r in result.runs], "inputs": case.inputs()}
+            "runs": [[lam, ok, _finite_or_none(w), _finite_or_none(v)]
+                     for lam, ok, w, v in result.runs], "inputs": case.inputs()}
 
 
 def _cmd_lambda_max(args) -> int:
@@ -431,6 +432,8 @@ def build_parser() -> argparse.ArgumentParser:
     nonlinear_options(p)
     p.add_argument("--lam", required=True, help="START:STOP:N (N points, both ends included)")
     p.add_argument("--out", help="a .npz file: written as chunks finish, resumed if present")
+    p.add_argument("--devices", type=int, help="shard the sweep over this many devices "
+                   "(default: one; on CPU set XLA_FLAGS=--xla_force_host_platform_device_count=N)")
     p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("control", help="LQR + EKF suppression of the LCO with piezo patches")

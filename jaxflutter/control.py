@@ -149,7 +149,8 @@ class ClosedLoopResponse(eqx.Module):
     before switch-on), `w_max_over_h_controlled` (max |w|/h over the final `settle_window`),
     `v_peak` (applied), `v_peak_demanded`, `estimation_error` (relative state error at the end),
     `suppressed` (controlled amplitude below `SUPPRESSED_TOLERANCE`), `success` (the solver
-    finished)."""
+    finished and the plant and estimate stayed below the open-loop divergence bound; a run
+    that crosses it is stopped there)."""
 
     ts: Float[Array, " T"]
     q: Float[Array, "T n"]
@@ -221,12 +222,17 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
         dP = F @ P + P @ F.T - K_e @ C @ P + Q_e
         return dx, dxh, 0.5 * (dP + dP.T)
 
+    def diverging(t, y, args, **kwargs):  # stop a run that blows up instead of crawling on
+        x, xh, _ = y
+        bound = open_loop.divergence_bound
+        return (jnp.max(jnp.abs(x[:n])) > bound) | (jnp.max(jnp.abs(xh[:n])) > bound)
+
     y0 = (x_on, jnp.zeros(m), weights.p0 * jnp.eye(m))
     ts = jnp.linspace(0.0, duration, samples)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(field), diffrax.Dopri8(), 0.0, duration, None, y0,
         saveat=diffrax.SaveAt(ts=ts), stepsize_controller=controller,
-        max_steps=open_loop.max_steps, throw=False)
+        event=diffrax.Event(diverging), max_steps=open_loop.max_steps, throw=False)
     x, xh, _ = sol.ys
     demanded = -xh @ gain.T
     applied = _saturate(demanded, v_max, smooth)

@@ -3,6 +3,14 @@ Each chunk is one jitted solve of the stacked reduced models (`jaxflutter.simula
 a vmapped vector field); each finished chunk is written to the output file (`.npz`, replaced
 atomically), and a sweep restarted with the same file and inputs resumes after the last
 finished chunk.
+
+**Scale-out.** `devices` (a count, or a `jax.sharding.Mesh`) shards each chunk's batch axis over
+devices: the chunk is padded to a multiple of the device count, placed with a `NamedSharding`
+over all mesh axes, and the same jitted solve is partitioned by XLA (the model is replicated).
+The stacked solve shares its steps across the batch (a max-norm all-reduce per step), so sharded
+and unsharded sweeps give the same numbers. Across hosts, call `jax.distributed.initialize()` in
+every process first and pass a `Mesh` over `jax.devices()` (all hosts' devices); every process
+runs the same script with the same inputs, and each gets the whole result (README).
 """
 
 from __future__ import annotations
@@ -65,6 +73,38 @@ def _batch(rom, lams, yaws, ca, settings):
     return {f: getattr(r, f) for f in _FIELDS}
 
 
+def batch_mesh(devices) -> jax.sharding.Mesh:
+    """A one-axis ("batch") mesh of the first `devices` devices, or `devices` if it is a Mesh."""
+    if isinstance(devices, jax.sharding.Mesh):
+        return devices
+    count = int(devices)
+    available = jax.devices()
+    if not 1 <= count <= len(available):
+        raise ValueError(f"devices must lie in 1..{len(available)} (the devices JAX sees), "
+                         f"got {devices!r}")
+    return jax.sharding.Mesh(np.asarray(available[:count]), ("batch",))
+
+
+def _sharded_batch(rom, lams, yaws, ca, settings, mesh):
+    """`_batch` with the batch axis sharded over every axis of `mesh` (padded to fit)."""
+    P = jax.sharding.PartitionSpec
+    size = lams.size
+    pad = -size % mesh.size
+    lams = np.concatenate([lams, np.repeat(lams[-1:], pad)])
+    yaws = np.concatenate([yaws, np.repeat(yaws[-1:], pad)])
+    batch = jax.sharding.NamedSharding(mesh, P(tuple(mesh.axis_names)))
+    replicated = jax.sharding.NamedSharding(mesh, P())
+    arrays, static = eqx.partition(rom, eqx.is_array)
+    rom = eqx.combine(jax.device_put(arrays, replicated), static)
+    res = _batch(rom, jax.device_put(lams, batch), jax.device_put(yaws, batch),
+                 jax.device_put(jnp.asarray(float(ca)), replicated), settings)
+    if jax.process_count() > 1:  # a multi-host mesh: gather every shard to every process
+        from jax.experimental import multihost_utils
+
+        res = multihost_utils.process_allgather(res, tiled=True)
+    return {f: np.asarray(v)[:size] for f, v in res.items()}
+
+
 def _fingerprint(rom: ReducedModel, ca: float, settings: LCOSettings, inputs) -> str:
     h = hashlib.sha256()
     for leaf in jax.tree_util.tree_leaves(eqx.filter(rom, eqx.is_array)):
@@ -84,7 +124,7 @@ def _save(path: Path, arrays: dict, done: int, fingerprint: str, meta: dict) -> 
 def lco_sweep(rom: ReducedModel, lams, yaws=0.0, ca=0.0,
               settings: LCOSettings = LCOSettings(), *, chunk_size: int = 256,
               out: str | Path | None = None, progress: bool = True,
-              inputs: dict | None = None) -> SweepResult:
+              inputs: dict | None = None, devices=None) -> SweepResult:
     """LCO measures at every λ in `lams` (yaw `yaws`, degrees: a scalar or one per λ).
 
     **Arguments:**
@@ -95,6 +135,8 @@ def lco_sweep(rom: ReducedModel, lams, yaws=0.0, ca=0.0,
       finished chunks of the same sweep (same model, λ, yaw, C_a, settings and `inputs`) the
       sweep resumes after them. A file of another sweep is an error, never overwritten.
     - `inputs`: what the result records as its inputs (e.g. `Case.inputs()` and the basis).
+    - `devices`: None (the default device), a device count or a `jax.sharding.Mesh`: each
+      chunk's batch is sharded over them (module docstring).
 
     **Returns:** a `SweepResult`.
     """
@@ -105,6 +147,7 @@ def lco_sweep(rom: ReducedModel, lams, yaws=0.0, ca=0.0,
     check_lco_inputs(lams, yaws, ca)
     if int(chunk_size) < 1:
         raise ValueError(f"chunk_size must be positive, got {chunk_size}")
+    mesh = None if devices is None else batch_mesh(devices)
     n, total = rom.size, lams.size
     arrays = {"lam": lams, "yaw": yaws,
               "w_max_over_h": np.full(total, np.nan), "w_max_over_h_panel": np.full(total, np.nan),
@@ -129,8 +172,11 @@ def lco_sweep(rom: ReducedModel, lams, yaws=0.0, ca=0.0,
               disable=not progress) as bar:
         while done < total:
             stop = min(done + int(chunk_size), total)
-            res = _batch(rom, jnp.asarray(lams[done:stop]), jnp.asarray(yaws[done:stop]),
-                         jnp.asarray(float(ca)), settings)
+            if mesh is None:
+                res = _batch(rom, jnp.asarray(lams[done:stop]), jnp.asarray(yaws[done:stop]),
+                             jnp.asarray(float(ca)), settings)
+            else:
+                res = _sharded_batch(rom, lams[done:stop], yaws[done:stop], ca, settings, mesh)
             for f in _FIELDS:
                 arrays[f][done:stop] = np.asarray(res[f])
             bar.update(stop - done)
