@@ -39,6 +39,12 @@ from .element import (  # noqa: E402
     element_matrices as element_matrices,
     element_strain_energy as element_strain_energy,
 )
+from .interop import (  # noqa: E402
+    node_deflections as node_deflections,
+    state_space as state_space,
+    state_space_matrices as state_space_matrices,
+    write_vtk as write_vtk,
+)
 from .flutter import (  # noqa: E402
     FlutterBoundary as FlutterBoundary,
     flutter_boundary as flutter_boundary,

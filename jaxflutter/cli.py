@@ -223,8 +223,9 @@ def _patched_reduced_model(case: Case, actuator: str, layout_file: str | None):
 
 
 def lambda_max_report(case: Case, actuator: str, layout_file: str | None = None,
-                      design_lam: float | None = None) -> dict:
-    """λ_cr with the patches on, λ_max and their ratio (`jaxflutter.control.lambda_max`)."""
+                      design_lam: float | None = None, check_points: int = 0) -> dict:
+    """λ_cr with the patches on, λ_max and their ratio (`jaxflutter.control.lambda_max`),
+    checked by a vectorised sweep of `check_points` λ if > 0."""
     from .control import ControlWeights, lambda_max
 
     if design_lam is not None and design_lam <= 0:
@@ -234,10 +235,11 @@ def lambda_max_report(case: Case, actuator: str, layout_file: str | None = None,
     lambda_cr = flutter_boundary(model, yaw, ca).lambda_cr
     weights = ControlWeights()
     result = lambda_max(rom, lambda_cr, v_max=float(layout.material.v_max), yaw_deg=yaw, ca=ca,
-                        weights=weights, design_lam=design_lam)
+                        weights=weights, design_lam=design_lam, check_points=check_points)
     return {"case": case.name, "actuator": actuator, "lambda_cr": lambda_cr,
             "lambda_max": result.lambda_max, "ratio": result.ratio,
-            "lambda_fail": result.lambda_fail,
+            "lambda_fail": result.lambda_fail, "check": [list(c) for c in result.check],
+            "consistent": result.consistent,
             "choices": {"basis": case.basis, "controller": "redesigned at each lambda"
                         if design_lam is None else f"fixed, designed at lambda {design_lam:g}",
                         "v_max": float(layout.material.v_max), "suppressed_if": "W_max/h < 0.01 "
@@ -251,7 +253,9 @@ def lambda_max_report(case: Case, actuator: str, layout_file: str | None = None,
 def _cmd_lambda_max(args) -> int:
     case = _case_from_args(args)
     design = None if args.design_lam is None else _parse_float("--design-lam", args.design_lam)
-    report = lambda_max_report(case, args.actuator, args.layout, design)
+    if args.check < 0:
+        raise ValueError(f"--check must be >= 0, got {args.check}")
+    report = lambda_max_report(case, args.actuator, args.layout, design, args.check)
     if args.json:
         print(json.dumps(report, indent=2))
     else:
@@ -361,9 +365,7 @@ def placement_report(case: Case, actuator: str, area: float, lam: float | None =
               "actuator_share": ACTUATOR_SHARE, "symmetric": symmetric, "layout": data,
               "nfcg": nfcg.tolist(), "nkfeg": nkfeg.tolist(), "inputs": case.inputs()}
     if out:
-        lines = [f'material = "{data["material"]}"', f'fibre_angle = {data["fibre_angle"]}',
-                 f"actuators = {json.dumps(data['actuators'])}",
-                 f"sensors = {json.dumps(data['sensors'])}"]
+        lines = [f"{key} = {json.dumps(value)}" for key, value in data.items()]
         Path(out).write_text("\n".join(lines) + "\n")
         report["out"] = out
     if plot:
@@ -456,6 +458,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--layout", help="a TOML layout file (default: as for control)")
     p.add_argument("--design-lam", help="fix the controller at this lambda (default: redesign "
                                         "at each lambda)")
+    p.add_argument("--check", type=int, default=0, metavar="N",
+                   help="check the bisected boundary by a vectorised sweep of N lambda "
+                        "(default 0: no check)")
     p.add_argument("--basis", help="reduced-order basis (default: the case's)")
     p.add_argument("--mesh", help="elements along x and y, e.g. 12x12")
     p.add_argument("--yaw", help="flow yaw angle in degrees (from x toward y)")

@@ -247,6 +247,106 @@ def _composite_lco_study(out: Path, quick: bool) -> tuple[dict, list[str]]:
     return data, lines
 
 
+#: The paper's control results: (case, actuator) → (area, λ_cr with patches, λ_max, ratio).
+PAPER_CONTROL = {
+    ("isotropic-ss", "pzt5a"): (0.153, 612.0, 1551.0, 2.54),
+    ("composite-clamped", "pzt5a"): (0.174, 243.0, 550.0, 2.26),
+    ("composite-clamped", "mfc"): (0.174, 275.0, 710.0, 2.61),
+    ("composite-clamped-yaw", "mfc"): (0.174, 480.0, 805.0, 1.68),
+}
+#: Points of the vectorised check of each bisected λ_max.
+CHECK_POINTS = 8
+
+
+def _control_case(out: Path, name: str, actuator: str, area: float) -> dict:
+    """Placement at `area` → layout file and maps; λ_max with the controller redesigned at each
+    λ (checked by a sweep) and with one fixed at that λ_max; the suppression history at λ_max."""
+    from .cli import control_report, lambda_max_report, placement_report
+
+    case = load_case(name)
+    tag = f"{name}_{actuator}"
+    layout_file = out / f"{tag}_layout.toml"
+    placed = placement_report(case, actuator, area, out=str(layout_file),
+                              plot=str(out / f"{tag}_placement.png"))
+    redesigned = lambda_max_report(case, actuator, str(layout_file), check_points=CHECK_POINTS)
+    try:
+        fixed = lambda_max_report(case, actuator, str(layout_file),
+                                  design_lam=redesigned["lambda_max"])
+    except ValueError as err:  # the fixed gain fails already at the bracket start
+        fixed = {"error": str(err)}
+    history = control_report(case, redesigned["lambda_max"], actuator, str(layout_file),
+                             plot=str(out / f"{tag}_suppression.png"))
+    return {"placement": {k: placed[k] for k in ("design_lam", "area_fraction", "elements",
+                                                 "layout")},
+            "redesigned": redesigned, "fixed": fixed,
+            "history": {k: history[k] for k in ("lam", "w_max_over_h_open_loop",
+                                                "w_max_over_h_controlled", "v_peak",
+                                                "v_peak_demanded", "status")}}
+
+
+def _yaw_robustness(out: Path, layout_file: Path, lam: float = 600.0, yaw_design: float = 60.0,
+                    yaw_test: float = 15.0) -> dict:
+    """Paper Fig. 13: the Λ = 60° controller and layout, unchanged, at Λ = 15° and λ = 600."""
+    from .cli import _patched_reduced_model
+    from .control import ControlWeights, closed_loop, controller_gain
+    from .plotting import plot_control
+
+    case = load_case("composite-clamped-yaw")
+    layout, _, rom = _patched_reduced_model(case, "mfc", str(layout_file))
+    weights = ControlWeights()
+    gain = controller_gain(rom, lam, yaw_design, float(case.ca), weights)
+    v_max = float(layout.material.v_max)
+    r = closed_loop(rom, gain, lam, yaw_test, float(case.ca), v_max=v_max, weights=weights)
+    status = ("diverged" if not bool(r.success)
+              else "suppressed" if bool(r.suppressed) else "not_suppressed")
+    plot_control(r, v_max, out / "composite_yaw15_with_yaw60_controller.png",
+                 f"Λ = {yaw_design:g}° controller at Λ = {yaw_test:g}°, λ = {lam:g}: {status}")
+    return {"lam": lam, "yaw_design": yaw_design, "yaw_test": yaw_test, "status": status,
+            "w_max_over_h_open_loop": float(r.w_max_over_h_open_loop),
+            "w_max_over_h_controlled": float(r.w_max_over_h_controlled),
+            "v_peak": float(r.v_peak), "v_peak_demanded": float(r.v_peak_demanded)}
+
+
+def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
+    """λ_max/λ_cr of the paper's cases (isotropic-ss only unless `all_cases`)."""
+    runs = [k for k in PAPER_CONTROL if all_cases or k[0] == "isotropic-ss"]
+    data = {}
+    for name, actuator in tqdm(runs, desc="placement and lambda_max", unit="case"):
+        data[f"{name}/{actuator}"] = _control_case(out, name, actuator,
+                                                   PAPER_CONTROL[(name, actuator)][0])
+    lines = ["", "## Active control: placement and λ_max", "",
+             "NFCG/NKFEG placement (design λ = 1.5 λ_coalescence of the bare panel, 2/3 of the "
+             "area to actuators, mirror-symmetric, two channels each); LQR (c_Q = 1, c_R = 1e-4) "
+             "+ EKF (c_e = 1e3, X̂(0) = 0); open-loop LCO developed over τ = 60, then τ = 10 closed "
+             "loop; suppressed if W_max/h < 0.01 over the last τ = 2; V clipped at V_max "
+             "(PZT5A 820 V, MFC 2000 V); λ_max by bracketing (×1.25 from 1.1 λ_cr) and bisection "
+             f"(0.5 %), checked by a vectorised sweep of {CHECK_POINTS} λ; λ_cr with the patches "
+             "on (FE, 12 lowest AEMs). Each case's own basis (2 AEMs, 6 AEMs, 7 multi-yaw AEMs).",
+             "", "| case | actuator | area | λ_cr | λ_max | λ_max/λ_cr | sweep consistent | "
+             "λ_max fixed gain | paper area, λ_cr, λ_max, ratio |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for (name, actuator) in runs:
+        d = data[f"{name}/{actuator}"]
+        r, f = d["redesigned"], d["fixed"]
+        paper = PAPER_CONTROL[(name, actuator)]
+        fixed = ("—" if "error" in f else f"{f['lambda_max']:.1f} ({f['ratio']:.2f})")
+        lines.append(f"| {name} | {actuator} | {d['placement']['area_fraction']:.3f} | "
+                     f"{r['lambda_cr']:.1f} | {r['lambda_max']:.1f} | {r['ratio']:.2f} | "
+                     f"{r['consistent']} | {fixed} | {paper[0]:.3f}, {paper[1]:g}, {paper[2]:g}, "
+                     f"{paper[3]:g} |")
+    lines += ["", "The fixed gain is designed once at the redesigned λ_max and kept for every λ. "
+              "Figures: `<case>_<actuator>_placement.png` (maps and layout), "
+              "`<case>_<actuator>_suppression.png` (the run at λ_max, as paper Fig. 5)."]
+    if all_cases:
+        layout_file = out / "composite-clamped-yaw_mfc_layout.toml"
+        data["yaw15_with_yaw60_controller"] = y = _yaw_robustness(out, layout_file)
+        lines += ["", f"Paper Fig. 13: the Λ = 60° controller and layout at Λ = 15°, λ = "
+                  f"{y['lam']:g}: W_max/h {y['w_max_over_h_open_loop']:.4f} → "
+                  f"{y['w_max_over_h_controlled']:.2e} ({y['status']}), peak voltage "
+                  f"{y['v_peak']:.0f} V (demanded {y['v_peak_demanded']:.0f} V)."]
+    return data, lines
+
+
 def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False) -> dict:
     """Run the study and write `summary.md`, `summary.json` and figures into `out`.
 
@@ -303,6 +403,9 @@ def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False) -> dic
         summary["isotropic_convergence"], more = _isotropic_convergence_study(quick)
         lines += more
         summary["composite_lco"], more = _composite_lco_study(out, quick)
+        lines += more
+    if not quick:
+        summary["control"], more = _control_study(out, all_cases)
         lines += more
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     (out / "summary.md").write_text("\n".join(lines) + "\n")
