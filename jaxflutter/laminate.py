@@ -90,7 +90,7 @@ class Laminate(eqx.Module):
         return A, B, D
 
     def _overlaps(self, z0, z1):
-        """Per ply: the part of [z0, z1] inside it, as (lower, upper) arrays (empty: lower = upper)."""
+        """Per ply: the part of [z0, z1] inside it, as (lower, upper) (empty: lower = upper)."""
         z = self.interfaces()
         lower = jnp.clip(z0, z[:-1], z[1:])
         upper = jnp.clip(z1, z[:-1], z[1:])

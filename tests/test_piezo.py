@@ -7,8 +7,8 @@ import pytest
 
 import jaxflutter as jf
 from jaxflutter import piezo
-from jaxflutter.laminate import transformed_reduced_stiffness
 from jaxflutter.cases import default_layout, load_case
+from jaxflutter.laminate import transformed_reduced_stiffness
 
 
 def test_moment_per_volt_by_hand():

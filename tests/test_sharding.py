@@ -49,7 +49,7 @@ def test_sharded_sweep_equals_unsharded():
     assert out["devices"] == 4
     plain, sharded, on_mesh = out["w"]
     assert out["status"][0] == out["status"][1] == out["status"][2]
-    assert 1 in out["status"][0] and 0 in out["status"][0]  # flat (250 < λ_cr = 343 for 2 NMs) and LCOs
+    assert 1 in out["status"][0] and 0 in out["status"][0]  # flat (λ_cr = 343, 2 NMs) and LCOs
     for other in (sharded, on_mesh):
         for a, b in zip(plain, other):
             assert (a is None and b is None) or abs(a - b) <= 1e-12 * max(1.0, abs(a))
