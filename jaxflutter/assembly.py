@@ -253,7 +253,7 @@ def deflection_matrix(model: FEModel, points) -> Float[Array, "p nb"]:
     local = jnp.asarray(pts - np.stack([i * ae, j * be], axis=1))
     shapes = jax.vmap(bending_shape_functions, in_axes=(0, 0, None, None))(
         local[:, 0], local[:, 1], ae, be)
-    dofs = np.asarray(model.element_bending_dofs)[j * nx + i]  # (p, 16)
+    dofs = element_dofs(nx, ny)[0][j * nx + i]  # (p, 16); from the mesh: static under jit
     rows = jnp.zeros((pts.shape[0], model.n_full_bending), dtype=shapes.dtype)
     rows = rows.at[np.arange(pts.shape[0])[:, None], dofs].add(shapes)
     return rows[:, model.free_bending]

@@ -144,8 +144,8 @@ def _saturate(u, v_max, smooth):
 
 class ClosedLoopResponse(eqx.Module):
     """A suppression run. Arrays over the closed-loop samples `ts` (τ, from switch-on):
-    `q` (T, n) plant, `q_estimate` (T, n) EKF, `voltage_demanded`, `voltage_applied` (T, k),
-    `w` (T,) w/h at the output point. Scalars: `w_max_over_h_open_loop` (the developed LCO
+    `q`, `q_dot` (T, n) plant, `q_estimate` (T, n) EKF, `voltage_demanded`,
+    `voltage_applied` (T, k), `w` (T,) w/h at the output point. Scalars: `w_max_over_h_open_loop` (the developed LCO
     before switch-on), `w_max_over_h_controlled` (max |w|/h over the final `settle_window`),
     `v_peak` (applied), `v_peak_demanded`, `estimation_error` (relative state error at the end),
     `suppressed` (controlled amplitude below `SUPPRESSED_TOLERANCE`), `success` (the solver
@@ -154,6 +154,7 @@ class ClosedLoopResponse(eqx.Module):
 
     ts: Float[Array, " T"]
     q: Float[Array, "T n"]
+    q_dot: Float[Array, "T n"]
     q_estimate: Float[Array, "T n"]
     voltage_demanded: Float[Array, "T k"]
     voltage_applied: Float[Array, "T k"]
@@ -242,7 +243,7 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
     err = jnp.linalg.norm(x[-1] - xh[-1]) / jnp.maximum(jnp.linalg.norm(x[-1]), 1e-300)
     success = (sol.result == diffrax.RESULTS.successful) & jnp.all(jnp.isfinite(x))
     return ClosedLoopResponse(
-        ts=ts, q=x[:, :n], q_estimate=xh[:, :n], voltage_demanded=demanded,
+        ts=ts, q=x[:, :n], q_dot=x[:, n:], q_estimate=xh[:, :n], voltage_demanded=demanded,
         voltage_applied=applied, w=w, w_max_over_h_open_loop=w_open,
         w_max_over_h_controlled=controlled, v_peak=jnp.max(jnp.abs(applied)),
         v_peak_demanded=jnp.max(jnp.abs(demanded)), estimation_error=err,
@@ -254,7 +255,9 @@ class LambdaMax:
     """The maximum flutter-free dynamic pressure and how it was found: `lambda_max` (the
     largest λ found suppressed; the next bracket point `lambda_fail` was not), `lambda_cr` (with
     the patches), `ratio`, `redesigned` (controller redesigned at each λ, else fixed at
-    `design_lam`), `runs` ((λ, suppressed, W/h controlled, demanded peak V), …)."""
+    `design_lam`), `runs` ((λ, suppressed, W/h controlled, demanded peak V), …), and the
+    vectorised check `check` ((λ, suppressed), …) with `consistent`: every checked λ ≤
+    `lambda_max` suppressed and every λ ≥ `lambda_fail` not (None when no check was run)."""
 
     lambda_max: float
     lambda_fail: float
@@ -263,6 +266,8 @@ class LambdaMax:
     redesigned: bool
     design_lam: float | None
     runs: tuple
+    check: tuple = ()
+    consistent: bool | None = None
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
