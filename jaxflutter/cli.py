@@ -243,7 +243,7 @@ def lambda_max_report(case: Case, actuator: str, layout_file: str | None = None,
             "choices": {"basis": case.basis, "controller": "redesigned at each lambda"
                         if design_lam is None else f"fixed, designed at lambda {design_lam:g}",
                         "v_max": float(layout.material.v_max), "suppressed_if": "W_max/h < 0.01 "
-                        "over the last tau = 2 of tau = 10 after switch-on",
+                        "over the last 2 of 22 periods of the developed LCO after switch-on",
                         "area_fraction": layout.area_fraction, "weights":
                         dataclasses.asdict(weights), "bisection_rtol": 5e-3},
             "runs": [[lam, ok, _finite_or_none(w), _finite_or_none(v)]

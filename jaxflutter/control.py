@@ -173,10 +173,14 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
                 settle_window: float = 2.0, samples: int = 4000,
                 open_loop: LCOSettings = LCOSettings(), smooth: bool = False,
                 x_on: Float[Array, " 2n"] | None = None,
-                noise: ClosedLoopNoise | None = None) -> ClosedLoopResponse:
+                noise: ClosedLoopNoise | None = None, solver=None) -> ClosedLoopResponse:
     """Develop the LCO open loop (`open_loop` settings), switch the LQR + EKF controller on and
     run `duration` (τ) closed loop; `x_on` overrides the switch-on state (e.g. a stored one for
     gradient studies); `noise` adds seeded process and measurement noise from switch-on.
+    `solver`: a diffrax solver, default `Dopri8` (fastest forward); the filter makes the loop
+    stiff, so reverse-mode gradients need an implicit one (`Kvaerno5`, `jaxflutter.design`):
+    through an explicit solver's stability-limited steps the derivative of the computed
+    solution is unbounded even where the solution itself is accurate.
     Measures as in `ClosedLoopResponse`."""
     check_positive("v_max", v_max)
     check_positive("duration", duration)
@@ -231,7 +235,8 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
     y0 = (x_on, jnp.zeros(m), weights.p0 * jnp.eye(m))
     ts = jnp.linspace(0.0, duration, samples)
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(field), diffrax.Dopri8(), 0.0, duration, None, y0,
+        diffrax.ODETerm(field), diffrax.Dopri8() if solver is None else solver, 0.0, duration,
+        None, y0,
         saveat=diffrax.SaveAt(ts=ts), stepsize_controller=controller,
         event=diffrax.Event(diverging), max_steps=open_loop.max_steps, throw=False)
     x, xh, _ = sol.ys
@@ -302,6 +307,37 @@ def suppression_boundary(suppressed, lam_start: float, *, growth: float = 1.25,
 _closed_loop_jit = eqx.filter_jit(closed_loop)
 _gain_jit = eqx.filter_jit(controller_gain)
 
+#: The λ_max suppression rule (DESIGN.md): after switch-on the loop runs SETTLE_PERIODS +
+#: WINDOW_PERIODS periods of the developed open-loop LCO, and is suppressed if W_max/h < 0.01
+#: over the last WINDOW_PERIODS.
+SETTLE_PERIODS = 20.0
+WINDOW_PERIODS = 2.0
+
+
+def suppression_run(rom: ReducedModel, gain, lam, yaw_deg=0.0, ca=0.0, *, v_max,
+                    weights: ControlWeights = ControlWeights(),
+                    settle_periods: float = SETTLE_PERIODS,
+                    window_periods: float = WINDOW_PERIODS, samples: int = 4000,
+                    open_loop: LCOSettings = LCOSettings()) -> ClosedLoopResponse:
+    """One λ_max test: develop the open-loop LCO, switch on, run `settle_periods` +
+    `window_periods` LCO periods and judge the last `window_periods` (`closed_loop`). The
+    period is the developed LCO's, or — where the open-loop response is not a settled LCO —
+    that of the most unstable linear mode at λ."""
+    developed = lco_response(rom, lam, yaw_deg, ca, open_loop)
+    x_on = jnp.concatenate([developed.window.q[-1], developed.window.q_dot[-1]])
+    eig = jnp.linalg.eigvals(rom.linear_state_matrix(lam, yaw_deg, ca))
+    linear = jnp.abs(jnp.imag(eig[jnp.argmax(jnp.real(eig))]))
+    omega = developed.frequency_rad_s / rom.omega0
+    period = 2 * jnp.pi / jnp.where(jnp.isfinite(omega), omega, linear)
+    r = closed_loop(rom, gain, lam, yaw_deg, ca, v_max=v_max, weights=weights,
+                    duration=(settle_periods + window_periods) * period,
+                    settle_window=window_periods * period, samples=samples,
+                    open_loop=open_loop, x_on=x_on)
+    return eqx.tree_at(lambda c: c.w_max_over_h_open_loop, r, developed.w_max_over_h)
+
+
+_suppression_run_jit = eqx.filter_jit(suppression_run)
+
 
 class SuppressionSweep(eqx.Module):
     """Closed-loop runs at many λ (arrays over λ): `lams`, `suppressed`, `success`,
@@ -316,12 +352,12 @@ class SuppressionSweep(eqx.Module):
 
 
 @eqx.filter_jit
-def _sweep(rom, lams, design_lam, yaw_deg, ca, weights, v_max, loop_options):
+def _sweep(rom, lams, design_lam, yaw_deg, ca, weights, v_max, run_options):
     def one(lam):
         gain = controller_gain(rom, lam if design_lam is None else design_lam, yaw_deg, ca,
                                weights)
-        r = closed_loop(rom, gain, lam, yaw_deg, ca, v_max=v_max, weights=weights,
-                        **dict(loop_options))
+        r = suppression_run(rom, gain, lam, yaw_deg, ca, v_max=v_max, weights=weights,
+                            **dict(run_options))
         return (r.suppressed, r.success, r.w_max_over_h_open_loop, r.w_max_over_h_controlled,
                 r.v_peak_demanded)
 
@@ -330,29 +366,29 @@ def _sweep(rom, lams, design_lam, yaw_deg, ca, weights, v_max, loop_options):
 
 def suppression_sweep(rom: ReducedModel, lams, *, v_max: float, yaw_deg: float = 0.0,
                       ca: float = 0.0, weights: ControlWeights = ControlWeights(),
-                      design_lam: float | None = None, **loop_options) -> SuppressionSweep:
-    """The closed loop of `lambda_max` at every λ of `lams` at once (one vmapped solve): the
-    controller redesigned at each λ, or fixed at `design_lam`."""
+                      design_lam: float | None = None, **run_options) -> SuppressionSweep:
+    """The `suppression_run` of `lambda_max` at every λ of `lams` at once (one vmapped solve):
+    the controller redesigned at each λ, or fixed at `design_lam`."""
     lams = jnp.atleast_1d(jnp.asarray(lams, dtype=float))
     check_positive("lams", lams)
     check_positive("v_max", v_max)
     design = None if design_lam is None else jnp.asarray(float(design_lam))
     out = _sweep(rom, lams, design, yaw_deg, ca, weights, v_max,
-                 tuple(sorted(loop_options.items())))
+                 tuple(sorted(run_options.items())))
     return SuppressionSweep(lams, *out)
 
 
 def lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float, yaw_deg: float = 0.0,
                ca: float = 0.0, weights: ControlWeights = ControlWeights(),
                design_lam: float | None = None, start: float = 1.1, rtol: float = 5e-3,
-               check_points: int = 0, **loop_options) -> LambdaMax:
+               check_points: int = 0, **run_options) -> LambdaMax:
     """λ_max (DESIGN.md): at each λ, develop the open-loop LCO, switch LQR + EKF on, clip at
-    `v_max`, and call the run suppressed if W_max/h < 0.01 over the final settle window (and
-    the solver finished). The controller is redesigned at each λ, or fixed at `design_lam` if
-    given. Bracketing from `start` × λ_cr upward by ×1.25, then bisection to `rtol`; with
+    `v_max`, and call the run suppressed if W_max/h < 0.01 over the last `WINDOW_PERIODS`
+    after `SETTLE_PERIODS` LCO periods (and the solver finished; `suppression_run`). The
+    controller is redesigned at each λ, or fixed at `design_lam` if given. Bracketing from `start` × λ_cr upward by ×1.25, then bisection to `rtol`; with
     `check_points` > 0 the boundary is checked by a vectorised sweep (`suppression_sweep`) at
     that many λ evenly from `start` × λ_cr to 1.2 × the first failing λ.
-    `loop_options` go to `closed_loop` (duration, settle_window, …)."""
+    `run_options` go to `suppression_run` (settle_periods, window_periods, samples, …)."""
     runs = []
     fixed = None if design_lam is None else _gain_jit(rom, jnp.asarray(float(design_lam)),
                                                        yaw_deg, ca, weights)
@@ -360,8 +396,8 @@ def lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float, yaw_deg: fl
     def suppressed(lam):
         lam_a = jnp.asarray(float(lam))
         gain = fixed if fixed is not None else _gain_jit(rom, lam_a, yaw_deg, ca, weights)
-        r = _closed_loop_jit(rom, gain, lam_a, yaw_deg, ca, v_max=v_max, weights=weights,
-                             **loop_options)
+        r = _suppression_run_jit(rom, gain, lam_a, yaw_deg, ca, v_max=v_max, weights=weights,
+                                 **run_options)
         ok = bool(r.suppressed)
         runs.append((float(lam), ok, float(r.w_max_over_h_controlled),
                      float(r.v_peak_demanded)))
@@ -374,7 +410,7 @@ def lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float, yaw_deg: fl
     if check_points > 0:
         lams = np.linspace(start * lambda_cr, 1.2 * hi, int(check_points))
         sweep = suppression_sweep(rom, lams, v_max=v_max, yaw_deg=yaw_deg, ca=ca,
-                                  weights=weights, design_lam=design_lam, **loop_options)
+                                  weights=weights, design_lam=design_lam, **run_options)
         ok = np.asarray(sweep.suppressed)
         check = tuple((float(a), bool(b)) for a, b in zip(lams, ok))
         consistent = bool(np.all(ok[lams <= lo]) and not np.any(ok[lams >= hi]))

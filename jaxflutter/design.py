@@ -28,15 +28,19 @@ variable, and differentiating through τ = 60 of a limit cycle mostly measures t
 gradient run starts from the same state (the developed LCO of the initial design at each
 condition, `switch_on_states`).
 
-**Adjoint.** diffrax's `RecursiveCheckpointAdjoint` (discretise-then-optimise with binomial
-checkpointing; memory grows like log of the steps): exact gradients of the computed solution,
-which finite differences check, at a memory cost measured in `benchmarks/bench_gradient.py`.
-`BacksolveAdjoint` is not used: the closed loop is strongly damped once switched on, so
-integrating it backwards in time is unstable.
+**Solver and adjoint.** The EKF makes the closed loop stiff (Dopri8 needs ~10⁴ steps per unit
+τ, limited by stability, not accuracy). Through such steps the derivative of the computed
+solution is unbounded — reverse mode through Dopri8 returned 1e7–1e20 where central differences
+give 0.36 — so the design objectives use the implicit `Kvaerno5` (L-stable; at rtol 1e-8 fewer
+steps than Dopri8 and gradients matching central differences to 1e-6). The adjoint is diffrax's
+`RecursiveCheckpointAdjoint` (discretise-then-optimise, binomial checkpointing: memory grows
+like the log of the steps). `BacksolveAdjoint` is not used: the switched-on loop is strongly
+damped, so integrating it backwards in time is unstable.
 """
 
 from __future__ import annotations
 
+import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -160,7 +164,7 @@ def closed_loop_objectives(space: DesignSpace, density, weights: DesignWeights, 
         gain = design_gain(rom, weights, lam, yaw, space.ca)
         r = closed_loop(rom, gain, lam, yaw, space.ca, v_max=space.v_max, weights=ekf,
                         duration=duration, settle_window=final_window, samples=samples,
-                        open_loop=settings, smooth=True, x_on=x_on)
+                        open_loop=settings, smooth=True, x_on=x_on, solver=diffrax.Kvaerno5())
         x = jnp.concatenate([r.q, r.q_dot], axis=1)
         u = r.voltage_applied
         integrand = jnp.einsum("ti,ij,tj->t", x, Q0, x) + ref.c_r * jnp.sum(u**2, axis=1)

@@ -260,14 +260,24 @@ CHECK_POINTS = 8
 
 def _control_case(out: Path, name: str, actuator: str, area: float) -> dict:
     """Placement at `area` → layout file and maps; λ_max with the controller redesigned at each
-    λ (checked by a sweep) and with one fixed at that λ_max; the suppression history at λ_max."""
+    λ (checked by a sweep) and with one fixed at that λ_max; the suppression history at λ_max.
+    The result is written to `<case>_<actuator>.json` and reused by a rerun with the same
+    inputs (nothing computed is lost when a long `--all` run is interrupted)."""
     from .cli import control_report, lambda_max_report, placement_report
 
     case = load_case(name)
     tag = f"{name}_{actuator}"
+    key = {"case": case.inputs(), "actuator": actuator, "area": area,
+           "check_points": CHECK_POINTS}
+    saved = out / f"{tag}.json"
+    if saved.exists():
+        old = json.loads(saved.read_text())
+        if old.get("key") == json.loads(json.dumps(key)):
+            return old["result"]
     layout_file = out / f"{tag}_layout.toml"
-    placed = placement_report(case, actuator, area, out=str(layout_file),
-                              plot=str(out / f"{tag}_placement.png"))
+    # Mirror symmetry about y = b/2 only where the panel has it (not the ±40° laminate).
+    placed = placement_report(case, actuator, area, symmetric=name == "isotropic-ss",
+                              out=str(layout_file), plot=str(out / f"{tag}_placement.png"))
     redesigned = lambda_max_report(case, actuator, str(layout_file), check_points=CHECK_POINTS)
     try:
         fixed = lambda_max_report(case, actuator, str(layout_file),
@@ -276,12 +286,14 @@ def _control_case(out: Path, name: str, actuator: str, area: float) -> dict:
         fixed = {"error": str(err)}
     history = control_report(case, redesigned["lambda_max"], actuator, str(layout_file),
                              plot=str(out / f"{tag}_suppression.png"))
-    return {"placement": {k: placed[k] for k in ("design_lam", "area_fraction", "elements",
-                                                 "layout")},
-            "redesigned": redesigned, "fixed": fixed,
-            "history": {k: history[k] for k in ("lam", "w_max_over_h_open_loop",
-                                                "w_max_over_h_controlled", "v_peak",
-                                                "v_peak_demanded", "status")}}
+    result = {"placement": {k: placed[k] for k in ("design_lam", "area_fraction", "elements",
+                                                   "symmetric", "layout")},
+              "redesigned": redesigned, "fixed": fixed,
+              "history": {k: history[k] for k in ("lam", "w_max_over_h_open_loop",
+                                                  "w_max_over_h_controlled", "v_peak",
+                                                  "v_peak_demanded", "status")}}
+    saved.write_text(json.dumps({"key": key, "result": result}, indent=2))
+    return result
 
 
 def _yaw_robustness(out: Path, layout_file: Path, lam: float = 600.0, yaw_design: float = 60.0,
@@ -316,9 +328,10 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
                                                    PAPER_CONTROL[(name, actuator)][0])
     lines = ["", "## Active control: placement and λ_max", "",
              "NFCG/NKFEG placement (design λ = 1.5 λ_coalescence of the bare panel, 2/3 of the "
-             "area to actuators, mirror-symmetric, two channels each); LQR (c_Q = 1, c_R = 1e-4) "
-             "+ EKF (c_e = 1e3, X̂(0) = 0); open-loop LCO developed over τ = 60, then τ = 10 closed "
-             "loop; suppressed if W_max/h < 0.01 over the last τ = 2; V clipped at V_max "
+             "area to actuators, two channels each; mirror-symmetric about y = b/2 for the "
+             "isotropic panel, not for the ±40° laminate, which lacks that symmetry); LQR (c_Q = 1, c_R = 1e-4) "
+             "+ EKF (c_e = 1e3, X̂(0) = 0); open-loop LCO developed over τ = 60, then 22 of its "
+             "periods closed loop; suppressed if W_max/h < 0.01 over the last 2; V clipped at V_max "
              "(PZT5A 820 V, MFC 2000 V); λ_max by bracketing (×1.25 from 1.1 λ_cr) and bisection "
              f"(0.5 %), checked by a vectorised sweep of {CHECK_POINTS} λ; λ_cr with the patches "
              "on (FE, 12 lowest AEMs). Each case's own basis (2 AEMs, 6 AEMs, 7 multi-yaw AEMs).",

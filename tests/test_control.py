@@ -91,19 +91,24 @@ def test_closed_loop_under_noise(controlled_rom):
 
 
 def test_suppression_sweep_matches_single_runs(controlled_rom):
-    """The vectorised λ check (`lambda_max(check_points=…)`) gives the single runs' results."""
+    """The vectorised λ check (`lambda_max(check_points=…)`) gives the single runs' results,
+    and a run lasts 22 LCO periods."""
     rom = controlled_rom
-    options = dict(duration=5.0, samples=2000)
+    options = dict(samples=1500)
     sweep = control.suppression_sweep(rom, [1400.0, 2600.0], v_max=820.0, ca=CA, **options)
+    singles = []
     for k, lam in enumerate((1400.0, 2600.0)):
         gain = control.controller_gain(rom, lam, 0.0, CA)
-        single = control._closed_loop_jit(rom, gain, lam, 0.0, CA, v_max=820.0, **options)
+        single = control._suppression_run_jit(rom, gain, lam, 0.0, CA, v_max=820.0, **options)
+        singles.append(single)
         assert bool(sweep.suppressed[k]) == bool(single.suppressed)
         np.testing.assert_allclose(float(sweep.w_max_over_h_controlled[k]),
                                    float(single.w_max_over_h_controlled), rtol=1e-6, atol=1e-9)
         np.testing.assert_allclose(float(sweep.v_peak_demanded[k]),
                                    float(single.v_peak_demanded), rtol=1e-6)
     assert bool(sweep.suppressed[0])
+    np.testing.assert_allclose(float(singles[0].ts[-1]) * 311.0 / float(rom.omega0) / (2 * np.pi),
+                               22.0, rtol=0.1)  # 22 periods of the LCO at λ = 1400 (311 rad/s)
 
 
 def test_control_needs_actuators_and_sensors(aem2_8):
