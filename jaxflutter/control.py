@@ -145,8 +145,9 @@ def _saturate(u, v_max, smooth):
 class ClosedLoopResponse(eqx.Module):
     """A suppression run. Arrays over the closed-loop samples `ts` (τ, from switch-on):
     `q`, `q_dot` (T, n) plant, `q_estimate` (T, n) EKF, `voltage_demanded`,
-    `voltage_applied` (T, k), `w` (T,) w/h at the output point. Scalars: `w_max_over_h_open_loop` (the developed LCO
-    before switch-on), `w_max_over_h_controlled` (max |w|/h over the final `settle_window`),
+    `voltage_applied` (T, k), `w` (T,) w/h at the output point. Scalars:
+    `w_max_over_h_open_loop` (the developed LCO before switch-on), `w_max_over_h_controlled`
+    (max |w|/h over the final `settle_window`),
     `v_peak` (applied), `v_peak_demanded`, `estimation_error` (relative state error at the end),
     `suppressed` (controlled amplitude below `SUPPRESSED_TOLERANCE`), `success` (the solver
     finished and the plant and estimate stayed below the open-loop divergence bound; a run
@@ -385,9 +386,10 @@ def lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float, yaw_deg: fl
     """λ_max (DESIGN.md): at each λ, develop the open-loop LCO, switch LQR + EKF on, clip at
     `v_max`, and call the run suppressed if W_max/h < 0.01 over the last `WINDOW_PERIODS`
     after `SETTLE_PERIODS` LCO periods (and the solver finished; `suppression_run`). The
-    controller is redesigned at each λ, or fixed at `design_lam` if given. Bracketing from `start` × λ_cr upward by ×1.25, then bisection to `rtol`; with
-    `check_points` > 0 the boundary is checked by a vectorised sweep (`suppression_sweep`) at
-    that many λ evenly from `start` × λ_cr to 1.2 × the first failing λ.
+    controller is redesigned at each λ, or fixed at `design_lam` if given. Bracketing from
+    `start` × λ_cr upward by ×1.25, then bisection to `rtol`; with `check_points` > 0 the
+    boundary is checked by a vectorised sweep (`suppression_sweep`) at that many λ evenly from
+    `start` × λ_cr to 1.2 × the first failing λ.
     `run_options` go to `suppression_run` (settle_periods, window_periods, samples, …)."""
     runs = []
     fixed = None if design_lam is None else _gain_jit(rom, jnp.asarray(float(design_lam)),

@@ -329,9 +329,10 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
     lines = ["", "## Active control: placement and λ_max", "",
              "NFCG/NKFEG placement (design λ = 1.5 λ_coalescence of the bare panel, 2/3 of the "
              "area to actuators, two channels each; mirror-symmetric about y = b/2 for the "
-             "isotropic panel, not for the ±40° laminate, which lacks that symmetry); LQR (c_Q = 1, c_R = 1e-4) "
-             "+ EKF (c_e = 1e3, X̂(0) = 0); open-loop LCO developed over τ = 60, then 22 of its "
-             "periods closed loop; suppressed if W_max/h < 0.01 over the last 2; V clipped at V_max "
+             "isotropic panel, not for the ±40° laminate, which lacks that symmetry); LQR "
+             "(c_Q = 1, c_R = 1e-4) + EKF (c_e = 1e3, X̂(0) = 0); open-loop LCO developed over "
+             "τ = 60, then 22 of its periods closed loop; suppressed if W_max/h < 0.01 over the "
+             "last 2; V clipped at V_max "
              "(PZT5A 820 V, MFC 2000 V); λ_max by bracketing (×1.25 from 1.1 λ_cr) and bisection "
              f"(0.5 %), checked by a vectorised sweep of {CHECK_POINTS} λ; λ_cr with the patches "
              "on (FE, 12 lowest AEMs). Each case's own basis (2 AEMs, 6 AEMs, 7 multi-yaw AEMs).",
