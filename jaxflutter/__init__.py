@@ -34,6 +34,16 @@ from .control import (  # noqa: E402
     lambda_max as lambda_max,
     suppression_sweep as suppression_sweep,
 )
+from .design import (  # noqa: E402
+    DesignSpace as DesignSpace,
+    DesignWeights as DesignWeights,
+    OptimizationResult as OptimizationResult,
+    OptimizeSettings as OptimizeSettings,
+    closed_loop_objectives as closed_loop_objectives,
+    design_space as design_space,
+    optimize_gains as optimize_gains,
+    optimize_layout as optimize_layout,
+)
 from .element import (  # noqa: E402
     ElementBasis as ElementBasis,
     element_matrices as element_matrices,

@@ -40,14 +40,21 @@ damped, so integrating it backwards in time is unstable.
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import os
+from pathlib import Path
+
 import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 from jaxtyping import Array, Float, Int
+from tqdm.auto import tqdm
 
-from ._checks import check_positive
+from ._checks import check_nonnegative, check_positive
 from .assembly import Panel
 from .control import ControlWeights, closed_loop, lqr_weights
 from .materials import Piezoelectric
@@ -219,3 +226,243 @@ def design_space(panel: Panel, basis: ModalBasis, material: Piezoelectric,
     rom = design_reduced_model(space, jnp.asarray(density))
     x_on = switch_on_states(rom, lams, yaws, float(ca), settings)
     return eqx.tree_at(lambda s: s.x_on, space, x_on)
+
+
+def project_to_budget(theta, budget: float, mask=None, iterations: int = 60):
+    """The Euclidean projection of `theta` onto {ρ ∈ [0, 1]ⁿ : Σ ρ = budget} (on the `mask`
+    entries; the others are set to 0): ρ = clip(θ − μ, 0, 1) with μ found by bisection."""
+    theta = jnp.asarray(theta, dtype=float)
+    mask = jnp.ones_like(theta, dtype=bool) if mask is None else jnp.asarray(mask)
+
+    def total(mu):
+        return jnp.sum(jnp.where(mask, jnp.clip(theta - mu, 0.0, 1.0), 0.0))
+
+    lo, hi = jnp.min(theta) - 1.0, jnp.max(theta)
+
+    def body(_, bounds):
+        lo, hi = bounds
+        mid = 0.5 * (lo + hi)
+        over = total(mid) > budget
+        return jnp.where(over, mid, lo), jnp.where(over, hi, mid)
+
+    lo, hi = jax.lax.fori_loop(0, iterations, body, (lo, hi))
+    return jnp.where(mask, jnp.clip(theta - 0.5 * (lo + hi), 0.0, 1.0), 0.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimizeSettings:
+    """Gradient descent (optax Adam) on the closed-loop objectives.
+
+    `steps`, `learning_rate`; `penalty` the weight of the 0/1 penalty Σρ(1−ρ)/budget at the
+    last step (continuation: it grows linearly from 0, pushing the densities toward a binary
+    layout); `residual_weight`, `voltage_weight` the weights of the mean residual RMS w/h and
+    of the mean peak voltage / V_max beside the mean normalised cost Σ J_m/J_m(initial);
+    `duration`, `final_window` (τ) and `samples` of each closed-loop run; `settings` the solver
+    tolerances (`LCOSettings.rtol`, `atol`, `max_steps`)."""
+
+    steps: int = 30
+    learning_rate: float = 0.05
+    penalty: float = 0.5
+    residual_weight: float = 1.0
+    voltage_weight: float = 0.0
+    duration: float = 2.0
+    final_window: float = 0.5
+    samples: int = 800
+    settings: LCOSettings = LCOSettings()
+
+    def __post_init__(self):
+        if not isinstance(self.steps, int | np.integer) or self.steps < 1:
+            raise ValueError(f"steps must be a positive integer, got {self.steps!r}")
+        check_positive("learning_rate", self.learning_rate)
+        for name in ("penalty", "residual_weight", "voltage_weight"):
+            check_nonnegative(name, getattr(self, name))
+        check_positive("duration", self.duration)
+        check_positive("final_window", self.final_window)
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimizationResult:
+    """What a design run found: `density` (nelem,) the final continuous densities, `binary`
+    (nelem,) bool the layout kept (the `budget` highest densities), `weights` the
+    `DesignWeights`, `history` (step, loss, mean normalised cost, mean residual) per step,
+    `stopped` None or why the run ended early (the last good design is kept)."""
+
+    density: np.ndarray
+    binary: np.ndarray
+    weights: DesignWeights
+    history: list
+    stopped: str | None
+    budget: int
+
+
+def _loss_function(space: DesignSpace, settings: OptimizeSettings, reference_cost):
+    """loss(density, weights, penalty_weight) → (scalar, (mean cost ratio, mean residual))."""
+    def loss(density, weights, beta):
+        o = closed_loop_objectives(space, density, weights, duration=settings.duration,
+                                   final_window=settings.final_window, samples=settings.samples,
+                                   settings=settings.settings)
+        cost = jnp.mean(o.cost / reference_cost)
+        residual = jnp.mean(o.residual)
+        value = (cost + settings.residual_weight * residual
+                 + settings.voltage_weight * jnp.mean(o.v_peak) / space.v_max)
+        cand = jnp.asarray(space.candidates)
+        binary = jnp.sum(jnp.where(cand, density * (1 - density), 0.0))
+        value = value + beta * binary / jnp.maximum(jnp.sum(jnp.where(cand, density, 0.0)), 1.0)
+        value = jnp.where(jnp.all(o.success), value, jnp.nan)
+        return value, (cost, residual)
+
+    return loss
+
+
+def _mirror(space: DesignSpace) -> np.ndarray:
+    nx, ny = space.sensors.mesh
+    e = np.arange(nx * ny)
+    return (ny - 1 - e // nx) * nx + e % nx
+
+
+def _checkpoint_key(space, settings, extra) -> str:
+    from .sweep import _fingerprint
+
+    return _fingerprint(space, 0.0, settings.settings, {"settings": repr(settings), **extra})
+
+
+def _descend(value_and_grad, params, project, settings: OptimizeSettings, checkpoint, key,
+             progress: bool, desc: str):
+    """Adam on `params` (a pytree), `project` after each step; checkpointed and resumable."""
+    optimizer = optax.adam(settings.learning_rate)
+    state = optimizer.init(params)
+    history, start, stopped = [], 0, None
+    good = params
+    path = None if checkpoint is None else Path(checkpoint)
+    if path is not None and path.exists():
+        with np.load(path, allow_pickle=False) as old:
+            if str(old["key"]) != key:
+                raise ValueError(f"checkpoint: {path} belongs to another design run; remove it "
+                                 "or choose another file")
+            leaves, treedef = jax.tree_util.tree_flatten((params, state))
+            params, state = jax.tree_util.tree_unflatten(
+                treedef, [jnp.asarray(old[f"leaf{k}"]) for k in range(len(leaves))])
+            start = int(old["step"])
+            history = json.loads(str(old["history"]))
+            good = params
+    with tqdm(total=settings.steps, initial=start, desc=desc, unit="step",
+              disable=not progress) as bar:
+        for step in range(start, settings.steps):
+            beta = settings.penalty * (step / max(settings.steps - 1, 1))
+            (value, (cost, residual)), grads = value_and_grad(params, beta)
+            finite = bool(jnp.isfinite(value)) and all(
+                bool(jnp.all(jnp.isfinite(g))) for g in jax.tree_util.tree_leaves(grads))
+            if not finite:
+                stopped = (f"the loss or its gradient became NaN at step {step} (a closed-loop "
+                           "run failed); the last good design is kept")
+                params = good
+                break
+            good = params
+            history.append({"step": step, "loss": float(value), "cost": float(cost),
+                            "residual": float(residual)})
+            updates, state = optimizer.update(grads, state, params)
+            params = project(optax.apply_updates(params, updates))
+            bar.update(1)
+            if path is not None:
+                leaves = jax.tree_util.tree_leaves((params, state))
+                tmp = path.with_name(path.name + ".tmp.npz")
+                np.savez(tmp, key=np.array(key), step=np.int64(step + 1),
+                         history=np.array(json.dumps(history)),
+                         **{f"leaf{k}": np.asarray(v) for k, v in enumerate(leaves)})
+                os.replace(tmp, path)
+    return params, history, stopped
+
+
+def _check_budget(space: DesignSpace, area_fraction) -> int:
+    nelem = space.actuator_channel.shape[0]
+    if not np.isfinite(area_fraction) or not 0.0 < float(area_fraction) < 1.0:
+        raise ValueError(f"area budget must lie in (0, 1), got {area_fraction!r}")
+    budget = int(round(float(area_fraction) * nelem))
+    if budget < 1:
+        raise ValueError(f"area budget {area_fraction:g} is smaller than one element")
+    if budget > int(space.candidates.sum()):
+        raise ValueError(f"area budget of {budget} elements exceeds the "
+                         f"{int(space.candidates.sum())} actuator candidates")
+    return budget
+
+
+def binary_layout(space: DesignSpace, density, budget: int, symmetric: bool = False
+                  ) -> np.ndarray:
+    """The `budget` candidates of highest density (whole mirror pairs when `symmetric`)."""
+    from .placement import select_elements
+
+    score = np.where(space.candidates, np.asarray(density, dtype=float), -np.inf)
+    nelem = score.size
+    chosen = select_elements(score, space.sensors.mesh, budget / nelem, symmetric,
+                             exclude=np.flatnonzero(~space.candidates))
+    out = np.zeros(nelem, dtype=bool)
+    out[chosen] = True
+    return out
+
+
+def optimize_layout(space: DesignSpace, area_fraction: float,
+                    settings: OptimizeSettings = OptimizeSettings(), *,
+                    weights: DesignWeights | None = None, initial=None, symmetric: bool = False,
+                    checkpoint=None, progress: bool = True) -> OptimizationResult:
+    """Actuator densities minimising the closed-loop loss (`OptimizeSettings`) at every
+    condition of `space`, under the area budget round(`area_fraction` × nelem) elements
+    (projected gradient: ρ ← Π(ρ − step), Π the projection on {ρ ∈ [0, 1], Σρ = budget}),
+    with continuation toward 0/1; mirror-symmetric about y = b/2 on request. `initial`
+    (nelem,) densities (default: the budget spread evenly over the candidates). `checkpoint`: an
+    `.npz` written after every step; a rerun with the same inputs resumes from it."""
+    budget = _check_budget(space, area_fraction)
+    if symmetric and space.sensors.mesh[1] % 2 == 0 and budget % 2:
+        raise ValueError(f"area budget: a mirror-symmetric layout needs an even number of "
+                         f"elements, got {budget}")
+    n = space.basis.right.shape[1]
+    weights = (DesignWeights.from_control_weights(space.reference, n) if weights is None
+               else weights)
+    mask = jnp.asarray(space.candidates)
+    mirror = _mirror(space)
+
+    def project(rho):
+        if symmetric:
+            rho = 0.5 * (rho + rho[mirror])
+        return project_to_budget(rho, float(budget), mask)
+
+    rho0 = (jnp.where(mask, budget / float(space.candidates.sum()), 0.0) if initial is None
+            else project(jnp.asarray(initial, dtype=float)))
+    reference = closed_loop_objectives(space, rho0, weights, duration=settings.duration,
+                                       final_window=settings.final_window,
+                                       samples=settings.samples, settings=settings.settings)
+    if not bool(jnp.all(reference.success)):
+        raise ValueError("the initial design's closed loop fails; change the conditions or "
+                         "the settings")
+    loss = _loss_function(space, settings, reference.cost)
+    grad = jax.jit(jax.value_and_grad(lambda rho, beta: loss(rho, weights, beta), has_aux=True))
+    key = _checkpoint_key(space, settings, {"area": float(area_fraction), "symmetric": symmetric,
+                                            "kind": "layout", "initial": np.asarray(rho0).tolist()})
+    rho, history, stopped = _descend(grad, rho0, project, settings, checkpoint, key, progress,
+                                     "optimize layout")
+    return OptimizationResult(np.asarray(rho), binary_layout(space, rho, budget, symmetric),
+                              weights, history, stopped, budget)
+
+
+def optimize_gains(space: DesignSpace, density, settings: OptimizeSettings = OptimizeSettings(),
+                   *, weights: DesignWeights | None = None, checkpoint=None,
+                   progress: bool = True) -> OptimizationResult:
+    """Controller weights (log c_R, per-mode weights, log c_e) minimising the closed-loop loss
+    at a fixed layout `density` (nelem,); checkpointed as `optimize_layout`."""
+    n = space.basis.right.shape[1]
+    weights = (DesignWeights.from_control_weights(space.reference, n) if weights is None
+               else weights)
+    rho = jnp.asarray(density, dtype=float)
+    reference = closed_loop_objectives(space, rho, weights, duration=settings.duration,
+                                       final_window=settings.final_window,
+                                       samples=settings.samples, settings=settings.settings)
+    if not bool(jnp.all(reference.success)):
+        raise ValueError("the initial design's closed loop fails; change the conditions or "
+                         "the settings")
+    loss = _loss_function(space, settings, reference.cost)
+    grad = jax.jit(jax.value_and_grad(lambda w, beta: loss(rho, w, 0.0), has_aux=True))
+    key = _checkpoint_key(space, settings, {"kind": "gains", "density": np.asarray(rho).tolist()})
+    weights, history, stopped = _descend(grad, weights, lambda w: w, settings, checkpoint, key,
+                                         progress, "optimize gains")
+    binary = np.asarray(rho) > 0.5
+    return OptimizationResult(np.asarray(rho), binary, weights, history, stopped,
+                              int(binary.sum()))

@@ -1,0 +1,124 @@
+"""Differentiable design: reverse-mode gradients of the closed-loop objectives w.r.t. element
+densities and controller weights against central differences, the budget projection against
+SciPy, and the optimiser's checkpoint, NaN stop and input checks."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.optimize
+
+import jaxflutter as jf
+from jaxflutter import design
+from jaxflutter.cases import load_case
+from jaxflutter.piezo import patch_layout
+
+MESH = (6, 6)
+
+
+@pytest.fixture(scope="module")
+def space():
+    panel = load_case("isotropic-ss").panel.with_mesh(MESH)
+    sensors = patch_layout(MESH, jf.pzt5a(), [], [[(4, 2), (4, 3)]])
+    i = np.arange(36) % 6
+    channel = np.where(i < 3, 0, 1)
+    channel[sensors.covered] = -1
+    model = jf.assemble(panel)
+    basis = jf.aeroelastic_modes(model, 2, 0.0)
+    return design.design_space(panel, basis, jf.pzt5a(), channel, sensors, [1000.0], 0.0, 0.01,
+                               settings=jf.LCOSettings(duration=20.0, window=2.0, samples=256))
+
+
+def test_gradients_match_central_differences(space):
+    rng = np.random.default_rng(0)
+    rho = jnp.asarray(np.where(space.candidates, rng.uniform(0.3, 0.7, 36), 0.0))
+    w0 = design.DesignWeights.from_control_weights(jf.ControlWeights(), 2)
+    tight = jf.LCOSettings(rtol=1e-9, atol=1e-11)
+
+    def loss(rho, w):
+        o = design.closed_loop_objectives(space, rho, w, duration=0.3, final_window=0.1,
+                                          samples=120, settings=tight)
+        return jnp.sum(o.cost) + 10 * jnp.sum(o.residual) + 1e-3 * jnp.sum(o.v_peak)
+
+    f = jax.jit(loss)
+    g_rho, g_w = jax.jit(jax.grad(loss, argnums=(0, 1)))(rho, w0)
+    h = 1e-4
+
+    def central(plus, minus):
+        return (float(f(*plus)) - float(f(*minus))) / (2 * h)
+
+    for e in rng.choice(np.flatnonzero(space.candidates), 5, replace=False):
+        fd = central((rho.at[e].add(h), w0), (rho.at[e].add(-h), w0))
+        np.testing.assert_allclose(float(g_rho[e]), fd, rtol=1e-4)
+    for name, where, ad in (
+            ("log_c_r", lambda w: w.log_c_r, g_w.log_c_r),
+            ("log_c_e", lambda w: w.log_c_e, g_w.log_c_e),
+            ("mode 2", lambda w: w.log_mode_weights, g_w.log_mode_weights[1])):
+        bump = (lambda d: jnp.zeros(2).at[1].set(d)) if name == "mode 2" else (lambda d: d)
+        plus = eqx.tree_at(where, w0, where(w0) + bump(h))
+        minus = eqx.tree_at(where, w0, where(w0) - bump(h))
+        np.testing.assert_allclose(float(ad), central((rho, plus), (rho, minus)), rtol=1e-4,
+                                   err_msg=name)
+    assert np.all(np.asarray(g_rho)[~space.candidates] == 0.0)  # non-candidates do nothing
+
+
+def test_budget_projection_is_the_euclidean_one():
+    rng = np.random.default_rng(1)
+    theta = rng.normal(0.4, 0.6, 12)
+    mask = np.ones(12, dtype=bool)
+    mask[[2, 7]] = False
+    rho = np.asarray(design.project_to_budget(theta, 3.0, mask))
+    free = np.flatnonzero(mask)
+    ref = scipy.optimize.minimize(
+        lambda r: np.sum((r - theta[free]) ** 2), np.full(free.size, 0.3),
+        jac=lambda r: 2 * (r - theta[free]), bounds=[(0, 1)] * free.size,
+        constraints={"type": "eq", "fun": lambda r: np.sum(r) - 3.0}, method="SLSQP",
+        options={"ftol": 1e-14, "maxiter": 500})
+    np.testing.assert_allclose(rho[free], ref.x, atol=1e-6)
+    assert np.all(rho[~mask] == 0.0) and abs(rho.sum() - 3.0) < 1e-9
+
+
+def test_descent_stops_on_nan_and_keeps_the_last_good_design(tmp_path):
+    def value_and_grad(x, beta):
+        bad = x[0] < 0.5
+        value = jnp.where(bad, jnp.nan, jnp.sum(x**2))
+        return (value, (value, 0.0)), 2 * x
+
+    settings = design.OptimizeSettings(steps=50, learning_rate=0.2)
+    x, history, stopped = design._descend(value_and_grad, jnp.array([1.0, 2.0]), lambda x: x,
+                                          settings, None, "toy", False, "toy")
+    assert "NaN" in stopped and len(history) >= 1
+    # The design kept is the last one whose loss was finite (the one logged last).
+    assert float(x[0]) >= 0.5
+    np.testing.assert_allclose(history[-1]["loss"], float(jnp.sum(x**2)))
+    # Checkpoints resume where they stopped.
+    path = tmp_path / "ck.npz"
+    short = design.OptimizeSettings(steps=3, learning_rate=0.2)
+    ok = lambda x, beta: ((jnp.sum(x**2), (jnp.sum(x**2), 0.0)), 2 * x)  # noqa: E731
+    x3, h3, _ = design._descend(ok, jnp.array([1.0, 2.0]), lambda x: x, short, path, "k", False,
+                                "toy")
+    longer = design.OptimizeSettings(steps=5, learning_rate=0.2)
+    x5, h5, _ = design._descend(ok, jnp.array([1.0, 2.0]), lambda x: x, longer, path, "k",
+                                False, "toy")
+    x5_direct, _, _ = design._descend(ok, jnp.array([1.0, 2.0]), lambda x: x, longer, None, "k",
+                                      False, "toy")
+    assert len(h5) == 5 and h5[:3] == h3
+    np.testing.assert_allclose(x5, x5_direct, rtol=1e-12)
+    with pytest.raises(ValueError, match="another design run"):
+        design._descend(ok, jnp.array([1.0, 2.0]), lambda x: x, longer, path, "other", False,
+                        "toy")
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    ({"steps": 0}, "steps"), ({"learning_rate": float("nan")}, "learning_rate"),
+    ({"learning_rate": -1.0}, "learning_rate"), ({"penalty": -1.0}, "penalty")])
+def test_bad_settings(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        design.OptimizeSettings(**kwargs)
+
+
+@pytest.mark.parametrize("area", [0.0, 1.0, -0.2, 0.01])
+def test_bad_area_budget(space, area):
+    with pytest.raises(ValueError, match="area budget"):
+        design.optimize_layout(space, area, progress=False)
