@@ -304,7 +304,7 @@ def _yaw_robustness(out: Path, layout_file: Path, lam: float = 600.0, yaw_design
     from .plotting import plot_control
 
     case = load_case("composite-clamped-yaw")
-    layout, _, rom = _patched_reduced_model(case, "mfc", str(layout_file))
+    layout, _, rom, _ = _patched_reduced_model(case, "mfc", str(layout_file))
     weights = ControlWeights()
     gain = controller_gain(rom, lam, yaw_design, float(case.ca), weights)
     v_max = float(layout.material.v_max)
