@@ -3,8 +3,9 @@
 Subcommands: `flutter` (linear flutter boundaries of a case), `lco` (one limit-cycle run),
 `sweep` (a vectorised λ sweep of LCO amplitudes), `control` (LQR + EKF suppression of the LCO
 with piezoelectric patches), `placement` (NFCG/NKFEG maps and the layout they select) and
-`lambda-max` (the maximum flutter-free dynamic pressure with control) and `reproduce` (the main
-job: the paper's study on the built-in cases, written to a folder).
+`lambda-max` (the maximum flutter-free dynamic pressure with control), `optimize` (actuators
+by gradient descent through the closed loop, against the gain-norm layout) and `reproduce` (the
+main job: the paper's study on the built-in cases, written to a folder).
 """
 
 from __future__ import annotations
@@ -346,6 +347,80 @@ def _cmd_control(args) -> int:
     return 0
 
 
+def _write_layout(path, data: dict) -> str:
+    """A layout file (TOML) from its plain-data form (`jaxflutter.piezo.layout_from_dict`)."""
+    Path(path).write_text("\n".join(f"{k} = {json.dumps(v)}" for k, v in data.items()) + "\n")
+    return str(path)
+
+
+def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
+                    out: str | None = None, checkpoint: str | None = None,
+                    plot: str | None = None, progress: bool = True,
+                    settings=None) -> dict:
+    """Gradient-designed actuators against the NFCG/NKFEG layout at the same area, sensors,
+    channel count and V_max (`jaxflutter.design`): place by gain norms; find that layout's
+    λ_max; optimise the actuator densities (same actuator budget, the gain-norm sensors kept,
+    two channels split at x = a/2) at 1.05 × that λ_max from the gain-norm layout relaxed to
+    densities; round to a 0/1 layout and find its λ_max with the hard clip."""
+    import tempfile
+
+    from .design import OptimizeSettings, design_space, optimize_layout
+    from .materials import material
+    from .piezo import patch_layout
+
+    if steps < 1:
+        raise ValueError(f"--steps must be a positive integer, got {steps}")
+    if not 0.0 < area < 1.0:
+        raise ValueError(f"--area must lie in (0, 1), got {area!r}")
+    settings = OptimizeSettings(steps=steps) if settings is None else settings
+    symmetric = case.name == "isotropic-ss"
+    work = Path(tempfile.mkdtemp(prefix="jaxflutter-optimize-"))
+    gain_norm_file = str(work / "gain_norm_layout.toml")
+    placed = placement_report(case, actuator, area, symmetric=symmetric, out=gain_norm_file)
+    gain_norm = lambda_max_report(case, actuator, gain_norm_file)
+    layout, model, rom, _ = _patched_reduced_model(case, actuator, gain_norm_file)
+    nx, ny = case.panel.mesh
+    sensors = patch_layout((nx, ny), layout.material, [],
+                           [[tuple(p) for p in g] for g in placed["layout"]["sensors"]])
+    channel = np.where(np.arange(nx * ny) % nx < nx / 2, 0, 1)
+    channel[sensors.covered] = -1
+    act = np.asarray(layout.actuator_channel) >= 0
+    lam = 1.05 * gain_norm["lambda_max"]
+    space = design_space(case.panel, rom.basis, material(actuator), channel, sensors, [lam],
+                         float(case.yaw), float(case.ca), initial_density=act.astype(float))
+    initial = np.where(space.candidates, 0.7 * act + 0.3 * act.sum() / space.candidates.sum(),
+                       0.0)
+    result = optimize_layout(space, act.sum() / (nx * ny), settings, initial=initial,
+                             symmetric=symmetric, checkpoint=checkpoint, progress=progress)
+    chosen = np.flatnonzero(result.binary)
+    groups = [[[int(e % nx), int(e // nx)] for e in chosen if channel[e] == c] for c in (0, 1)]
+    data = {"material": actuator, "fibre_angle": 0.0,
+            "actuators": [g for g in groups if g], "sensors": placed["layout"]["sensors"]}
+    optimized_file = out or str(work / "optimized_layout.toml")
+    _write_layout(optimized_file, data)
+    optimized = lambda_max_report(case, actuator, optimized_file)
+    report = {
+        "case": case.name, "actuator": actuator, "area": area, "steps": steps,
+        "lambda_max_optimized": optimized["lambda_max"],
+        "lambda_max_gain_norm": gain_norm["lambda_max"],
+        "lambda_cr_optimized": optimized["lambda_cr"],
+        "lambda_cr_gain_norm": gain_norm["lambda_cr"],
+        "design_lambda": lam, "actuator_elements": int(act.sum()),
+        "sensor_elements": int(sensors.covered.sum()), "symmetric": symmetric,
+        "history": result.history, "stopped": result.stopped, "layout": data,
+        "gain_norm_layout": placed["layout"], "settings": repr(settings),
+        "inputs": case.inputs()}
+    if out:
+        report["out"] = optimized_file
+    if plot:
+        from .plotting import plot_optimized_layout
+
+        report["plot"] = str(plot_optimized_layout(case.panel.mesh, result.density,
+                                                   result.binary, act, sensors.covered, plot,
+                                                   f"{case.name}, {actuator}"))
+    return report
+
+
 def placement_report(case: Case, actuator: str, area: float, lam: float | None = None,
                      symmetric: bool = True, out: str | None = None, plot: str | None = None
                      ) -> dict:
@@ -377,9 +452,7 @@ def placement_report(case: Case, actuator: str, area: float, lam: float | None =
               "actuator_share": ACTUATOR_SHARE, "symmetric": symmetric, "layout": data,
               "nfcg": nfcg.tolist(), "nkfeg": nkfeg.tolist(), "inputs": case.inputs()}
     if out:
-        lines = [f"{key} = {json.dumps(value)}" for key, value in data.items()]
-        Path(out).write_text("\n".join(lines) + "\n")
-        report["out"] = out
+        report["out"] = _write_layout(out, data)
     if plot:
         from .plotting import plot_placement
 
@@ -479,6 +552,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(func=_cmd_lambda_max)
 
+    p = sub.add_parser("optimize", help="actuator layout by gradient descent vs gain norms")
+    p.add_argument("case", help=f"a preset ({', '.join(CASES)}) or a TOML case file")
+    p.add_argument("--actuator", required=True, choices=("pzt5a", "mfc"))
+    p.add_argument("--area", required=True, help="patch area (actuators + sensors) as a "
+                                                 "fraction of the panel")
+    p.add_argument("--steps", type=int, required=True, help="gradient steps")
+    p.add_argument("--out", metavar="LAYOUT.toml", help="write the optimised layout")
+    p.add_argument("--checkpoint", help="checkpoint file (default optimize-CASE-ACTUATOR"
+                                        ".ckpt.npz): written every step, resumed if present")
+    p.add_argument("--plot", metavar="FILE.png", help="write the densities and layouts")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.add_argument("--basis", help="reduced-order basis (default: the case's)")
+    p.add_argument("--mesh", help="elements along x and y, e.g. 12x12")
+    p.add_argument("--yaw", help="flow yaw angle in degrees (from x toward y)")
+    p.set_defaults(func=_cmd_optimize)
+
     p = sub.add_parser("placement", help="NFCG/NKFEG maps and the layout they select")
     nonlinear_options(p)
     p.add_argument("--actuator", required=True, choices=("pzt5a", "mfc"))
@@ -494,6 +583,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--all", action="store_true", help="all three cases, all studies")
     p.set_defaults(func=_cmd_reproduce)
     return parser
+
+
+def _cmd_optimize(args) -> int:
+    case = _case_from_args(args)
+    if args.steps < 1:
+        raise ValueError(f"--steps must be a positive integer, got {args.steps}")
+    checkpoint = args.checkpoint or f"optimize-{case.name}-{args.actuator}.ckpt.npz"
+    report = optimize_report(case, args.actuator, _parse_float("--area", args.area), args.steps,
+                             out=args.out, checkpoint=checkpoint, plot=args.plot,
+                             progress=not args.json)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        print(f"case {case.name}, {args.actuator}, {report['actuator_elements']} actuator + "
+              f"{report['sensor_elements']} sensor elements, {args.steps} steps: lambda_max "
+              f"{report['lambda_max_gain_norm']:.1f} (gain norms) -> "
+              f"{report['lambda_max_optimized']:.1f} (optimised)")
+    return 0
 
 
 def main(argv=None) -> int:

@@ -140,3 +140,29 @@ def plot_placement(mesh, nfcg, nkfeg, layout, path, title: str = "") -> Path:
               ylabel="element j")
     fig.suptitle(title)
     return _save(fig, path)
+
+
+def plot_optimized_layout(mesh, density, optimized, gain_norm, sensors, path,
+                          title: str = "") -> Path:
+    """The optimised densities, the 0/1 actuators kept, and the gain-norm actuators (each
+    (nelem,); sensors (nelem,) bool marked S in both layouts)."""
+    nx, ny = mesh
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4), layout="constrained")
+    im = ax[0].imshow(np.asarray(density).reshape(ny, nx), origin="lower", cmap="viridis",
+                      vmin=0, vmax=1)
+    fig.colorbar(im, ax=ax[0], shrink=0.8)
+    ax[0].set(title="optimised densities ρ", xlabel="element i (x, flow →)",
+              ylabel="element j (y)")
+    sen = np.asarray(sensors).reshape(ny, nx)
+    for a, chosen, name in ((ax[1], optimized, "optimised (0/1)"),
+                            (ax[2], gain_norm, "NFCG/NKFEG")):
+        act = np.asarray(chosen).reshape(ny, nx)
+        a.imshow(np.where(act, 1, np.where(sen, 2, 0)), origin="lower", cmap="Pastel1",
+                 vmin=0, vmax=8)
+        for j, i in zip(*np.nonzero(sen)):
+            a.text(i, j, "S", ha="center", va="center", fontsize=7)
+        for j, i in zip(*np.nonzero(act)):
+            a.text(i, j, "A", ha="center", va="center", fontsize=7)
+        a.set(title=name, xlabel="element i", ylabel="element j")
+    fig.suptitle(title)
+    return _save(fig, path)

@@ -217,3 +217,15 @@ def test_bad_lambda_max_arguments(capsys, extra, field):
     assert cli.main(["lambda-max", "isotropic-ss", "--actuator", "pzt5a", *extra]) == 2
     err = capsys.readouterr().err.strip()
     assert field in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize("extra, field", [
+    (["--area", "0", "--steps", "3"], "--area"),
+    (["--area", "1.0", "--steps", "3"], "--area"),
+    (["--area", "0.2", "--steps", "0"], "--steps"),
+    (["--area", "nan", "--steps", "3"], "--area"),
+])
+def test_bad_optimize_arguments(capsys, extra, field):
+    assert cli.main(["optimize", "isotropic-ss", "--actuator", "pzt5a", *extra]) == 2
+    err = capsys.readouterr().err.strip()
+    assert field in err and len(err.splitlines()) == 1
