@@ -194,8 +194,7 @@ def _cmd_sweep(args) -> int:
 def _patched_reduced_model(case: Case, actuator: str, layout_file: str | None):
     """(layout, patched FEModel, ROM with actuation and sensing) for `control`/`lambda-max`:
     the layout file, else the case file's [patches], else the preset's default layout; the
-    case's basis computed on the patched panel (or, where a multi-yaw set is numerically
-    dependent there, on the bare panel — the fourth value says which)."""
+    case's basis computed on the patched panel."""
     import tomllib
 
     from .cases import case_layout
@@ -218,19 +217,10 @@ def _patched_reduced_model(case: Case, actuator: str, layout_file: str | None):
             raise ValueError(f"--layout: cannot read {layout_file}: {err}") from None
         layout = layout_from_dict(data, case.panel.mesh, actuator)
     model = assemble_with_patches(case.panel, layout)
-    try:
-        basis = modal_basis(model, case.basis, float(case.yaw))  # AEMs of the patched panel
-        basis_panel = "patched"
-    except ValueError as err:
-        if "numerically dependent" not in str(err):
-            raise
-        # A multi-yaw set can collapse on the patched panel (its first AEMs barely change with
-        # yaw); the bare panel's set, validated against NMs, is then the Ritz basis.
-        basis = modal_basis(assemble(case.panel), case.basis, float(case.yaw))
-        basis_panel = f"bare (on the patched panel: {err})"
+    basis = modal_basis(model, case.basis, float(case.yaw))  # AEMs of the patched panel
     rom = reduced_model(model, basis, actuator_coupling=actuator_coupling(model, layout),
                         sensor_coupling=sensor_coupling(model, layout))
-    return layout, model, rom, basis_panel
+    return layout, model, rom
 
 
 def lambda_max_report(case: Case, actuator: str, layout_file: str | None = None,
@@ -241,7 +231,7 @@ def lambda_max_report(case: Case, actuator: str, layout_file: str | None = None,
 
     if design_lam is not None and design_lam <= 0:
         raise ValueError(f"--design-lam must be positive, got {design_lam!r}")
-    layout, model, rom, basis_panel = _patched_reduced_model(case, actuator, layout_file)
+    layout, model, rom = _patched_reduced_model(case, actuator, layout_file)
     yaw, ca = float(case.yaw), float(case.ca)
     lambda_cr = flutter_boundary(model, yaw, ca).lambda_cr
     weights = ControlWeights()
@@ -251,7 +241,7 @@ def lambda_max_report(case: Case, actuator: str, layout_file: str | None = None,
             "lambda_max": result.lambda_max, "ratio": result.ratio,
             "lambda_fail": result.lambda_fail, "check": [list(c) for c in result.check],
             "consistent": result.consistent,
-            "choices": {"basis": case.basis, "basis_panel": basis_panel,
+            "choices": {"basis": case.basis,
                         "controller": "redesigned at each lambda" if design_lam is None
                         else f"fixed, designed at lambda {design_lam:g}",
                         "v_max": float(layout.material.v_max), "suppressed_if": "W_max/h < 0.01 "
@@ -287,7 +277,7 @@ def control_report(case: Case, lam: float, actuator: str, layout_file: str | Non
     from .control import ClosedLoopNoise, ControlWeights, closed_loop, controller_gain
 
     check_lco_inputs(lam, float(case.yaw), float(case.ca))
-    layout, model, rom, basis_panel = _patched_reduced_model(case, actuator, layout_file)
+    layout, model, rom = _patched_reduced_model(case, actuator, layout_file)
     weights = ControlWeights()
     gain = controller_gain(rom, lam, float(case.yaw), float(case.ca), weights)
     v_max = float(layout.material.v_max)
@@ -301,7 +291,6 @@ def control_report(case: Case, lam: float, actuator: str, layout_file: str | Non
     ok = bool(r.success)
     report = {
         "case": case.name, "lam": lam, "actuator": actuator, "basis": case.basis,
-        "basis_panel": basis_panel,
         "w_max_over_h_open_loop": _finite_or_none(r.w_max_over_h_open_loop),
         "w_max_over_h_controlled": _finite_or_none(r.w_max_over_h_controlled) if ok else None,
         "v_peak": _finite_or_none(r.v_peak) if ok else None,
@@ -378,7 +367,7 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
     gain_norm_file = str(work / "gain_norm_layout.toml")
     placed = placement_report(case, actuator, area, symmetric=symmetric, out=gain_norm_file)
     gain_norm = lambda_max_report(case, actuator, gain_norm_file)
-    layout, model, rom, _ = _patched_reduced_model(case, actuator, gain_norm_file)
+    layout, model, rom = _patched_reduced_model(case, actuator, gain_norm_file)
     nx, ny = case.panel.mesh
     sensors = patch_layout((nx, ny), layout.material, [],
                            [[tuple(p) for p in g] for g in placed["layout"]["sensors"]])

@@ -254,6 +254,10 @@ PAPER_CONTROL = {
     ("composite-clamped", "mfc"): (0.174, 275.0, 710.0, 2.61),
     ("composite-clamped-yaw", "mfc"): (0.174, 480.0, 805.0, 1.68),
 }
+#: The basis of the patched yawed panel: the paper's multi-yaw set (2@0, 2@90, 1@22.5, 1@45,
+#: 1@67.5) is numerically dependent on the MFC-patched panel (condition 5e9: its first AEMs
+#: barely change with yaw there), so the 7 AEMs of the patched panel at the flight yaw are used.
+PATCHED_YAW_BASIS = "aem:7"
 #: Points of the vectorised check of each bisected λ_max.
 CHECK_POINTS = 8
 
@@ -266,6 +270,8 @@ def _control_case(out: Path, name: str, actuator: str, area: float) -> dict:
     from .cli import control_report, lambda_max_report, placement_report
 
     case = load_case(name)
+    if case.basis == MULTI_YAW_BASIS:
+        case = case.replace(basis=PATCHED_YAW_BASIS)
     tag = f"{name}_{actuator}"
     key = {"case": case.inputs(), "actuator": actuator, "area": area,
            "check_points": CHECK_POINTS}
@@ -304,7 +310,8 @@ def _yaw_robustness(out: Path, layout_file: Path, lam: float = 600.0, yaw_design
     from .plotting import plot_control
 
     case = load_case("composite-clamped-yaw")
-    layout, _, rom, _ = _patched_reduced_model(case, "mfc", str(layout_file))
+    layout, _, rom = _patched_reduced_model(case.replace(basis=PATCHED_YAW_BASIS), "mfc",
+                                            str(layout_file))
     weights = ControlWeights()
     gain = controller_gain(rom, lam, yaw_design, float(case.ca), weights)
     v_max = float(layout.material.v_max)
