@@ -4,7 +4,7 @@ from `jax.grad` through the patched FE model, the reduced model, the Riccati sol
 closed-loop simulation (`jaxflutter.design`).
 
 Run: `.venv/bin/python examples/layout_optimisation.py [MESH] [STEPS]` (default 8 elements a
-side, 10 steps; the test suite runs a 6 × 6 mesh for 2 steps).
+side, 10 steps; the test suite runs a 6 × 6 mesh for 1 step).
 """
 
 import sys
@@ -33,7 +33,7 @@ space = jf.design_space(panel, basis, jf.pzt5a(), channel, sensors, lams=[1200.0
                                                          samples=256))
 settings = jf.OptimizeSettings(steps=steps, learning_rate=0.05, duration=0.5,
                                final_window=0.2, samples=200)
-result = jf.optimize_layout(space, area_fraction=0.2, settings=settings, symmetric=True,
+result = jf.optimize_layout(space, area_fraction=0.22, settings=settings, symmetric=True,
                             progress=False)
 first, last = result.history[0], result.history[-1]
 print(f"loss {first['loss']:.4f} -> {last['loss']:.4f} over {len(result.history)} steps "

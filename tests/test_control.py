@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import jaxflutter as jf
 from jaxflutter import control
 
 CA = 0.01
@@ -109,6 +110,21 @@ def test_suppression_sweep_matches_single_runs(controlled_rom):
     assert bool(sweep.suppressed[0])
     np.testing.assert_allclose(float(singles[0].ts[-1]) * 311.0 / float(rom.omega0) / (2 * np.pi),
                                22.0, rtol=0.1)  # 22 periods of the LCO at λ = 1400 (311 rad/s)
+
+
+def test_lambda_max_brackets_the_suppression_boundary(controlled_rom):
+    """λ_max of the default layout: suppressed at λ_max, not at the failing bracket point, and
+    the ratio is λ_max / λ_cr (coarse bisection; the options reuse the compiled single run)."""
+    rom = controlled_rom
+    lam_cr = jf.critical_pressure(rom, 0.0, CA)
+    result = control.lambda_max(rom, lam_cr, v_max=820.0, ca=CA, rtol=0.05, samples=1500)
+    assert result.lambda_max < result.lambda_fail <= 1.05 * result.lambda_max + 1e-9
+    assert result.lambda_max > 1400.0  # the Fig. 5 case is suppressed
+    np.testing.assert_allclose(result.ratio, result.lambda_max / lam_cr)
+    runs = {lam: ok for lam, ok, *_ in result.runs}
+    assert runs[result.lambda_max] and not runs[result.lambda_fail]
+    with pytest.raises(ValueError, match="not suppressed"):
+        control.lambda_max(rom, lam_cr, v_max=820.0, ca=CA, start=8.0, samples=1500)
 
 
 def test_control_needs_actuators_and_sensors(aem2_8):

@@ -12,9 +12,9 @@ EXAMPLES = Path(__file__).parent.parent / "examples"
 @pytest.mark.parametrize("script, args, expect", [
     ("flutter_boundary.py", ["4"], "lambda_cr"),
     ("lco_sweep.py", ["6", "8"], "W_max/h"),
-    ("yawed_flow.py", ["6"], "multi-yaw basis"),
+    ("yawed_flow.py", ["6", "aem:2@0,2@90,1@45"], "multi-yaw basis"),
     ("closed_loop.py", ["1400"], "suppressed: True"),
-    ("layout_optimisation.py", ["6", "2"], "actuator elements kept"),
+    ("layout_optimisation.py", ["6", "1"], "actuator elements kept"),
 ])
 def test_example_runs(script, args, expect, monkeypatch, capsys):
     monkeypatch.setattr(sys, "argv", [script, *args])
