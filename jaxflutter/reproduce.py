@@ -254,6 +254,18 @@ PAPER_CONTROL = {
     ("composite-clamped", "mfc"): (0.174, 275.0, 710.0, 2.61),
     ("composite-clamped-yaw", "mfc"): (0.174, 480.0, 805.0, 1.68),
 }
+#: The rows of the control study: (case, actuator, yaw override, basis override, in default
+#: mode). The yawed case runs at both signs of Λ (DESIGN.md: the paper fixes neither; its
+#: λ_cr = 480 with patches matches our Λ = −60°), the isotropic one also on 6 AEMs (the 2-AEM
+#: λ_max against a converged basis).
+CONTROL_ROWS = (
+    ("isotropic-ss", "pzt5a", None, None, True),
+    ("isotropic-ss", "pzt5a", None, "aem:6", False),
+    ("composite-clamped", "pzt5a", None, None, False),
+    ("composite-clamped", "mfc", None, None, False),
+    ("composite-clamped-yaw", "mfc", 60.0, None, False),
+    ("composite-clamped-yaw", "mfc", -60.0, None, False),
+)
 #: The basis of the patched yawed panel: the paper's multi-yaw set (2@0, 2@90, 1@22.5, 1@45,
 #: 1@67.5) is numerically dependent on the MFC-patched panel (condition 5e9: its first AEMs
 #: barely change with yaw there), so the 7 AEMs of the patched panel at the flight yaw are used.
@@ -262,17 +274,32 @@ PATCHED_YAW_BASIS = "aem:7"
 CHECK_POINTS = 8
 
 
-def _control_case(out: Path, name: str, actuator: str, area: float) -> dict:
+def _control_tag(name, actuator, yaw=None, basis=None) -> str:
+    tag = f"{name}_{actuator}"
+    if yaw is not None:
+        tag += f"_yaw{yaw:g}"
+    if basis is not None:
+        tag += "_" + basis.replace(":", "").replace(",", "_").replace("@", "at")
+    return tag
+
+
+def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float | None = None,
+                  basis: str | None = None) -> dict:
     """Placement at `area` → layout file and maps; λ_max with the controller redesigned at each
     λ (checked by a sweep) and with one fixed at that λ_max; the suppression history at λ_max.
-    The result is written to `<case>_<actuator>.json` and reused by a rerun with the same
-    inputs (nothing computed is lost when a long `--all` run is interrupted)."""
+    `yaw`, `basis` override the case's. The result is written to `<tag>.json` and reused by a
+    rerun with the same inputs (nothing computed is lost when a long `--all` run is
+    interrupted)."""
     from .cli import control_report, lambda_max_report, placement_report
 
     case = load_case(name)
-    if case.basis == MULTI_YAW_BASIS:
+    if yaw is not None:
+        case = case.replace(yaw=yaw)
+    if basis is not None:
+        case = case.replace(basis=basis)
+    elif case.basis == MULTI_YAW_BASIS:
         case = case.replace(basis=PATCHED_YAW_BASIS)
-    tag = f"{name}_{actuator}"
+    tag = _control_tag(name, actuator, yaw, basis)
     key = {"case": case.inputs(), "actuator": actuator, "area": area,
            "check_points": CHECK_POINTS}
     saved = out / f"{tag}.json"
@@ -302,24 +329,25 @@ def _control_case(out: Path, name: str, actuator: str, area: float) -> dict:
     return result
 
 
-def _yaw_robustness(out: Path, layout_file: Path, lam: float = 600.0, yaw_design: float = 60.0,
-                    yaw_test: float = 15.0) -> dict:
-    """Paper Fig. 13: the Λ = 60° controller and layout, unchanged, at Λ = 15° and λ = 600."""
+def _yaw_robustness(out: Path, layout_file: Path, yaw_design: float, yaw_test: float,
+                    lam: float = 600.0) -> dict:
+    """Paper Fig. 13: the controller and layout designed at `yaw_design`, unchanged, at
+    `yaw_test` and λ = 600 (the basis: the patched panel's AEMs at `yaw_design`)."""
     from .cli import _patched_reduced_model
     from .control import ControlWeights, closed_loop, controller_gain
     from .plotting import plot_control
 
-    case = load_case("composite-clamped-yaw")
-    layout, _, rom = _patched_reduced_model(case.replace(basis=PATCHED_YAW_BASIS), "mfc",
-                                            str(layout_file))
+    case = load_case("composite-clamped-yaw").replace(yaw=yaw_design, basis=PATCHED_YAW_BASIS)
+    layout, _, rom = _patched_reduced_model(case, "mfc", str(layout_file))
     weights = ControlWeights()
     gain = controller_gain(rom, lam, yaw_design, float(case.ca), weights)
     v_max = float(layout.material.v_max)
     r = closed_loop(rom, gain, lam, yaw_test, float(case.ca), v_max=v_max, weights=weights)
     status = ("diverged" if not bool(r.success)
               else "suppressed" if bool(r.suppressed) else "not_suppressed")
-    plot_control(r, v_max, out / "composite_yaw15_with_yaw60_controller.png",
-                 f"Λ = {yaw_design:g}° controller at Λ = {yaw_test:g}°, λ = {lam:g}: {status}")
+    plot_control(r, v_max, out / f"composite_yaw{yaw_test:g}_with_yaw{yaw_design:g}_controller"
+                 ".png", f"Λ = {yaw_design:g}° controller at Λ = {yaw_test:g}°, λ = {lam:g}: "
+                 f"{status}")
     return {"lam": lam, "yaw_design": yaw_design, "yaw_test": yaw_test, "status": status,
             "w_max_over_h_open_loop": float(r.w_max_over_h_open_loop),
             "w_max_over_h_controlled": float(r.w_max_over_h_controlled),
@@ -327,44 +355,55 @@ def _yaw_robustness(out: Path, layout_file: Path, lam: float = 600.0, yaw_design
 
 
 def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
-    """λ_max/λ_cr of the paper's cases (isotropic-ss only unless `all_cases`)."""
-    runs = [k for k in PAPER_CONTROL if all_cases or k[0] == "isotropic-ss"]
+    """λ_max/λ_cr of the paper's cases (`CONTROL_ROWS`; the default-mode rows unless
+    `all_cases`)."""
+    rows = [r for r in CONTROL_ROWS if all_cases or r[4]]
     data = {}
-    for name, actuator in tqdm(runs, desc="placement and lambda_max", unit="case"):
-        data[f"{name}/{actuator}"] = _control_case(out, name, actuator,
-                                                   PAPER_CONTROL[(name, actuator)][0])
+    for name, actuator, yaw, basis, _ in tqdm(rows, desc="placement and lambda_max",
+                                               unit="case"):
+        data[_control_tag(name, actuator, yaw, basis)] = _control_case(
+            out, name, actuator, PAPER_CONTROL[(name, actuator)][0], yaw, basis)
     lines = ["", "## Active control: placement and λ_max", "",
              "NFCG/NKFEG placement (design λ = 1.5 λ_coalescence of the bare panel, 2/3 of the "
              "area to actuators, two channels each; mirror-symmetric about y = b/2 for the "
              "isotropic panel, not for the ±40° laminate, which lacks that symmetry); LQR "
              "(c_Q = 1, c_R = 1e-4) + EKF (c_e = 1e3, X̂(0) = 0); open-loop LCO developed over "
              "τ = 60, then 22 of its periods closed loop; suppressed if W_max/h < 0.01 over the "
-             "last 2; V clipped at V_max "
-             "(PZT5A 820 V, MFC 2000 V); λ_max by bracketing (×1.25 from 1.1 λ_cr) and bisection "
-             f"(0.5 %), checked by a vectorised sweep of {CHECK_POINTS} λ; λ_cr with the patches "
-             "on (FE, 12 lowest AEMs). Each case's own basis (2 AEMs, 6 AEMs, 7 multi-yaw AEMs).",
-             "", "| case | actuator | area | λ_cr | λ_max | λ_max/λ_cr | sweep consistent | "
-             "λ_max fixed gain | paper area, λ_cr, λ_max, ratio |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for (name, actuator) in runs:
-        d = data[f"{name}/{actuator}"]
+             "last 2; V clipped at V_max (PZT5A 820 V, MFC 2000 V); λ_max by bracketing (×1.25 "
+             f"from 1.1 λ_cr) and bisection (0.5 %), checked by a vectorised sweep of "
+             f"{CHECK_POINTS} λ; λ_cr with the patches on (FE, 12 lowest AEMs). Bases: the "
+             "case's (2 AEMs isotropic, 6 AEMs composite) computed on the patched panel; the "
+             f"yawed panel uses {PATCHED_YAW_BASIS} at its yaw (the paper's multi-yaw set is "
+             "numerically dependent on the patched panel).",
+             "", "| case | actuator | yaw | basis | area | λ_cr | λ_max | λ_max/λ_cr | sweep "
+             "consistent | λ_max fixed gain | paper area, λ_cr, λ_max, ratio |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for name, actuator, yaw, basis, _ in rows:
+        d = data[_control_tag(name, actuator, yaw, basis)]
         r, f = d["redesigned"], d["fixed"]
         paper = PAPER_CONTROL[(name, actuator)]
         fixed = ("—" if "error" in f else f"{f['lambda_max']:.1f} ({f['ratio']:.2f})")
-        lines.append(f"| {name} | {actuator} | {d['placement']['area_fraction']:.3f} | "
+        lines.append(f"| {name} | {actuator} | {r['inputs']['yaw']:g} | "
+                     f"{r['inputs']['basis']} | {d['placement']['area_fraction']:.3f} | "
                      f"{r['lambda_cr']:.1f} | {r['lambda_max']:.1f} | {r['ratio']:.2f} | "
-                     f"{r['consistent']} | {fixed} | {paper[0]:.3f}, {paper[1]:g}, {paper[2]:g}, "
-                     f"{paper[3]:g} |")
+                     f"{r['consistent']} | {fixed} | {paper[0]:.3f}, {paper[1]:g}, "
+                     f"{paper[2]:g}, {paper[3]:g} |")
     lines += ["", "The fixed gain is designed once at the redesigned λ_max and kept for every λ. "
-              "Figures: `<case>_<actuator>_placement.png` (maps and layout), "
-              "`<case>_<actuator>_suppression.png` (the run at λ_max, as paper Fig. 5)."]
+              "A sweep that is not consistent found the suppression boundary ragged (a λ below "
+              "λ_max failing or one above it passing): the closed loop near the boundary "
+              "depends on the switch-on state. Figures: `<tag>_placement.png` (maps and "
+              "layout), `<tag>_suppression.png` (the run at λ_max, as paper Fig. 5)."]
     if all_cases:
-        layout_file = out / "composite-clamped-yaw_mfc_layout.toml"
-        data["yaw15_with_yaw60_controller"] = y = _yaw_robustness(out, layout_file)
-        lines += ["", f"Paper Fig. 13: the Λ = 60° controller and layout at Λ = 15°, λ = "
-                  f"{y['lam']:g}: W_max/h {y['w_max_over_h_open_loop']:.4f} → "
-                  f"{y['w_max_over_h_controlled']:.2e} ({y['status']}), peak voltage "
-                  f"{y['v_peak']:.0f} V (demanded {y['v_peak_demanded']:.0f} V)."]
+        for yaw_design, yaw_test in ((60.0, 15.0), (-60.0, -15.0)):
+            tag = _control_tag("composite-clamped-yaw", "mfc", yaw_design)
+            key = f"yaw{yaw_test:g}_with_yaw{yaw_design:g}_controller"
+            data[key] = y = _yaw_robustness(out, out / f"{tag}_layout.toml", yaw_design,
+                                            yaw_test)
+            lines += ["", f"Paper Fig. 13: the Λ = {yaw_design:g}° controller and layout at "
+                      f"Λ = {yaw_test:g}°, λ = {y['lam']:g}: W_max/h "
+                      f"{y['w_max_over_h_open_loop']:.4f} → {y['w_max_over_h_controlled']:.2e} "
+                      f"({y['status']}), peak voltage {y['v_peak']:.0f} V (demanded "
+                      f"{y['v_peak_demanded']:.0f} V)."]
     return data, lines
 
 
