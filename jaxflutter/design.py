@@ -295,8 +295,18 @@ class OptimizationResult:
     budget: int
 
 
-def _loss_function(space: DesignSpace, settings: OptimizeSettings, reference_cost):
-    """loss(density, weights, penalty_weight) → (scalar, (mean cost ratio, mean residual))."""
+def _loss_function(space: DesignSpace, settings: OptimizeSettings, density0, weights0):
+    """loss(density, weights, penalty_weight) → (scalar, (mean cost ratio, mean residual)),
+    the cost normalised by that of the initial design (`density0`, `weights0`), whose closed
+    loop must succeed."""
+    reference = closed_loop_objectives(space, density0, weights0, duration=settings.duration,
+                                       final_window=settings.final_window,
+                                       samples=settings.samples, settings=settings.settings)
+    if not bool(jnp.all(reference.success)):
+        raise ValueError("the initial design's closed loop fails; change the conditions or "
+                         "the settings")
+    reference_cost = reference.cost
+
     def loss(density, weights, beta):
         o = closed_loop_objectives(space, density, weights, duration=settings.duration,
                                    final_window=settings.final_window, samples=settings.samples,
@@ -427,13 +437,7 @@ def optimize_layout(space: DesignSpace, area_fraction: float,
 
     rho0 = (jnp.where(mask, budget / float(space.candidates.sum()), 0.0) if initial is None
             else project(jnp.asarray(initial, dtype=float)))
-    reference = closed_loop_objectives(space, rho0, weights, duration=settings.duration,
-                                       final_window=settings.final_window,
-                                       samples=settings.samples, settings=settings.settings)
-    if not bool(jnp.all(reference.success)):
-        raise ValueError("the initial design's closed loop fails; change the conditions or "
-                         "the settings")
-    loss = _loss_function(space, settings, reference.cost)
+    loss = _loss_function(space, settings, rho0, weights)
     grad = jax.jit(jax.value_and_grad(lambda rho, beta: loss(rho, weights, beta), has_aux=True))
     key = _checkpoint_key(space, settings, {"area": float(area_fraction), "symmetric": symmetric,
                                             "kind": "layout", "initial": np.asarray(rho0).tolist()})
@@ -452,13 +456,7 @@ def optimize_gains(space: DesignSpace, density, settings: OptimizeSettings = Opt
     weights = (DesignWeights.from_control_weights(space.reference, n) if weights is None
                else weights)
     rho = jnp.asarray(density, dtype=float)
-    reference = closed_loop_objectives(space, rho, weights, duration=settings.duration,
-                                       final_window=settings.final_window,
-                                       samples=settings.samples, settings=settings.settings)
-    if not bool(jnp.all(reference.success)):
-        raise ValueError("the initial design's closed loop fails; change the conditions or "
-                         "the settings")
-    loss = _loss_function(space, settings, reference.cost)
+    loss = _loss_function(space, settings, rho, weights)
     grad = jax.jit(jax.value_and_grad(lambda w, beta: loss(rho, w, 0.0), has_aux=True))
     key = _checkpoint_key(space, settings, {"kind": "gains", "density": np.asarray(rho).tolist()})
     weights, history, stopped = _descend(grad, weights, lambda w: w, settings, checkpoint, key,
