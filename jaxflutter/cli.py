@@ -349,8 +349,9 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
     """Gradient-designed actuators against the NFCG/NKFEG layout at the same area, sensors,
     channel count and V_max (`jaxflutter.design`): place by gain norms; find that layout's
     λ_max; optimise the actuator densities (same actuator budget, the gain-norm sensors kept,
-    two channels split at x = a/2) at 1.05 × that λ_max from the gain-norm layout relaxed to
-    densities; round to a 0/1 layout and find its λ_max with the hard clip."""
+    two channels split at x = a/2) at 0.9 × that λ_max (beyond λ_max the saturated loop of the
+    starting layout diverges and the objective is undefined), starting from the gain-norm
+    layout relaxed to densities; round to a 0/1 layout and find its λ_max with the hard clip."""
     import tempfile
 
     from .design import OptimizeSettings, design_space, optimize_layout
@@ -374,7 +375,7 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
     channel = np.where(np.arange(nx * ny) % nx < nx / 2, 0, 1)
     channel[sensors.covered] = -1
     act = np.asarray(layout.actuator_channel) >= 0
-    lam = 1.05 * gain_norm["lambda_max"]
+    lam = 0.9 * gain_norm["lambda_max"]
     space = design_space(case.panel, rom.basis, material(actuator), channel, sensors, [lam],
                          float(case.yaw), float(case.ca), initial_density=act.astype(float))
     initial = np.where(space.candidates, 0.7 * act + 0.3 * act.sum() / space.candidates.sum(),
