@@ -241,6 +241,7 @@ def lambda_max_report(case: Case, actuator: str, layout_file: str | None = None,
             "lambda_max": result.lambda_max, "ratio": result.ratio,
             "lambda_fail": result.lambda_fail, "check": [list(c) for c in result.check],
             "consistent": result.consistent,
+            "lambda_max_conservative": result.lambda_max_conservative,
             "choices": {"basis": case.basis,
                         "controller": "redesigned at each lambda" if design_lam is None
                         else f"fixed, designed at lambda {design_lam:g}",

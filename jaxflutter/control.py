@@ -48,7 +48,7 @@ from jaxtyping import Array, Float
 from ._checks import check_nonnegative, check_positive
 from .riccati import lqr_gain
 from .rom import ReducedModel
-from .simulate import LCOSettings, lco_response
+from .simulate import DIVERGED, LCOSettings, lco_response
 
 #: Flatness threshold of a suppressed response (W_max/h over the final window; DESIGN.md).
 SUPPRESSED_TOLERANCE = 0.01
@@ -149,9 +149,9 @@ class ClosedLoopResponse(eqx.Module):
     `w_max_over_h_open_loop` (the developed LCO before switch-on), `w_max_over_h_controlled`
     (max |w|/h over the final `settle_window`),
     `v_peak` (applied), `v_peak_demanded`, `estimation_error` (relative state error at the end),
-    `suppressed` (controlled amplitude below `SUPPRESSED_TOLERANCE`), `success` (the solver
-    finished and the plant and estimate stayed below the open-loop divergence bound; a run
-    that crosses it is stopped there)."""
+    `suppressed` (controlled amplitude below `SUPPRESSED_TOLERANCE`), `success` (the open loop
+    developed without diverging, the solver finished, and the plant and estimate stayed below
+    the open-loop divergence bound; a run that crosses it is stopped there)."""
 
     ts: Float[Array, " T"]
     q: Float[Array, "T n"]
@@ -189,10 +189,12 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
     if not isinstance(settle_window, jax.core.Tracer) and settle_window > duration:
         raise ValueError(f"settle_window ({settle_window:g}) exceeds duration ({duration:g})")
     n = rom.size
+    open_ok = True
     if x_on is None:
         developed = lco_response(rom, lam, yaw_deg, ca, open_loop)
         x_on = jnp.concatenate([developed.window.q[-1], developed.window.q_dot[-1]])
         w_open = developed.w_max_over_h
+        open_ok = developed.status != DIVERGED  # no developed state to switch on from
     else:
         w_open = jnp.nan
     C = rom.output_matrix()
@@ -247,7 +249,7 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
     settle = ts >= duration - settle_window
     controlled = jnp.max(jnp.where(settle, jnp.abs(w), 0.0))
     err = jnp.linalg.norm(x[-1] - xh[-1]) / jnp.maximum(jnp.linalg.norm(x[-1]), 1e-300)
-    success = (sol.result == diffrax.RESULTS.successful) & jnp.all(jnp.isfinite(x))
+    success = (sol.result == diffrax.RESULTS.successful) & jnp.all(jnp.isfinite(x)) & open_ok
     return ClosedLoopResponse(
         ts=ts, q=x[:, :n], q_dot=x[:, n:], q_estimate=xh[:, :n], voltage_demanded=demanded,
         voltage_applied=applied, w=w, w_max_over_h_open_loop=w_open,
@@ -263,7 +265,9 @@ class LambdaMax:
     the patches), `ratio`, `redesigned` (controller redesigned at each λ, else fixed at
     `design_lam`), `runs` ((λ, suppressed, W/h controlled, demanded peak V), …), and the
     vectorised check `check` ((λ, suppressed), …) with `consistent`: every checked λ ≤
-    `lambda_max` suppressed and every λ ≥ `lambda_fail` not (None when no check was run)."""
+    `lambda_max` suppressed and every λ ≥ `lambda_fail` not (None when no check was run), and
+    `lambda_max_conservative`: the largest checked λ below the sweep's first failure (capped at
+    `lambda_max`; None without a check) — the figure to quote where the boundary is ragged."""
 
     lambda_max: float
     lambda_fail: float
@@ -274,6 +278,7 @@ class LambdaMax:
     runs: tuple
     check: tuple = ()
     consistent: bool | None = None
+    lambda_max_conservative: float | None = None
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -334,7 +339,9 @@ def suppression_run(rom: ReducedModel, gain, lam, yaw_deg=0.0, ca=0.0, *, v_max,
                     duration=(settle_periods + window_periods) * period,
                     settle_window=window_periods * period, samples=samples,
                     open_loop=open_loop, x_on=x_on)
-    return eqx.tree_at(lambda c: c.w_max_over_h_open_loop, r, developed.w_max_over_h)
+    ok = developed.status != DIVERGED  # a diverged open loop has nothing to switch on from
+    return eqx.tree_at(lambda c: (c.w_max_over_h_open_loop, c.success, c.suppressed), r,
+                       (developed.w_max_over_h, r.success & ok, r.suppressed & ok))
 
 
 _suppression_run_jit = eqx.filter_jit(suppression_run)
@@ -408,7 +415,7 @@ def lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float, yaw_deg: fl
     lo, hi, _ = suppression_boundary(suppressed, start * lambda_cr, rtol=rtol)
     if lo is None:
         raise ValueError(f"not suppressed even at {start:g} x lambda_cr = {start * lambda_cr:g}")
-    check, consistent = (), None
+    check, consistent, conservative = (), None, None
     if check_points > 0:
         lams = np.linspace(start * lambda_cr, 1.2 * hi, int(check_points))
         sweep = suppression_sweep(rom, lams, v_max=v_max, yaw_deg=yaw_deg, ca=ca,
@@ -416,5 +423,8 @@ def lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float, yaw_deg: fl
         ok = np.asarray(sweep.suppressed)
         check = tuple((float(a), bool(b)) for a, b in zip(lams, ok))
         consistent = bool(np.all(ok[lams <= lo]) and not np.any(ok[lams >= hi]))
+        first_fail = int(np.argmin(ok)) if not np.all(ok) else ok.size
+        conservative = (min(lo, float(lams[first_fail - 1])) if first_fail > 0
+                        else None)
     return LambdaMax(lo, hi, float(lambda_cr), lo / lambda_cr, design_lam is None,
-                     design_lam, tuple(runs), check, consistent)
+                     design_lam, tuple(runs), check, consistent, conservative)

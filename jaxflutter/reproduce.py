@@ -376,7 +376,8 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
              f"yawed panel uses {PATCHED_YAW_BASIS} at its yaw (the paper's multi-yaw set is "
              "numerically dependent on the patched panel).",
              "", "| case | actuator | yaw | basis | area | λ_cr | λ_max | λ_max/λ_cr | sweep "
-             "consistent | λ_max fixed gain | paper area, λ_cr, λ_max, ratio |",
+             "consistent (conservative λ_max) | λ_max fixed gain | paper area, λ_cr, λ_max, "
+             "ratio |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for name, actuator, yaw, basis, _ in rows:
         d = data[_control_tag(name, actuator, yaw, basis)]
@@ -386,7 +387,8 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
         lines.append(f"| {name} | {actuator} | {r['inputs']['yaw']:g} | "
                      f"{r['inputs']['basis']} | {d['placement']['area_fraction']:.3f} | "
                      f"{r['lambda_cr']:.1f} | {r['lambda_max']:.1f} | {r['ratio']:.2f} | "
-                     f"{r['consistent']} | {fixed} | {paper[0]:.3f}, {paper[1]:g}, "
+                     f"{r['consistent']} ({_fmt(r.get('lambda_max_conservative'), '.1f')}) | "
+                     f"{fixed} | {paper[0]:.3f}, {paper[1]:g}, "
                      f"{paper[2]:g}, {paper[3]:g} |")
     lines += ["", "The fixed gain is designed once at the redesigned λ_max and kept for every λ. "
               "A sweep that is not consistent found the suppression boundary ragged (a λ below "
