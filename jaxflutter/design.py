@@ -70,7 +70,7 @@ from .simulate import LCOSettings, lco_batch
 
 
 class DesignWeights(eqx.Module):
-    """Controller weights as design variables (module docstring): `log_c_r` (), 
+    """Controller weights as design variables (module docstring): `log_c_r` (),
     `log_mode_weights` (n,), `log_c_e` ()."""
 
     log_c_r: Float[Array, ""]

@@ -1,7 +1,7 @@
 """`jaxflutter reproduce`: the paper's study on the built-in cases → a folder with a summary.
 
 - Linear: the first six in-vacuo frequencies and both flutter boundaries of the three cases
-  (and the composite at Λ = −60°), beside the paper's numbers where it gives them.
+  (and the composite at Λ = −60°, not in quick), beside the paper's numbers where it gives them.
 - Nonlinear, `isotropic-ss` (paper Figs. 1–3, Table 1): W_max/h vs λ from 550 to 1400 with
   2 AEMs, the paper's 6 × 1 NMs, 6 AEMs and a converged NM basis (the 8 lowest modes of the
   y-half-wave families n = 1 and 3, within 0.5 % of 24 modes with n = 5 added; not in
@@ -94,7 +94,7 @@ def _isotropic_lco_study(out: Path, quick: bool, lam_c: float) -> tuple[dict, li
     yaw, ca = float(case.yaw), float(case.ca)
     model = assemble(case.panel)
     settings = LCOSettings()
-    lams = np.linspace(550.0, 1400.0, 6 if quick else 18)  # default: steps of 50
+    lams = np.linspace(550.0, 1400.0, 4 if quick else 18)  # default: steps of 50
     ref_lams = lams[1::4]  # 600, 800, …, 1400: the large reference basis is slow
     bases = {
         "2 AEMs": aeroelastic_modes(model, 2, yaw, lambda_coalescence=lam_c),
@@ -419,7 +419,9 @@ def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False) -> dic
 
     out.mkdir(parents=True, exist_ok=True)
     rows = []
-    runs = [(name, None) for name in CASES] + [("composite-clamped-yaw", -60.0)]
+    runs = [(name, None) for name in CASES]
+    if not quick:  # the other sign of the yawed case (DESIGN.md: show both signs once)
+        runs.append(("composite-clamped-yaw", -60.0))
     for name, yaw in tqdm(runs, desc="flutter boundaries", unit="case"):
         case = load_case(name)
         if quick:

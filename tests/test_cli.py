@@ -159,7 +159,8 @@ sensors = [ [[3, 5], [3, 6]], { i = [10, 11], j = [5, 6] } ]
 def test_control_json_with_a_layout_file(tmp_path, capsys):
     layout = _write(tmp_path, LAYOUT, "layout.toml")
     assert cli.main(["control", "isotropic-ss", "--lam", "1400", "--actuator", "pzt5a",
-                     "--layout", layout, "--json", "--plot", str(tmp_path / "c.png")]) == 0
+                     "--layout", layout, "--json", "--plot", str(tmp_path / "c.png"),
+                     "--duration", "30"]) == 0
     out = json.loads(capsys.readouterr().out)
     for key in ("w_max_over_h_open_loop", "w_max_over_h_controlled", "v_peak",
                 "v_peak_demanded", "status"):

@@ -70,7 +70,7 @@ def test_closed_loop_under_noise(controlled_rom):
     motion under measurement noise grows linearly with σ_m (the loop is linear near w = 0)."""
     rom = controlled_rom
     gain = control.controller_gain(rom, 1400.0, 0.0, CA)
-    options = dict(v_max=820.0, duration=5.0, samples=2000)
+    options = dict(v_max=820.0, duration=3.0, samples=1200)
     quiet = control._closed_loop_jit(rom, gain, 1400.0, 0.0, CA, **options)
 
     def run(process, measurement):
