@@ -578,8 +578,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _cmd_optimize(args) -> int:
     case = _case_from_args(args)
-    if args.steps < 1:
-        raise ValueError(f"--steps must be a positive integer, got {args.steps}")
     checkpoint = args.checkpoint or f"optimize-{case.name}-{args.actuator}.ckpt.npz"
     report = optimize_report(case, args.actuator, _parse_float("--area", args.area), args.steps,
                              out=args.out, checkpoint=checkpoint, plot=args.plot,
