@@ -31,8 +31,10 @@ condition, `switch_on_states`).
 **Solver and adjoint.** The EKF makes the closed loop stiff (Dopri8 needs ~10⁴ steps per unit
 τ, limited by stability, not accuracy). Through such steps the derivative of the computed
 solution is unbounded — reverse mode through Dopri8 returned 1e7–1e20 where central differences
-give 0.36 — so the design objectives use the implicit `Kvaerno5` (L-stable; at rtol 1e-8 fewer
-steps than Dopri8 and gradients matching central differences to 1e-6). The adjoint is diffrax's
+give 0.36: the parasitic stiff component, which the error control lets grow from round-off
+to the tolerance, dominates the tangent map — so the design objectives use the implicit
+`Kvaerno5` (L-stable) with a full Newton root finder (`implicit_solver`; diffrax's default
+chord iteration fails on the saturated loop). The adjoint is diffrax's
 `RecursiveCheckpointAdjoint` (discretise-then-optimise, binomial checkpointing: memory grows
 like the log of the steps). `BacksolveAdjoint` is not used: the switched-on loop is strongly
 damped, so integrating it backwards in time is unstable.
@@ -51,6 +53,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+import optimistix as optx
 from jaxtyping import Array, Float, Int
 from tqdm.auto import tqdm
 
@@ -171,7 +174,7 @@ def closed_loop_objectives(space: DesignSpace, density, weights: DesignWeights, 
         gain = design_gain(rom, weights, lam, yaw, space.ca)
         r = closed_loop(rom, gain, lam, yaw, space.ca, v_max=space.v_max, weights=ekf,
                         duration=duration, settle_window=final_window, samples=samples,
-                        open_loop=settings, smooth=True, x_on=x_on, solver=diffrax.Kvaerno5())
+                        open_loop=settings, smooth=True, x_on=x_on, solver=implicit_solver(settings))
         x = jnp.concatenate([r.q, r.q_dot], axis=1)
         u = r.voltage_applied
         integrand = jnp.einsum("ti,ij,tj->t", x, Q0, x) + ref.c_r * jnp.sum(u**2, axis=1)
@@ -182,6 +185,16 @@ def closed_loop_objectives(space: DesignSpace, density, weights: DesignWeights, 
         return cost, residual, v_peak, r.success
 
     return Objectives(*jax.vmap(one)(space.lams, space.yaws, space.x_on))
+
+
+def implicit_solver(settings: LCOSettings = LCOSettings()) -> diffrax.Kvaerno5:
+    """`Kvaerno5` with a full Newton root finder at the run's tolerances. diffrax's default
+    chord iteration freezes the Jacobian over the step; with the saturation switching and the
+    filter's Riccati equation it diverges, the step is rejected, and on the 12 × 12 isotropic
+    panel at λ ≥ 1200 the run exhausts 200 000 steps (measured: 1.1e5 rejections at λ = 1400);
+    Newton finishes it in 7 200 steps."""
+    return diffrax.Kvaerno5(root_finder=optx.Newton(rtol=0.1 * settings.rtol,
+                                                    atol=settings.atol))
 
 
 def switch_on_states(rom: ReducedModel, lams, yaws, ca, settings: LCOSettings = LCOSettings()
