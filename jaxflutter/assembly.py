@@ -23,9 +23,9 @@ from ._checks import check_positive
 from .element import (
     DEFAULT_QUADRATURE_ORDER,
     ElementBasis,
+    StiffnessIntegrals,
     aerodynamic_matrices,
     bending_shape_functions,
-    element_matrices,
 )
 from .laminate import Laminate
 
@@ -167,26 +167,36 @@ class FEModel(eqx.Module):
 
 
 def _scatter(element_mats, rows, cols, size_r, size_c):
-    out = jnp.zeros((size_r, size_c), dtype=element_mats.dtype)
-    return out.at[rows[:, :, None], cols[:, None, :]].add(element_mats)
+    """Σ_e over `element_mats` (nelem, r, c, ...) into (size_r, size_c, ...) at the free
+    numbering `rows`, `cols` (nelem, r) and (nelem, c); constrained DOF carry index −1 and are
+    dropped, so the full matrix is never formed."""
+    rows = jnp.where(rows < 0, size_r, rows)
+    cols = jnp.where(cols < 0, size_c, cols)
+    out = jnp.zeros((size_r, size_c) + element_mats.shape[3:], dtype=element_mats.dtype)
+    return out.at[rows[:, :, None], cols[:, None, :]].add(element_mats, mode="drop")
 
 
 @eqx.filter_jit
-def _assemble(basis, element_abd, element_rho_h, bdofs, mdofs, free_b, free_m, nb_full,
-              nm_full):
-    mats = jax.vmap(element_matrices, in_axes=(None, 0, 0))(basis, element_abd, element_rho_h)
+def _assemble(basis, element_abd, element_rho_h, bdofs, mdofs, nb, nm):
+    """`bdofs`, `mdofs`: element DOF in the free numbering (−1: constrained)."""
+    mats = StiffnessIntegrals(basis).matrices(element_abd, element_rho_h)
     aero = aerodynamic_matrices(basis)
     nelem = element_abd.shape[0]
+    same = jnp.broadcast_to(jnp.stack([aero.ax, aero.ay, aero.damping], axis=-1)[None],
+                            (nelem, 16, 16, 3))
+    # One scatter of five-vectors is far cheaper than five scatters of scalars.
+    family = _scatter(jnp.concatenate([mats.mass[..., None], mats.bending[..., None], same],
+                                      axis=-1), bdofs, bdofs, nb, nb)
+    membrane = _scatter(mats.membrane, mdofs, mdofs, nm, nm)
+    coupling = _scatter(mats.coupling, bdofs, mdofs, nb, nm)
+    return tuple(family[..., k] for k in range(5)) + (membrane, coupling)
 
-    def full_bb(m):
-        if m.ndim == 2:
-            m = jnp.broadcast_to(m, (nelem,) + m.shape)
-        return _scatter(m, bdofs, bdofs, nb_full, nb_full)[jnp.ix_(free_b, free_b)]
 
-    membrane = _scatter(mats.membrane, mdofs, mdofs, nm_full, nm_full)[jnp.ix_(free_m, free_m)]
-    coupling = _scatter(mats.coupling, bdofs, mdofs, nb_full, nm_full)[jnp.ix_(free_b, free_m)]
-    return (full_bb(mats.mass), full_bb(mats.bending), full_bb(aero.ax), full_bb(aero.ay),
-            full_bb(aero.damping), membrane, coupling)
+def _free_numbering(dofs: np.ndarray, free: np.ndarray, size: int) -> np.ndarray:
+    """Element DOF `dofs` renumbered among the `free` ones (−1 where constrained)."""
+    index = np.full(size, -1)
+    index[free] = np.arange(free.size)
+    return index[dofs]
 
 
 def assemble(panel: Panel, *, quadrature_order: int = DEFAULT_QUADRATURE_ORDER,
@@ -222,8 +232,9 @@ def assemble(panel: Panel, *, quadrature_order: int = DEFAULT_QUADRATURE_ORDER,
     free_b, free_m = free_dofs(nx, ny, panel.boundary)
     nnodes = (nx + 1) * (ny + 1)
     mass, bending, ax, ay, damping, membrane, coupling = _assemble(
-        basis, element_abd, element_mass_per_area, jnp.asarray(bdofs), jnp.asarray(mdofs),
-        jnp.asarray(free_b), jnp.asarray(free_m), 4 * nnodes, 2 * nnodes)
+        basis, element_abd, element_mass_per_area,
+        jnp.asarray(_free_numbering(bdofs, free_b, 4 * nnodes)),
+        jnp.asarray(_free_numbering(mdofs, free_m, 2 * nnodes)), free_b.size, free_m.size)
     return FEModel(
         mass=mass, bending=bending, ax=ax, ay=ay, damping=damping, membrane=membrane,
         coupling=coupling, free_bending=jnp.asarray(free_b), free_inplane=jnp.asarray(free_m),

@@ -137,17 +137,39 @@ class ElementMatrices(eqx.Module):
     coupling: Float[Array, "16 8"]
 
 
+class StiffnessIntegrals(eqx.Module):
+    """The element integrals that the linear matrices are linear combinations of (one set per
+    element size): `bending` (3, 3, 16, 16) = ∫ Bk_aᵀ Bk_b dA, `membrane` (3, 3, 8, 8) = ∫ Bm_aᵀ
+    Bm_b dA, `coupling` (3, 3, 16, 8) = ∫ Bk_aᵀ Bm_b dA and `mass` (16, 16) = ∫ Nᵀ N dA, so that
+    ∫ Bkᵀ D Bk dA = Σ_ab D_ab bending[a, b] — the quadrature is done once, not per element."""
+
+    bending: Float[Array, "3 3 16 16"]
+    membrane: Float[Array, "3 3 8 8"]
+    coupling: Float[Array, "3 3 16 8"]
+    mass: Float[Array, "16 16"]
+
+    def __init__(self, basis: ElementBasis):
+        w, Bk, Bm, N = basis.weights, basis.Bk, basis.Bm, basis.N
+        self.bending = jnp.einsum("q,qai,qbj->abij", w, Bk, Bk)
+        self.membrane = jnp.einsum("q,qai,qbj->abij", w, Bm, Bm)
+        self.coupling = jnp.einsum("q,qai,qbj->abij", w, Bk, Bm)
+        self.mass = jnp.einsum("q,qi,qj->ij", w, N, N)
+
+    def matrices(self, abd: Float[Array, "*batch 6 6"], rho_h) -> ElementMatrices:
+        """Element matrices for laminate stiffness `abd` ([[A, B], [B, D]]) and mass per area
+        `rho_h`, batched over leading axes."""
+        A, B, D = abd[..., :3, :3], abd[..., :3, 3:], abd[..., 3:, 3:]
+        return ElementMatrices(
+            jnp.einsum("...,ij->...ij", jnp.asarray(rho_h, dtype=float), self.mass),
+            jnp.einsum("...ab,abij->...ij", D, self.bending),
+            jnp.einsum("...ab,abij->...ij", A, self.membrane),
+            jnp.einsum("...ab,abij->...ij", B, self.coupling))
+
+
 def element_matrices(basis: ElementBasis, abd: Float[Array, "6 6"], rho_h) -> ElementMatrices:
     """The linear element matrices for laminate stiffness `abd` ([[A, B], [B, D]]) and mass per
     area `rho_h`."""
-    A, B, D = abd[:3, :3], abd[:3, 3:], abd[3:, 3:]
-    w = basis.weights
-    Bk, Bm, N = basis.Bk, basis.Bm, basis.N
-    mass = rho_h * jnp.einsum("q,qi,qj->ij", w, N, N)
-    bending = jnp.einsum("q,qai,ab,qbj->ij", w, Bk, D, Bk)
-    membrane = jnp.einsum("q,qai,ab,qbj->ij", w, Bm, A, Bm)
-    coupling = jnp.einsum("q,qai,ab,qbj->ij", w, Bk, B, Bm)
-    return ElementMatrices(mass, bending, membrane, coupling)
+    return StiffnessIntegrals(basis).matrices(abd, rho_h)
 
 
 class AerodynamicMatrices(eqx.Module):
