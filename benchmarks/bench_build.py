@@ -1,5 +1,6 @@
-"""Build benchmark per mesh: FE assembly by jaxflutter (one jitted, vmapped element pass and a
-scatter; compile apart) against an element-by-element NumPy loop (the same element integrals from
+"""Build benchmark per mesh: FE assembly by jaxflutter (one compiled pass: the quadrature once per
+element size, element matrices as linear combinations of its integrals, one scatter per matrix
+straight into the free-DOF numbering; compile apart) against an element-by-element NumPy loop (the same element integrals from
 the same Gauss tables, accumulated into dense global matrices in a Python loop) — matrices
 checked equal — plus, timed apart, the AEM eigen-solve (2 AEMs: SciPy `eig`, left and right) and
 the exact nonlinear modal tensors of the reduced model (jacfwd of the condensed FE force; no
@@ -75,12 +76,14 @@ def main():
         loop = median_time(lambda: numpy_assembly(panel), 3)
         diff = max(float(np.max(np.abs(np.asarray(getattr(model, k)) - v))
                          / max(np.max(np.abs(v)), 1e-300)) for k, v in ref.items())
-        eig = median_time(lambda: jf.aeroelastic_modes(model, 2, 0.0), 3)
+        # The dense eigen-solve grows like n³ (minutes at 24×24): one run there.
+        eig = median_time(lambda: jf.aeroelastic_modes(model, 2, 0.0), 3 if n <= 16 else 1)
         basis = jf.aeroelastic_modes(model, 2, 0.0)
         t = time.perf_counter()
         jax.block_until_ready(jf.reduced_model(model, basis).cubic)
         rom_first = time.perf_counter() - t
-        rom = median_time(lambda: jax.block_until_ready(jf.reduced_model(model, basis).cubic), 3)
+        rom = median_time(lambda: jax.block_until_ready(jf.reduced_model(model, basis).cubic),
+                          3 if n <= 16 else 1)
         if n <= 16:
             t = time.perf_counter()
             fb = jf.flutter_boundary(model, 0.0, 0.01)

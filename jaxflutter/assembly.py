@@ -176,22 +176,6 @@ def _scatter(element_mats, rows, cols, size_r, size_c):
     return out.at[rows[:, :, None], cols[:, None, :]].add(element_mats, mode="drop")
 
 
-@eqx.filter_jit
-def _assemble(basis, element_abd, element_rho_h, bdofs, mdofs, nb, nm):
-    """`bdofs`, `mdofs`: element DOF in the free numbering (−1: constrained)."""
-    mats = StiffnessIntegrals(basis).matrices(element_abd, element_rho_h)
-    aero = aerodynamic_matrices(basis)
-    nelem = element_abd.shape[0]
-    same = jnp.broadcast_to(jnp.stack([aero.ax, aero.ay, aero.damping], axis=-1)[None],
-                            (nelem, 16, 16, 3))
-    # One scatter of five-vectors is far cheaper than five scatters of scalars.
-    family = _scatter(jnp.concatenate([mats.mass[..., None], mats.bending[..., None], same],
-                                      axis=-1), bdofs, bdofs, nb, nb)
-    membrane = _scatter(mats.membrane, mdofs, mdofs, nm, nm)
-    coupling = _scatter(mats.coupling, bdofs, mdofs, nb, nm)
-    return tuple(family[..., k] for k in range(5)) + (membrane, coupling)
-
-
 def _free_numbering(dofs: np.ndarray, free: np.ndarray, size: int) -> np.ndarray:
     """Element DOF `dofs` renumbered among the `free` ones (−1 where constrained)."""
     index = np.full(size, -1)
@@ -216,32 +200,51 @@ def assemble(panel: Panel, *, quadrature_order: int = DEFAULT_QUADRATURE_ORDER,
     """
     nx, ny = panel.mesh
     nelem = nx * ny
+    for name, value, shape in (("element_abd", element_abd, (nelem, 6, 6)),
+                               ("element_mass_per_area", element_mass_per_area, (nelem,))):
+        if value is not None and jnp.shape(value) != shape:
+            raise ValueError(f"{name} must have shape {shape}, got {jnp.shape(value)}")
     lam = panel.laminate
-    if element_abd is None:
-        element_abd = jnp.broadcast_to(lam.abd_matrix(), (nelem, 6, 6))
-    if element_mass_per_area is None:
-        element_mass_per_area = jnp.broadcast_to(lam.mass_per_area, (nelem,))
-    element_abd = jnp.asarray(element_abd, dtype=float)
-    element_mass_per_area = jnp.asarray(element_mass_per_area, dtype=float)
-    if element_abd.shape != (nelem, 6, 6) or element_mass_per_area.shape != (nelem,):
-        raise ValueError(
-            f"element_abd / element_mass_per_area must have shapes ({nelem}, 6, 6) and "
-            f"({nelem},), got {element_abd.shape} and {element_mass_per_area.shape}")
     basis = ElementBasis(panel.a / nx, panel.b / ny, quadrature_order)
     bdofs, mdofs = element_dofs(nx, ny)
     free_b, free_m = free_dofs(nx, ny, panel.boundary)
-    nnodes = (nx + 1) * (ny + 1)
-    mass, bending, ax, ay, damping, membrane, coupling = _assemble(
-        basis, element_abd, element_mass_per_area,
-        jnp.asarray(_free_numbering(bdofs, free_b, 4 * nnodes)),
-        jnp.asarray(_free_numbering(mdofs, free_m, 2 * nnodes)), free_b.size, free_m.size)
+    element_abd, element_mass_per_area, *matrices = _assemble(
+        panel, basis, element_abd, element_mass_per_area)
+    # Geometry and numbering stay outside the compiled pass: concrete even under an outer jit.
     return FEModel(
-        mass=mass, bending=bending, ax=ax, ay=ay, damping=damping, membrane=membrane,
-        coupling=coupling, free_bending=jnp.asarray(free_b), free_inplane=jnp.asarray(free_m),
+        *matrices, free_bending=jnp.asarray(free_b), free_inplane=jnp.asarray(free_m),
         element_bending_dofs=jnp.asarray(bdofs), element_inplane_dofs=jnp.asarray(mdofs),
-        element_abd=jnp.asarray(element_abd), element_mass_per_area=element_mass_per_area,
+        element_abd=element_abd, element_mass_per_area=element_mass_per_area,
         basis=basis, a=panel.a, b=panel.b, d110=lam.d110, rho_h=lam.mass_per_area,
         h=lam.thickness, mesh=(nx, ny), boundary=panel.boundary)
+
+
+@eqx.filter_jit
+def _assemble(panel: Panel, basis: ElementBasis, element_abd, element_rho_h):
+    """The per-element laminate data and the seven matrices of `FEModel`, in one compiled pass
+    (the DOF numbering is static: it comes from the mesh)."""
+    nx, ny = panel.mesh
+    nelem = nx * ny
+    lam = panel.laminate
+    if element_abd is None:
+        element_abd = jnp.broadcast_to(lam.abd_matrix(), (nelem, 6, 6))
+    if element_rho_h is None:
+        element_rho_h = jnp.broadcast_to(lam.mass_per_area, (nelem,))
+    element_abd = jnp.asarray(element_abd, dtype=float)
+    element_rho_h = jnp.asarray(element_rho_h, dtype=float)
+    bdofs_full, mdofs_full = element_dofs(nx, ny)
+    free_b, free_m = free_dofs(nx, ny, panel.boundary)
+    nnodes = (nx + 1) * (ny + 1)
+    bdofs = jnp.asarray(_free_numbering(bdofs_full, free_b, 4 * nnodes))
+    mdofs = jnp.asarray(_free_numbering(mdofs_full, free_m, 2 * nnodes))
+    nb, nm = free_b.size, free_m.size
+    mats = StiffnessIntegrals(basis).matrices(element_abd, element_rho_h)
+    aero = aerodynamic_matrices(basis)
+    family = [mats.mass, mats.bending] + [jnp.broadcast_to(m[None], (nelem, 16, 16))
+                                          for m in (aero.ax, aero.ay, aero.damping)]
+    return (element_abd, element_rho_h, *(_scatter(m, bdofs, bdofs, nb, nb) for m in family),
+            _scatter(mats.membrane, mdofs, mdofs, nm, nm),
+            _scatter(mats.coupling, bdofs, mdofs, nb, nm))
 
 
 def deflection_matrix(model: FEModel, points) -> Float[Array, "p nb"]:

@@ -40,6 +40,7 @@ import dataclasses
 import diffrax
 import equinox as eqx
 import jax
+import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
@@ -52,6 +53,9 @@ from .simulate import DIVERGED, LCOSettings, lco_response
 
 #: Flatness threshold of a suppressed response (W_max/h over the final window; DESIGN.md).
 SUPPRESSED_TOLERANCE = 0.01
+#: ρ Δτ of `closed_loop(fixed_step=True)`: Dopri8's stability interval on the negative real
+#: axis reaches about −5.3 (|R(−5)| = 0.69, |R(−6)| = 5.3); at 2, |R| = 0.14: each step damps them.
+STABLE_STEP_FRACTION = 2.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -174,14 +178,20 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
                 settle_window: float = 2.0, samples: int = 4000,
                 open_loop: LCOSettings = LCOSettings(), smooth: bool = False,
                 x_on: Float[Array, " 2n"] | None = None,
-                noise: ClosedLoopNoise | None = None, solver=None) -> ClosedLoopResponse:
+                noise: ClosedLoopNoise | None = None, solver=None,
+                fixed_step: bool = False) -> ClosedLoopResponse:
     """Develop the LCO open loop (`open_loop` settings), switch the LQR + EKF controller on and
     run `duration` (τ) closed loop; `x_on` overrides the switch-on state (e.g. a stored one for
     gradient studies); `noise` adds seeded process and measurement noise from switch-on.
-    `solver`: a diffrax solver, default `Dopri8` (fastest forward); the filter makes the loop
-    stiff, so reverse-mode gradients need an implicit one (`Kvaerno5`, `jaxflutter.design`):
-    through an explicit solver's stability-limited steps the derivative of the computed
-    solution is unbounded even where the solution itself is accurate.
+    `solver`: a diffrax solver, default `Dopri8` (fastest forward). The high-gain LQR makes the
+    loop stiff (closed-loop poles near −3e4 in τ on the 12 × 12 isotropic panel), and the
+    adaptive controller then steps at the explicit stability limit, where the error control
+    lets a parasitic stiff component grow from round-off to the tolerance: the solution is
+    accurate but the derivative of the computed solution is unbounded. `fixed_step=True` (what
+    `jaxflutter.design` differentiates) steps instead at a constant Δτ = `STABLE_STEP_FRACTION`
+    / ρ, ρ the spectral radius of the loop's Jacobian at switch-on (no derivative through Δτ),
+    well inside the stability region, where every component is damped and the discrete
+    tangent is the (bounded) linearisation of a stable map.
     Measures as in `ClosedLoopResponse`."""
     check_positive("v_max", v_max)
     check_positive("duration", duration)
@@ -237,9 +247,19 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
 
     y0 = (x_on, jnp.zeros(m), weights.p0 * jnp.eye(m))
     ts = jnp.linspace(0.0, duration, samples)
+    dt0 = None
+    if fixed_step:
+        if noise is not None:
+            raise ValueError("fixed_step: not available with noise (the noise grid sets steps)")
+        y_flat, unflatten = jax.flatten_util.ravel_pytree(jax.lax.stop_gradient(y0))
+        jacobian = jax.jacfwd(lambda y: jax.flatten_util.ravel_pytree(
+            field(0.0, unflatten(y), None))[0])(y_flat)
+        radius = jnp.max(jnp.abs(jnp.linalg.eigvals(jax.lax.stop_gradient(jacobian))))
+        dt0 = STABLE_STEP_FRACTION / radius
+        controller = diffrax.ConstantStepSize()
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(field), diffrax.Dopri8() if solver is None else solver, 0.0, duration,
-        None, y0,
+        dt0, y0,
         saveat=diffrax.SaveAt(ts=ts), stepsize_controller=controller,
         event=diffrax.Event(diverging), max_steps=open_loop.max_steps, throw=False)
     x, xh, _ = sol.ys

@@ -28,16 +28,19 @@ variable, and differentiating through τ = 60 of a limit cycle mostly measures t
 gradient run starts from the same state (the developed LCO of the initial design at each
 condition, `switch_on_states`).
 
-**Solver and adjoint.** The EKF makes the closed loop stiff (Dopri8 needs ~10⁴ steps per unit
-τ, limited by stability, not accuracy). Through such steps the derivative of the computed
-solution is unbounded — reverse mode through Dopri8 returned 1e7–1e20 where central differences
-give 0.36: the parasitic stiff component, which the error control lets grow from round-off
-to the tolerance, dominates the tangent map — so the design objectives use the implicit
-`Kvaerno5` (L-stable) with a full Newton root finder (`implicit_solver`; diffrax's default
-chord iteration fails on the saturated loop). The adjoint is diffrax's
-`RecursiveCheckpointAdjoint` (discretise-then-optimise, binomial checkpointing: memory grows
-like the log of the steps). `BacksolveAdjoint` is not used: the switched-on loop is strongly
-damped, so integrating it backwards in time is unstable.
+**Solver and adjoint.** The high-gain LQR makes the loop stiff (poles near −3e4 in τ on the
+12 × 12 isotropic panel), so the adaptive Dopri8 steps at its stability limit, where the error
+control lets a parasitic stiff component grow from round-off to the tolerance: the solution is
+accurate, its computed derivative is not (reverse mode returned 1e7–1e20 where central
+differences give 0.36). Implicit solvers fail here instead: `Kvaerno5` with diffrax's chord
+iteration, or with a full Newton, rejected 1.1e5 steps and ran out of steps on that panel at
+λ ≥ 1200 (saturation switching; a two-channel sensor layout with nearly collinear charges).
+So the design runs step at a constant Δτ = 2/ρ (`closed_loop(fixed_step=True)`, ρ the spectral
+radius of the loop's Jacobian at switch-on, no derivative through Δτ): inside Dopri8's
+stability interval every component is damped and the discrete tangent is bounded. The adjoint
+is diffrax's `RecursiveCheckpointAdjoint` (discretise-then-optimise, binomial checkpointing:
+memory grows like the log of the steps). `BacksolveAdjoint` is not used: the switched-on loop
+is strongly damped, so integrating it backwards in time is unstable.
 """
 
 from __future__ import annotations
@@ -53,7 +56,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-import optimistix as optx
 from jaxtyping import Array, Float, Int
 from tqdm.auto import tqdm
 
@@ -174,7 +176,7 @@ def closed_loop_objectives(space: DesignSpace, density, weights: DesignWeights, 
         gain = design_gain(rom, weights, lam, yaw, space.ca)
         r = closed_loop(rom, gain, lam, yaw, space.ca, v_max=space.v_max, weights=ekf,
                         duration=duration, settle_window=final_window, samples=samples,
-                        open_loop=settings, smooth=True, x_on=x_on, solver=implicit_solver(settings))
+                        open_loop=settings, smooth=True, x_on=x_on, fixed_step=True)
         x = jnp.concatenate([r.q, r.q_dot], axis=1)
         u = r.voltage_applied
         integrand = jnp.einsum("ti,ij,tj->t", x, Q0, x) + ref.c_r * jnp.sum(u**2, axis=1)
@@ -185,16 +187,6 @@ def closed_loop_objectives(space: DesignSpace, density, weights: DesignWeights, 
         return cost, residual, v_peak, r.success
 
     return Objectives(*jax.vmap(one)(space.lams, space.yaws, space.x_on))
-
-
-def implicit_solver(settings: LCOSettings = LCOSettings()) -> diffrax.Kvaerno5:
-    """`Kvaerno5` with a full Newton root finder at the run's tolerances. diffrax's default
-    chord iteration freezes the Jacobian over the step; with the saturation switching and the
-    filter's Riccati equation it diverges, the step is rejected, and on the 12 × 12 isotropic
-    panel at λ ≥ 1200 the run exhausts 200 000 steps (measured: 1.1e5 rejections at λ = 1400);
-    Newton finishes it in 7 200 steps."""
-    return diffrax.Kvaerno5(root_finder=optx.Newton(rtol=0.1 * settings.rtol,
-                                                    atol=settings.atol))
 
 
 def switch_on_states(rom: ReducedModel, lams, yaws, ca, settings: LCOSettings = LCOSettings()

@@ -43,12 +43,9 @@ def test_gradients_match_central_differences(space):
 
     f = jax.jit(loss)
     g_rho, g_w = jax.jit(jax.grad(loss, argnums=(0, 1)))(rho, w0)
-    # The adaptive solver's accepted steps change with the inputs, which puts noise of order
-    # tol / h into central differences: h = 1e-4 on densities, 1e-3 on the log weights (where
-    # h = 1e-4 is 1.6e-4 off and h = 1e-2, 1e-3 agree with reverse mode to 1e-6, 1e-5).
     h = 1e-4
 
-    def central(plus, minus, h=h):
+    def central(plus, minus):
         return (float(f(*plus)) - float(f(*minus))) / (2 * h)
 
     for e in rng.choice(np.flatnonzero(space.candidates), 5, replace=False):
@@ -59,10 +56,10 @@ def test_gradients_match_central_differences(space):
             ("log_c_e", lambda w: w.log_c_e, g_w.log_c_e),
             ("mode 2", lambda w: w.log_mode_weights, g_w.log_mode_weights[1])):
         bump = (lambda d: jnp.zeros(2).at[1].set(d)) if name == "mode 2" else (lambda d: d)
-        plus = eqx.tree_at(where, w0, where(w0) + bump(10 * h))
-        minus = eqx.tree_at(where, w0, where(w0) - bump(10 * h))
-        np.testing.assert_allclose(float(ad), central((rho, plus), (rho, minus), 10 * h),
-                                   rtol=1e-4, err_msg=name)
+        plus = eqx.tree_at(where, w0, where(w0) + bump(h))
+        minus = eqx.tree_at(where, w0, where(w0) - bump(h))
+        np.testing.assert_allclose(float(ad), central((rho, plus), (rho, minus)), rtol=1e-4,
+                                   err_msg=name)
     assert np.all(np.asarray(g_rho)[~space.candidates] == 0.0)  # non-candidates do nothing
 
 
