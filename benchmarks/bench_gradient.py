@@ -1,13 +1,14 @@
 """Gradient benchmark: one reverse-mode gradient of a closed-loop objective with respect to every
 element density (and the controller weights) against one forward evaluation of the same
-objective (`jaxflutter.design`; `isotropic-ss` on an 8×8 mesh, 2 AEMs, PZT5A, one flight
-condition λ = 1000, τ = 1 after a stored switch-on state; on 12×12 at λ ≥ 1200 the implicit
-solve the gradients need fails — see the design issue). Both compiled, medians of `--repeat`,
+objective (`jaxflutter.design`; `isotropic-ss`, default 12×12, 2 AEMs, PZT5A, one flight
+condition, default λ = 1400, τ = 1 after a stored switch-on state; the fixed-step Dopri8 loop of
+`closed_loop(fixed_step=True)`, checkpointed adjoint). Both compiled, medians of `--repeat`,
 compile apart; memory from XLA's compiled memory analysis (temporaries + arguments + outputs).
 Finite differences would need two forward runs per element (central): their cost is stated,
 not run.
 
-Run: `.venv/bin/python benchmarks/bench_gradient.py [--repeat 3] [--duration 2.0]`.
+Run: `.venv/bin/python benchmarks/bench_gradient.py [--repeat 3] [--duration 1.0] [--mesh 12]
+[--lam 1400]`.
 """
 
 from __future__ import annotations
@@ -38,15 +39,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--duration", type=float, default=1.0)
+    parser.add_argument("--mesh", type=int, default=12)
+    parser.add_argument("--lam", type=float, default=1400.0)
     args = parser.parse_args()
-    case = load_case("isotropic-ss").replace(mesh=(8, 8))
+    case = load_case("isotropic-ss").replace(mesh=(args.mesh, args.mesh))
     nx, ny = case.panel.mesh
-    sensors = patch_layout((nx, ny), jf.pzt5a(), [], [[(6, 3), (6, 4)]])
+    i, j = int(0.75 * nx), ny // 2  # two sensor elements around (0.75 a, 0.5 b)
+    sensors = patch_layout((nx, ny), jf.pzt5a(), [], [[(i, j - 1), (i, j)]])
     channel = np.where(np.arange(nx * ny) % nx < nx / 2, 0, 1)
     channel[sensors.covered] = -1
     model = jf.assemble(case.panel)
     basis = jf.aeroelastic_modes(model, 2, 0.0)
-    space = design.design_space(case.panel, basis, jf.pzt5a(), channel, sensors, [1000.0], 0.0,
+    space = design.design_space(case.panel, basis, jf.pzt5a(), channel, sensors, [args.lam], 0.0,
                                 float(case.ca))
     rho = jnp.where(jnp.asarray(space.candidates), 0.15, 0.0)
     weights = design.DesignWeights.from_control_weights(jf.ControlWeights(), 2)
@@ -62,7 +66,8 @@ def main() -> None:
     t_grad = median_time(lambda: jax.block_until_ready(gradient(rho, weights)), args.repeat)
     n_design = int(space.candidates.sum()) + 2 + 2
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} on "
-          f"{jax.default_backend()}; isotropic-ss 8×8, 2 AEMs, λ = 1000, τ = {args.duration:g}, "
+          f"{jax.default_backend()}; isotropic-ss {nx}×{ny}, 2 AEMs, λ = {args.lam:g}, "
+          f"τ = {args.duration:g}, "
           f"median of {args.repeat}")
     print("| evaluation | time s | memory MiB | vs forward |")
     print("| --- | --- | --- | --- |")

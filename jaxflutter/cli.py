@@ -350,9 +350,10 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
     """Gradient-designed actuators against the NFCG/NKFEG layout at the same area, sensors,
     channel count and V_max (`jaxflutter.design`): place by gain norms; find that layout's
     λ_max; optimise the actuator densities (same actuator budget, the gain-norm sensors kept,
-    two channels split at x = a/2) at 0.9 × that λ_max (beyond λ_max the saturated loop of the
-    starting layout diverges and the objective is undefined), starting from the gain-norm
-    layout relaxed to densities; round to a 0/1 layout and find its λ_max with the hard clip."""
+    each candidate on the channel of the nearest gain-norm actuator) at 0.9 × that λ_max
+    (beyond λ_max the saturated loop of the starting layout diverges and the objective is
+    undefined), starting from the gain-norm layout relaxed to densities; round to a 0/1
+    layout and find its λ_max with the hard clip."""
     import tempfile
 
     from .design import OptimizeSettings, design_space, optimize_layout
@@ -373,9 +374,15 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
     nx, ny = case.panel.mesh
     sensors = patch_layout((nx, ny), layout.material, [],
                            [[tuple(p) for p in g] for g in placed["layout"]["sensors"]])
-    channel = np.where(np.arange(nx * ny) % nx < nx / 2, 0, 1)
+    # Every candidate takes the channel of the nearest gain-norm actuator: the starting layout
+    # keeps its channels exactly and the design has the same number of them.
+    gain_norm_channel = np.asarray(layout.actuator_channel)
+    act = gain_norm_channel >= 0
+    e = np.arange(nx * ny)
+    centres = np.stack([e % nx, e // nx], axis=1)
+    nearest = np.argmin(np.linalg.norm(centres[:, None] - centres[act][None], axis=2), axis=1)
+    channel = gain_norm_channel[act][nearest]
     channel[sensors.covered] = -1
-    act = np.asarray(layout.actuator_channel) >= 0
     lam = 0.9 * gain_norm["lambda_max"]
     space = design_space(case.panel, rom.basis, material(actuator), channel, sensors, [lam],
                          float(case.yaw), float(case.ca), initial_density=act.astype(float))
@@ -384,7 +391,8 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
     result = optimize_layout(space, act.sum() / (nx * ny), settings, initial=initial,
                              symmetric=symmetric, checkpoint=checkpoint, progress=progress)
     chosen = np.flatnonzero(result.binary)
-    groups = [[[int(e % nx), int(e // nx)] for e in chosen if channel[e] == c] for c in (0, 1)]
+    groups = [[[int(e % nx), int(e // nx)] for e in chosen if channel[e] == c]
+              for c in range(int(channel.max()) + 1)]
     data = {"material": actuator, "fibre_angle": 0.0,
             "actuators": [g for g in groups if g], "sensors": placed["layout"]["sensors"]}
     optimized_file = out or str(work / "optimized_layout.toml")
