@@ -1,7 +1,8 @@
 """Build benchmark per mesh: FE assembly by jaxflutter (one compiled pass: the quadrature once per
 element size, element matrices as linear combinations of its integrals, one scatter per matrix
-straight into the free-DOF numbering; compile apart) against an element-by-element NumPy loop (the same element integrals from
-the same Gauss tables, accumulated into dense global matrices in a Python loop) — matrices
+straight into the free-DOF numbering; compile apart) against an element-by-element NumPy loop
+(the same element integrals from the same Gauss tables, accumulated into dense global matrices
+in a Python loop) — matrices
 checked equal — plus, timed apart, the AEM eigen-solve (2 AEMs: SciPy `eig`, left and right) and
 the exact nonlinear modal tensors of the reduced model (jacfwd of the condensed FE force; no
 NumPy counterpart is timed: it would need the condensed von Kármán force by hand), and one

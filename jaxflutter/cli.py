@@ -353,7 +353,7 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
     each candidate on the channel of the nearest gain-norm actuator) at 0.9 × that λ_max
     (beyond λ_max the saturated loop of the starting layout diverges and the objective is
     undefined), starting from the gain-norm layout relaxed to densities; round to a 0/1
-    layout and find its λ_max with the hard clip."""
+    layout and find its λ_max with the hard clip; both layouts' closed loops at the design λ."""
     import tempfile
 
     from .design import OptimizeSettings, design_space, optimize_layout
@@ -398,13 +398,18 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
     optimized_file = out or str(work / "optimized_layout.toml")
     _write_layout(optimized_file, data)
     optimized = lambda_max_report(case, actuator, optimized_file)
+    at_design = {name: {k: control_report(case, lam, actuator, f)[k] for k in
+                        ("w_max_over_h_controlled", "v_peak", "v_peak_demanded", "status")}
+                 for name, f in (("gain_norm", gain_norm_file), ("optimized", optimized_file))}
     report = {
         "case": case.name, "actuator": actuator, "area": area, "steps": steps,
         "lambda_max_optimized": optimized["lambda_max"],
         "lambda_max_gain_norm": gain_norm["lambda_max"],
         "lambda_cr_optimized": optimized["lambda_cr"],
         "lambda_cr_gain_norm": gain_norm["lambda_cr"],
-        "design_lambda": lam, "actuator_elements": int(act.sum()),
+        "design_lambda": lam, "at_design_lambda": at_design,
+        "lambda_max_runs": {"gain_norm": gain_norm["runs"], "optimized": optimized["runs"]},
+        "actuator_elements": int(act.sum()), "channels": int(channel.max()) + 1,
         "sensor_elements": int(sensors.covered.sum()), "symmetric": symmetric,
         "history": result.history, "stopped": result.stopped, "layout": data,
         "gain_norm_layout": placed["layout"], "settings": repr(settings),

@@ -50,7 +50,6 @@ import json
 import os
 from pathlib import Path
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp

@@ -9,7 +9,9 @@
   the first AEM against the LCO shape at λ = 800 (Fig. 1) and the LCO at λ = 800 (Fig. 3).
 - With `all_cases`: the NM-basis convergence study of `isotropic-ss` behind the reference, and
   `composite-clamped` at Λ = 0 (6 AEMs) and Λ = 60° (the 7-AEM multi-yaw basis) against a
-  converged NM basis (25 lowest modes) across λ.
+  converged NM basis (25 lowest modes) across λ; the control study of all the paper's cases
+  and, beyond the paper, gradient-designed actuator layouts against the NFCG/NKFEG ones
+  (`DESIGN_ROWS`: `isotropic-ss` and the composite at Λ = 0 and 60°).
 
 Everything is written to `summary.md`, `summary.json` and PNG figures in the output folder.
 """
@@ -409,6 +411,83 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
     return data, lines
 
 
+#: The rows of the design comparison (`--all`): (case, actuator, yaw override); the yawed
+#: composite uses `PATCHED_YAW_BASIS` as in the control study.
+DESIGN_ROWS = (
+    ("isotropic-ss", "pzt5a", None),
+    ("isotropic-ss", "pzt5a", 60.0),
+    ("composite-clamped", "mfc", None),
+    ("composite-clamped-yaw", "mfc", 60.0),
+)
+#: Adam steps of each design run.
+DESIGN_STEPS = 15
+
+
+def _design_study(out: Path) -> tuple[dict, list[str]]:
+    """Gradient-designed layouts against the NFCG/NKFEG ones at equal area, sensors, channels
+    and V_max (`jaxflutter.cli.optimize_report`), one cached `design_<tag>.json` per row."""
+    from .cli import optimize_report
+    from .design import OptimizeSettings
+
+    data = {}
+    for name, actuator, yaw in tqdm(DESIGN_ROWS, desc="layout design", unit="case"):
+        case = load_case(name)
+        if yaw is not None:
+            case = case.replace(yaw=yaw)
+        if case.basis == MULTI_YAW_BASIS:
+            case = case.replace(basis=PATCHED_YAW_BASIS)
+        tag = "design_" + _control_tag(name, actuator, yaw)
+        area = PAPER_CONTROL[(name, actuator)][0]
+        key = json.loads(json.dumps({"case": case.inputs(), "actuator": actuator, "area": area,
+                                     "steps": DESIGN_STEPS}))
+        saved = out / f"{tag}.json"
+        if saved.exists() and json.loads(saved.read_text()).get("key") == key:
+            data[tag] = json.loads(saved.read_text())["result"]
+            continue
+        try:
+            result = optimize_report(case, actuator, area, DESIGN_STEPS,
+                                     out=str(out / f"{tag}_layout.toml"),
+                                     checkpoint=str(out / f"{tag}_checkpoint.npz"),
+                                     plot=str(out / f"{tag}.png"),
+                                     settings=OptimizeSettings(steps=DESIGN_STEPS))
+        except ValueError as err:  # e.g. the initial design's closed loop fails
+            result = {"error": str(err), "inputs": case.inputs()}
+        saved.write_text(json.dumps({"key": key, "result": result}, indent=2))
+        data[tag] = result
+    lines = ["", "## Beyond the paper: gradient-designed actuator layouts", "",
+             f"Per row: the NFCG/NKFEG layout at the paper's area, its λ_max; then {DESIGN_STEPS} "
+             "Adam steps on the actuator densities (same actuator budget, the gain-norm sensors "
+             "and channel count, same V_max; mirror-symmetric for the isotropic panel) at 0.9 × "
+             "that λ_max, from the stored switch-on LCO, objective the LQR-type cost over "
+             "τ = 2 plus the residual RMS w/h (smooth saturation, fixed-step Dopri8, reverse "
+             "mode); rounded to 0/1 and evaluated with the hard clip exactly as the gain-norm "
+             "layout (λ_max redesigned at each λ). At the design λ: W/h after control and the "
+             "peak applied (demanded) voltage of both.", "",
+             "| case | actuator | yaw | area | λ_max gain-norm | λ_max optimised | change | "
+             "λ_cr gain-norm / optimised | at design λ: W/h, V peak (demanded) gain-norm | "
+             "optimised |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for name, actuator, yaw in DESIGN_ROWS:
+        r = data["design_" + _control_tag(name, actuator, yaw)]
+        if "error" in r:
+            lines.append(f"| {name} | {actuator} | {r['inputs']['yaw']:g} | — | "
+                         f"failed: {r['error']} | | | | | |")
+            continue
+        at = r["at_design_lambda"]
+
+        def cell(d):
+            return (f"{_fmt(d['w_max_over_h_controlled'], '.1e')}, "
+                    f"{_fmt(d['v_peak'], '.0f')} ({_fmt(d['v_peak_demanded'], '.0f')}) V")
+
+        lines.append(f"| {name} | {actuator} | {r['inputs']['yaw']:g} | {r['area']:.3f} | "
+                     f"{r['lambda_max_gain_norm']:.1f} | {r['lambda_max_optimized']:.1f} | "
+                     f"{r['lambda_max_optimized'] / r['lambda_max_gain_norm'] - 1:+.1%} | "
+                     f"{r['lambda_cr_gain_norm']:.1f} / {r['lambda_cr_optimized']:.1f} | "
+                     f"{cell(at['gain_norm'])} | {cell(at['optimized'])} |")
+    lines += ["", "Figures: `design_<tag>.png` (optimised densities, the 0/1 layout, the "
+              "gain-norm layout)."]
+    return data, lines
+
+
 def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False) -> dict:
     """Run the study and write `summary.md`, `summary.json` and figures into `out`.
 
@@ -470,6 +549,9 @@ def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False) -> dic
         lines += more
     if not quick:
         summary["control"], more = _control_study(out, all_cases)
+        lines += more
+    if all_cases and not quick:
+        summary["design"], more = _design_study(out)
         lines += more
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     (out / "summary.md").write_text("\n".join(lines) + "\n")
