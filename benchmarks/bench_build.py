@@ -2,17 +2,18 @@
 element size, element matrices as linear combinations of its integrals, one scatter per matrix
 straight into the free-DOF numbering; compile apart) against an element-by-element NumPy loop
 (the same element integrals from the same Gauss tables, accumulated into dense global matrices
-in a Python loop) — matrices
-checked equal — plus, timed apart, the AEM eigen-solve (2 AEMs: SciPy `eig`, left and right) and
-the exact nonlinear modal tensors of the reduced model (jacfwd of the condensed FE force; no
-NumPy counterpart is timed: it would need the condensed von Kármán force by hand), and one
-flutter-boundary determination up to 16×16.
+in a Python loop) — matrices checked equal — plus, timed apart, the AEM eigen-solve (2 AEMs:
+SciPy `eig`, left and right) and the exact nonlinear modal tensors of the reduced model (jacfwd
+of the condensed FE force; no NumPy counterpart is timed: it would need the condensed von
+Kármán force by hand), and one flutter-boundary determination up to 16×16.
 
-Run: `.venv/bin/python benchmarks/bench_build.py`. Medians of repeated runs; machine noted.
+Run: `.venv/bin/python benchmarks/bench_build.py [--meshes 8 12 16 24]`. Medians of repeated
+runs (one eigen-solve at 24×24); machine noted.
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import platform
 import time
@@ -59,6 +60,9 @@ def numpy_assembly(panel) -> dict:
 
 
 def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--meshes", type=int, nargs="+", default=[8, 12, 16, 24])
+    args = parser.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"jax {jax.__version__} on {jax.devices()[0].platform}")
     case = load_case("isotropic-ss")
@@ -66,7 +70,7 @@ def main():
           "loop s | NumPy / jaxflutter | max rel. diff | AEM eigen-solve s | modal tensors + "
           "ROM s (2 AEMs) | flutter_boundary s |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    for n in (8, 12, 16, 24):
+    for n in args.meshes:
         panel = case.panel.with_mesh((n, n))
         t = time.perf_counter()
         model = jf.assemble(panel)
@@ -75,8 +79,11 @@ def main():
         compiled = median_time(lambda: jf.assemble(panel).bending.block_until_ready(), 5)
         ref = numpy_assembly(panel)
         loop = median_time(lambda: numpy_assembly(panel), 3)
+        # Relative to each matrix's largest entry; the isotropic coupling is zero up to the
+        # round-off of B = Σ Q̄ (z_k² − z_{k−1}²)/2 (1e-13 in-jit), so it is scaled by K_b.
         diff = max(float(np.max(np.abs(np.asarray(getattr(model, k)) - v))
-                         / max(np.max(np.abs(v)), 1e-300)) for k, v in ref.items())
+                         / (np.max(np.abs(v)) or np.max(np.abs(ref["bending"]))))
+                   for k, v in ref.items())
         # The dense eigen-solve grows like n³ (minutes at 24×24): one run there.
         eig = median_time(lambda: jf.aeroelastic_modes(model, 2, 0.0), 3 if n <= 16 else 1)
         basis = jf.aeroelastic_modes(model, 2, 0.0)
