@@ -34,7 +34,8 @@ control lets a parasitic stiff component grow from round-off to the tolerance: t
 accurate, its computed derivative is not (reverse mode returned 1e7–1e20 where central
 differences give 0.36). Implicit solvers fail here instead: `Kvaerno5` with diffrax's chord
 iteration, or with a full Newton, rejected 1.1e5 steps and ran out of steps on that panel at
-λ ≥ 1200 (saturation switching; a two-channel sensor layout with nearly collinear charges).
+λ ≥ 1200 (measured; the stiff direction is the LQR's velocity feedback, the filter's own poles
+are near −35).
 So the design runs step at a constant Δτ = 2/ρ (`closed_loop(fixed_step=True)`, ρ the spectral
 radius of the loop's Jacobian at switch-on, no derivative through Δτ): inside Dopri8's
 stability interval every component is damped and the discrete tangent is bounded. The adjoint
