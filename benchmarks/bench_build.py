@@ -84,9 +84,14 @@ def main():
         diff = max(float(np.max(np.abs(np.asarray(getattr(model, k)) - v))
                          / (np.max(np.abs(v)) or np.max(np.abs(ref["bending"]))))
                    for k, v in ref.items())
-        # The dense eigen-solve grows like n³ (minutes at 24×24): one run there.
-        eig = median_time(lambda: jf.aeroelastic_modes(model, 2, 0.0), 3 if n <= 16 else 1)
-        basis = jf.aeroelastic_modes(model, 2, 0.0)
+        # The dense eigen-solve grows like n³ (minutes at 24×24): one run there, and the
+        # timed runs' basis is the one used below (no extra solve).
+        eig_times = []
+        for _ in range(3 if n <= 16 else 1):
+            t = time.perf_counter()
+            basis = jf.aeroelastic_modes(model, 2, 0.0)
+            eig_times.append(time.perf_counter() - t)
+        eig = float(np.median(eig_times))
         t = time.perf_counter()
         jax.block_until_ready(jf.reduced_model(model, basis).cubic)
         rom_first = time.perf_counter() - t

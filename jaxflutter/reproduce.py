@@ -441,8 +441,9 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
         key = json.loads(json.dumps({"case": case.inputs(), "actuator": actuator, "area": area,
                                      "steps": DESIGN_STEPS}))
         saved = out / f"{tag}.json"
-        if saved.exists() and json.loads(saved.read_text()).get("key") == key:
-            data[tag] = json.loads(saved.read_text())["result"]
+        old = json.loads(saved.read_text()) if saved.exists() else {}
+        if old.get("key") == key:
+            data[tag] = old["result"]
             continue
         try:
             result = optimize_report(case, actuator, area, DESIGN_STEPS,

@@ -63,6 +63,29 @@ def test_gradients_match_central_differences(space):
     assert np.all(np.asarray(g_rho)[~space.candidates] == 0.0)  # non-candidates do nothing
 
 
+def test_fixed_step_loop_matches_the_adaptive_solution(space):
+    """The design's fixed-step loop (Δτ = 2/ρ) against adaptive Dopri8 at tight tolerances,
+    same gain and switch-on state: the same response, not just a stable one."""
+    rho = jnp.where(jnp.asarray(space.candidates), 0.5, 0.0)
+    rom = design.design_reduced_model(space, rho)
+    weights = design.DesignWeights.from_control_weights(jf.ControlWeights(), 2)
+    lam = float(space.lams[0])
+    gain = design.design_gain(rom, weights, lam, 0.0, space.ca)
+    kw = dict(v_max=space.v_max, duration=0.3, settle_window=0.1, samples=120, smooth=True,
+              x_on=space.x_on[0])
+    fixed = jf.closed_loop(rom, gain, lam, 0.0, space.ca, fixed_step=True, **kw)
+    adaptive = jf.closed_loop(rom, gain, lam, 0.0, space.ca,
+                              open_loop=jf.LCOSettings(rtol=1e-11, atol=1e-13), **kw)
+    assert bool(fixed.success) and bool(adaptive.success)
+    scale = float(jnp.max(jnp.abs(adaptive.w)))
+    np.testing.assert_allclose(fixed.w, adaptive.w, rtol=0, atol=1e-7 * scale)
+    np.testing.assert_allclose(fixed.voltage_applied, adaptive.voltage_applied, rtol=0,
+                               atol=1e-7 * space.v_max)
+    with pytest.raises(ValueError, match="fixed_step"):
+        jf.closed_loop(rom, gain, lam, 0.0, space.ca, fixed_step=True,
+                       noise=jf.ClosedLoopNoise(0, process=0.01), **kw)
+
+
 def test_budget_projection_is_the_euclidean_one():
     rng = np.random.default_rng(1)
     theta = rng.normal(0.4, 0.6, 12)

@@ -17,12 +17,15 @@ def isotropic_boundary(isotropic_8):
     return jf.flutter_boundary(isotropic_8, 0.0, 0.01)
 
 
-def test_isotropic_coalescence_near_classical(isotropic_boundary):
+def test_isotropic_coalescence_near_classical(isotropic_8, isotropic_boundary):
     fb = isotropic_boundary
     assert abs(fb.lambda_coalescence / CLASSICAL_SS_SQUARE - 1) < 1e-2
     # (1,1) with (2,1): natural modes 2 and 3 of the square plate, (2,1) and (1,2), are
-    # degenerate, so the eigen-solver returns mixtures of the two in a round-off-set order.
+    # degenerate, so the eigen-solver returns mixtures of the two in a round-off-set order;
+    # the partner must be one of that pair (the frequency of mode 2, not of mode 4).
+    omega = np.asarray(jf.natural_modes(isotropic_8, 4).frequencies_rad_s)
     assert fb.coalescence_modes[0] == 1 and fb.coalescence_modes[1] in (2, 3)
+    assert abs(omega[fb.coalescence_modes[1] - 1] / omega[1] - 1) < 1e-8 < omega[3] / omega[1] - 1
     # Damping delays the onset a little.
     assert fb.lambda_coalescence < fb.lambda_cr < 1.02 * fb.lambda_coalescence
     assert fb.cr_omega_rad_s > 0
