@@ -264,13 +264,18 @@ def deflection_matrix(model: FEModel, points) -> Float[Array, "p nb"]:
     ae, be = a / nx, b / ny
     i = np.clip(np.floor(pts[:, 0] / ae).astype(int), 0, nx - 1)
     j = np.clip(np.floor(pts[:, 1] / be).astype(int), 0, ny - 1)
-    local = jnp.asarray(pts - np.stack([i * ae, j * be], axis=1))
+    local = pts - np.stack([i * ae, j * be], axis=1)
+    dofs = element_dofs(nx, ny)[0][j * nx + i]  # (p, 16); from the mesh: static under jit
+    return _deflection_rows(local, ae, be, dofs, model.free_bending, model.n_full_bending)
+
+
+@eqx.filter_jit  # one compiled pass: eagerly, every op compiles anew for each point count
+def _deflection_rows(local, ae, be, dofs, free, n_full: int):
     shapes = jax.vmap(bending_shape_functions, in_axes=(0, 0, None, None))(
         local[:, 0], local[:, 1], ae, be)
-    dofs = element_dofs(nx, ny)[0][j * nx + i]  # (p, 16); from the mesh: static under jit
-    rows = jnp.zeros((pts.shape[0], model.n_full_bending), dtype=shapes.dtype)
-    rows = rows.at[np.arange(pts.shape[0])[:, None], dofs].add(shapes)
-    return rows[:, model.free_bending]
+    rows = jnp.zeros((local.shape[0], n_full), dtype=shapes.dtype)
+    rows = rows.at[jnp.arange(local.shape[0])[:, None], dofs].add(shapes)
+    return rows[:, free]
 
 
 def panel_grid(model: FEModel, per_element: int = 4) -> np.ndarray:

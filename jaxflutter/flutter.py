@@ -13,8 +13,9 @@ How a boundary is found, and why it is not missed between scan points:
 2. **Between scan points**, an instability can appear and vanish again (a weak coalescence of
    two close modes). Every local minimum of a gap between adjacent ω² (undamped), and of a gap
    between adjacent damped frequencies Im s or of a negated damped real part (damped), along
-   the scan is refined by a golden-section search in its two neighbouring intervals; if that
-   search meets an unstable point, the bracket closes there.
+   the scan is minimised (Brent's bounded method: parabolic steps on a smooth dip,
+   golden-section ones on a cusp) in its two neighbouring intervals; if that search meets an
+   unstable point, the bracket closes there.
 3. **Refine on the full FE problem**: the bracket is checked on the full eigenproblem (widened
    locally if the projection moved it) and refined by Brent's method to 1e-7 relative, on a
    function that is smooth through the boundary: Re[(μ_a − μ_b)²] for the coalescing pair
@@ -46,6 +47,9 @@ UNSTABLE_TOL = 1e-9
 #: Relative tolerance of the refined boundaries.
 REFINE_RTOL = 1e-7
 SCAN_POINTS = 128
+#: Relative difference below which two eigenvalues' frequencies (or a dip curve) count as
+#: equal: round-off of the eigen-solve, well below any physical gap.
+TIE_RTOL = 1e-10
 LAMBDA_SCAN_MAX = 2.0**17
 
 
@@ -107,6 +111,15 @@ class _Problem:
             return vals[: self.n_track]  # ω², sorted by real part
         # s sorted by Im: keep one of each conjugate pair (and real roots), lowest first.
         upper = vals[vals.imag >= -1e-12 * np.abs(vals)]
+        # A coalesced pair shares Im s to round-off, so the sort by Im orders it at random;
+        # order it by real part, or each pair member's curve would zigzag between the two
+        # (a spurious dip at every scan point).
+        im, re = upper.imag, upper.real
+        tied = np.flatnonzero(np.abs(np.diff(im)) <= TIE_RTOL * np.abs(upper[1:]))
+        for i in tied:
+            if re[i] > re[i + 1]:
+                upper[[i, i + 1]] = upper[[i + 1, i]]
+                re = upper.real
         return upper[: self.n_track]
 
     def eig(self, lam):
@@ -139,38 +152,27 @@ class _Problem:
         return np.concatenate([-_relative_real_parts(vals), gaps], axis=-1)
 
 
-def _golden_search_for_instability(problem: _Problem, lo, hi, k, iterations=40):
-    """Minimise curve k of `problem.dip_curves` on [lo, hi]; return the first unstable λ met,
-    or None."""
-    invphi = (math.sqrt(5.0) - 1.0) / 2.0
-    a, b = lo, hi
-    c, d = b - invphi * (b - a), a + invphi * (b - a)
+class _Unstable(Exception):
+    def __init__(self, lam):
+        self.lam = lam
 
+
+def _search_dip_for_instability(problem: _Problem, lo, hi, k):
+    """Minimise curve k of `problem.dip_curves` on [lo, hi] (Brent's bounded method: parabolic
+    steps on a smooth dip, golden-section ones on a cusp); return the first unstable λ met, or
+    None."""
     def f(x):
         vals = problem.eig(x)
         if problem.unstable(vals):
-            return None, x
-        return problem.dip_curves(vals)[k], None
+            raise _Unstable(x)
+        return problem.dip_curves(vals)[k]
 
-    fc, hit = f(c)
-    if hit is not None:
-        return hit
-    fd, hit = f(d)
-    if hit is not None:
-        return hit
-    for _ in range(iterations):
-        if fc < fd:
-            b, d, fd = d, c, fc
-            c = b - invphi * (b - a)
-            fc, hit = f(c)
-        else:
-            a, c, fc = c, d, fd
-            d = a + invphi * (b - a)
-            fd, hit = f(d)
-        if hit is not None:
-            return hit
-        if b - a < REFINE_RTOL * max(abs(b), 1.0):
-            break
+    try:
+        optimize.minimize_scalar(f, bounds=(lo, hi), method="bounded",
+                                 options={"xatol": REFINE_RTOL * max(abs(hi), 1.0),
+                                          "maxiter": 100})
+    except _Unstable as hit:
+        return hit.lam
     return None
 
 
@@ -191,9 +193,12 @@ def _scan_bracket(problem: _Problem, lam_max=LAMBDA_SCAN_MAX):
         curves = np.asarray(curves_all)
         # Local minima of each curve at interior points with both neighbours stable.
         for j in range(max(checked, 1), len(grid) - 1):
-            mins = np.flatnonzero((curves[j] < curves[j - 1]) & (curves[j] <= curves[j + 1]))
+            # A minimum at round-off (a gap already closed) cannot be resolved by a search
+            # whose every value is round-off too; the instability, if any, shows elsewhere.
+            mins = np.flatnonzero((curves[j] < curves[j - 1]) & (curves[j] <= curves[j + 1])
+                                  & (np.abs(curves[j]) > TIE_RTOL))
             for k in mins:
-                hit = _golden_search_for_instability(problem, grid[j - 1], grid[j + 1], k)
+                hit = _search_dip_for_instability(problem, grid[j - 1], grid[j + 1], k)
                 if hit is not None:
                     return float(grid[j - 1]), float(hit)
         checked = max(len(grid) - 1, 1)

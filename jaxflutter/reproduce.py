@@ -63,26 +63,31 @@ def _fmt(v, spec=".4f"):
 
 
 def _lam_for_amplitude(rom, sweep, target, yaw, ca, settings, tol=1e-3):
-    """The λ at which the LCO amplitude W_max/h equals `target`: bracketed by the sweep,
-    refined by regula falsi (Illinois) on single runs to |W_max/h − target| < `tol`."""
+    """The λ at which the LCO amplitude W_max/h equals `target`, to |W_max/h − target| < `tol`.
+
+    Past a supercritical Hopf bifurcation W² grows about linearly with λ, so each step takes
+    the root of λ(W²) interpolated (quadratic) through the three runs nearest the target —
+    the sweep's first, then the new single runs — kept inside the sweep's bracket.
+    """
     ok = sweep.status == STATUS_NAMES.index("lco")
-    lam, amp = sweep.lam[ok], sweep.w_max_over_h[ok]
-    above = np.flatnonzero(amp >= target)
+    lam, amp = list(sweep.lam[ok]), list(sweep.w_max_over_h[ok])
+    above = np.flatnonzero(np.asarray(amp) >= target)
     if above.size == 0 or above[0] == 0:
         raise RuntimeError(f"the sweep does not bracket W_max/h = {target}")
-    (lo, f_lo), (hi, f_hi) = ((lam[above[0] - 1], amp[above[0] - 1] - target),
-                              (lam[above[0]], amp[above[0]] - target))
+    lo, hi = lam[above[0] - 1], lam[above[0]]
     for _ in range(30):
-        mid = hi - f_hi * (hi - lo) / (f_hi - f_lo)
-        r = limit_cycle(rom, mid, yaw, ca, settings)
-        f_mid = float(r.w_max_over_h) - target
-        if abs(f_mid) < tol:
-            return float(mid), r
-        if f_mid * f_hi < 0:
-            lo, f_lo = hi, f_hi
-        else:
-            f_lo = f_lo / 2  # Illinois: halve the stale end
-        hi, f_hi = mid, f_mid
+        near = np.argsort(np.abs(np.asarray(amp) - target))[:3]
+        fit = np.polyfit(np.asarray(amp)[near] ** 2, np.asarray(lam)[near], near.size - 1)
+        guess = float(np.polyval(fit, target**2))
+        if not lo < guess < hi:  # a poor fit: fall back to the bracket's midpoint
+            guess = 0.5 * (lo + hi)
+        r = limit_cycle(rom, guess, yaw, ca, settings)
+        w = float(r.w_max_over_h)
+        if abs(w - target) < tol:
+            return guess, r
+        lo, hi = (guess, hi) if w < target else (lo, guess)
+        lam.append(guess)
+        amp.append(w)
     raise RuntimeError(f"no λ with W_max/h = {target} found to {tol}")
 
 

@@ -85,6 +85,17 @@ def test_weak_damped_instability_between_scan_points_is_found():
     assert problem.unstable(problem.eig(hi)) and not problem.unstable(problem.eig(lo))
 
 
+def test_coalesced_pair_is_ordered_by_real_part():
+    # Equal Im s to round-off: the sort by Im alone would order the pair at random, and each
+    # member's real-part curve would zigzag between the two (a spurious dip per scan point).
+    problem = _Problem(_crossing_form(0.0), damped=True, ca=1.0, n_track=3)
+    for sign in (1.0, -1.0):
+        vals = np.array([-2.0 + 5.0j, -1.0 + 5.0j * (1 + sign * 1e-14), -0.5 + 9.0j,
+                         -2.0 - 5.0j, -1.0 - 5.0j, -0.5 - 9.0j])
+        vals = vals[np.argsort(vals.imag)]
+        np.testing.assert_array_equal(problem._select(vals).real, [-2.0, -1.0, -0.5])
+
+
 @pytest.mark.slow
 def test_composite_boundaries_three_yaws(composite_case, composite_8):
     fbs = {yaw: jf.flutter_boundary(composite_8, yaw, 0.01) for yaw in (0.0, 60.0, -60.0)}
