@@ -2,7 +2,9 @@
 devices up to the cores this machine has (on CPU: simulated devices,
 `XLA_FLAGS=--xla_force_host_platform_device_count=N`, one process per count because JAX fixes
 the device count at start-up). Each count runs in its own interpreter; the time is the compiled
-sweep's median of `--repeat`, compile apart. Parallel efficiency = t(1) / (N t(N)).
+sweep's median of `--repeat`, compile apart. Parallel efficiency = t(1) / (N t(N)). With more
+than one device, both solves: steps shared across the chunk (an all-reduce per step; the
+1-device numbers to the bit) and each device's shard on its own steps (`shared_steps=False`).
 
 Multi-host (not run here): start the same script on every host with
 `jax.distributed.initialize(coordinator_address="host0:12345", num_processes=P, process_id=i)`
@@ -36,13 +38,18 @@ WORKER = textwrap.dedent("""
     _, rom = build_reduced_model(case)
     lams = np.linspace(550.0, 1400.0, points)
 
-    def run():
-        return jf.lco_sweep(rom, lams, 0.0, float(case.ca), progress=False, chunk_size=points,
-                            devices=None if devices == 1 else devices)
+    rows = []
+    for shared in ((True,) if devices == 1 else (True, False)):
+        def run():
+            return jf.lco_sweep(rom, lams, 0.0, float(case.ca), progress=False,
+                                chunk_size=points, devices=None if devices == 1 else devices,
+                                shared_steps=shared)
 
-    t = time.perf_counter(); first = run(); compile_s = time.perf_counter() - t
-    print(json.dumps({{"devices": jax.device_count(), "seconds": median_time(run, repeat),
-                      "first_call": compile_s, "w": first.w_max_over_h.tolist()}}))
+        t = time.perf_counter(); first = run(); compile_s = time.perf_counter() - t
+        rows.append({{"devices": jax.device_count(), "shared_steps": shared,
+                     "seconds": median_time(run, repeat), "first_call": compile_s,
+                     "w": first.w_max_over_h.tolist()}})
+    print(json.dumps(rows))
 """)
 
 
@@ -69,15 +76,17 @@ def main() -> None:
         counts.append(args.max_devices)
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, {platform.system()}; "
           f"{args.points} λ, 2 AEMs, median of {args.repeat}")
-    results = [_run(n, args.points, args.repeat) for n in counts]
+    results = [row for n in counts for row in _run(n, args.points, args.repeat)]
     base = results[0]
-    print(f"{'devices':>8} {'sweep s':>9} {'first call s':>13} {'speed-up':>9} {'efficiency':>11}"
-          f" {'max |ΔW/h| vs 1':>16}")
+    print("| devices | steps | sweep s | first call s | speed-up | efficiency | "
+          "max abs. ΔW/h vs 1 device |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
     for r in results:
         speedup = base["seconds"] / r["seconds"]
-        diff = max(abs(a - b) for a, b in zip(base["w"], r["w"]))
-        print(f"{r['devices']:8d} {r['seconds']:9.3f} {r['first_call']:13.2f} {speedup:9.2f} "
-              f"{speedup / r['devices']:11.2f} {diff:16.1e}")
+        diff = max(abs(a - b) for a, b in zip(base["w"], r["w"]) if a is not None)
+        steps = "shared" if r["shared_steps"] else "own per device"
+        print(f"| {r['devices']} | {steps} | {r['seconds']:.3f} | {r['first_call']:.2f} | "
+              f"{speedup:.2f} | {speedup / r['devices']:.2f} | {diff:.1e} |")
 
 
 if __name__ == "__main__":

@@ -171,7 +171,8 @@ def _cmd_sweep(args) -> int:
     settings = _settings(args)
     model, rom = build_reduced_model(case)
     res = lco_sweep(rom, lams, float(case.yaw), float(case.ca), settings, out=args.out,
-                    progress=not args.json, inputs=case.inputs(), devices=args.devices)
+                    progress=not args.json, inputs=case.inputs(), devices=args.devices,
+                    shared_steps=not args.own_steps)
     if args.plot:
         from .plotting import plot_sweep
 
@@ -527,6 +528,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="a .npz file: written as chunks finish, resumed if present")
     p.add_argument("--devices", type=int, help="shard the sweep over this many devices "
                    "(default: one; on CPU set XLA_FLAGS=--xla_force_host_platform_device_count=N)")
+    p.add_argument("--own-steps", action="store_true",
+                   help="with --devices: each device's shard takes its own steps (no per-step "
+                   "communication; rows agree with the shared-step sweep to the tolerances)")
     p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("control", help="LQR + EKF suppression of the LCO with piezo patches")

@@ -5,17 +5,27 @@ atomically), and a sweep restarted with the same file and inputs resumes after t
 finished chunk.
 
 **Scale-out.** `devices` (a count, or a `jax.sharding.Mesh`) shards each chunk's batch axis over
-devices: the chunk is padded to a multiple of the device count, placed with a `NamedSharding`
-over all mesh axes, and the same jitted solve is partitioned by XLA (the model is replicated).
-The stacked solve shares its steps across the batch (a max-norm all-reduce per step), so sharded
-and unsharded sweeps give the same numbers. Across hosts, call `jax.distributed.initialize()` in
-every process first and pass a `Mesh` over `jax.devices()` (all hosts' devices); every process
-runs the same script with the same inputs, and each gets the whole result (README).
+devices: the chunk is padded to a multiple of the device count (repeating its last row, which
+leaves the step control unchanged) and placed with a `NamedSharding` over all mesh axes; the
+model is replicated. Two ways to solve it:
+
+- `shared_steps=True` (default): the same jitted solve, partitioned by XLA. The stacked solve
+  shares its steps across the chunk (a max-norm all-reduce per step), so a sharded sweep gives
+  the unsharded sweep's numbers to the bit, whatever the device count.
+- `shared_steps=False`: each device solves its own shard (`jax.shard_map`) with its own steps
+  and no communication until the end — the scale-out mode. Each row is then the unsharded
+  sweep's with `chunk_size` = the shard's size (to the bit), and within the tolerances of the
+  shared-step one.
+
+Across hosts, call `jax.distributed.initialize()` in every process first and pass a `Mesh`
+over `jax.devices()` (all hosts' devices); every process runs the same script with the same
+inputs, and each gets the whole result (README).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import os
@@ -85,7 +95,24 @@ def batch_mesh(devices) -> jax.sharding.Mesh:
     return jax.sharding.Mesh(np.asarray(available[:count]), ("batch",))
 
 
-def _sharded_batch(rom, lams, yaws, ca, settings, mesh):
+@eqx.filter_jit
+def _shard_local_batch(rom, lams, yaws, ca, settings, mesh):
+    """`_batch` solved shard by shard: every device stacks only its own rows."""
+    P = jax.sharding.PartitionSpec
+    rows = P(tuple(mesh.axis_names))
+    arrays, static = eqx.partition(rom, eqx.is_array)
+
+    def local(arrays, lams, yaws, ca):
+        r = lco_batch(eqx.combine(arrays, static), lams, yaws, ca, settings)
+        return {f: getattr(r, f) for f in _FIELDS}
+
+    # check_vma off: the solver's while loop mixes replicated and per-shard values, which is
+    # what is wanted here (no collective inside).
+    return jax.shard_map(local, mesh=mesh, in_specs=(P(), rows, rows, P()), out_specs=rows,
+                         check_vma=False)(arrays, lams, yaws, ca)
+
+
+def _sharded_batch(rom, lams, yaws, ca, settings, mesh, shared_steps=True):
     """`_batch` with the batch axis sharded over every axis of `mesh` (padded to fit)."""
     P = jax.sharding.PartitionSpec
     size = lams.size
@@ -96,8 +123,9 @@ def _sharded_batch(rom, lams, yaws, ca, settings, mesh):
     replicated = jax.sharding.NamedSharding(mesh, P())
     arrays, static = eqx.partition(rom, eqx.is_array)
     rom = eqx.combine(jax.device_put(arrays, replicated), static)
-    res = _batch(rom, jax.device_put(lams, batch), jax.device_put(yaws, batch),
-                 jax.device_put(jnp.asarray(float(ca)), replicated), settings)
+    solve = _batch if shared_steps else functools.partial(_shard_local_batch, mesh=mesh)
+    res = solve(rom, jax.device_put(lams, batch), jax.device_put(yaws, batch),
+                jax.device_put(jnp.asarray(float(ca)), replicated), settings)
     if jax.process_count() > 1:  # a multi-host mesh: gather every shard to every process
         from jax.experimental import multihost_utils
 
@@ -124,7 +152,8 @@ def _save(path: Path, arrays: dict, done: int, fingerprint: str, meta: dict) -> 
 def lco_sweep(rom: ReducedModel, lams, yaws=0.0, ca=0.0,
               settings: LCOSettings = LCOSettings(), *, chunk_size: int = 256,
               out: str | Path | None = None, progress: bool = True,
-              inputs: dict | None = None, devices=None) -> SweepResult:
+              inputs: dict | None = None, devices=None,
+              shared_steps: bool = True) -> SweepResult:
     """LCO measures at every λ in `lams` (yaw `yaws`, degrees: a scalar or one per λ).
 
     **Arguments:**
@@ -137,6 +166,9 @@ def lco_sweep(rom: ReducedModel, lams, yaws=0.0, ca=0.0,
     - `inputs`: what the result records as its inputs (e.g. `Case.inputs()` and the basis).
     - `devices`: None (the default device), a device count or a `jax.sharding.Mesh`: each
       chunk's batch is sharded over them (module docstring).
+    - `shared_steps`: with `devices`, True solves each chunk with one step sequence (sharded ==
+      unsharded to the bit); False lets each device's shard take its own steps, with no
+      communication per step (module docstring).
 
     **Returns:** a `SweepResult`.
     """
@@ -176,7 +208,8 @@ def lco_sweep(rom: ReducedModel, lams, yaws=0.0, ca=0.0,
                 res = _batch(rom, jnp.asarray(lams[done:stop]), jnp.asarray(yaws[done:stop]),
                              jnp.asarray(float(ca)), settings)
             else:
-                res = _sharded_batch(rom, lams[done:stop], yaws[done:stop], ca, settings, mesh)
+                res = _sharded_batch(rom, lams[done:stop], yaws[done:stop], ca, settings, mesh,
+                                     shared_steps)
             for f in _FIELDS:
                 arrays[f][done:stop] = np.asarray(res[f])
             bar.update(stop - done)

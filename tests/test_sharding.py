@@ -1,4 +1,5 @@
-"""Sharded sweeps on 4 simulated CPU devices give the unsharded numbers (issue 7). JAX fixes
+"""Sharded sweeps on 4 simulated CPU devices give the unsharded numbers (issue 7); with
+shared_steps=False each shard gives what an unsharded chunk of its rows gives. JAX fixes
 its device count at import, so the check runs in a fresh interpreter."""
 
 import json
@@ -25,6 +26,10 @@ SCRIPT = textwrap.dedent("""
     sharded = jf.lco_sweep(rom, lams, 0.0, 0.01, s, progress=False, devices=4)
     mesh = jax.sharding.Mesh(np.asarray(jax.devices()).reshape(2, 2), ("a", "b"))
     on_mesh = jf.lco_sweep(rom, lams, 0.0, 0.01, s, progress=False, devices=mesh)
+    # Own steps per device: each shard of 2 rows (the 7th padded) is solved as an unsharded
+    # chunk of 2 would be.
+    own = jf.lco_sweep(rom, lams, 0.0, 0.01, s, progress=False, devices=4, shared_steps=False)
+    by_two = jf.lco_sweep(rom, lams, 0.0, 0.01, s, progress=False, chunk_size=2)
     # The batch really is split: the jitted chunk's output lives on all four devices.
     batch = jax.sharding.NamedSharding(sweep.batch_mesh(4), jax.sharding.PartitionSpec("batch"))
     out = sweep._batch(rom, jax.device_put(lams[:4], batch), jax.device_put(lams[:4] * 0, batch),
@@ -35,6 +40,8 @@ SCRIPT = textwrap.dedent("""
         "w": [plain.w_max_over_h.tolist(), sharded.w_max_over_h.tolist(),
               on_mesh.w_max_over_h.tolist()],
         "participation": [plain.participation.tolist(), sharded.participation.tolist()],
+        "own": [by_two.w_max_over_h.tolist(), own.w_max_over_h.tolist(),
+                by_two.status.tolist(), own.status.tolist()],
     }))
 """)
 
@@ -55,3 +62,8 @@ def test_sharded_sweep_equals_unsharded():
             assert (a is None and b is None) or abs(a - b) <= 1e-12 * max(1.0, abs(a))
     for a, b in zip(*out["participation"]):
         assert max(abs(x - y) for x, y in zip(a, b)) <= 1e-12
+    by_two, own, status_by_two, status_own = out["own"]
+    assert status_by_two == status_own == out["status"][0]
+    for a, b, c in zip(by_two, own, plain):
+        assert (a is None and b is None) or abs(a - b) <= 1e-12 * max(1.0, abs(a))
+        assert (a is None and c is None) or abs(a - c) <= 1e-6 * max(1.0, abs(c))  # tolerances
