@@ -108,6 +108,7 @@ from .rom import (  # noqa: E402
     natural_mode_basis as natural_mode_basis,
     parse_basis as parse_basis,
     reduced_model as reduced_model,
+    span_basis as span_basis,
 )
 from .simulate import (  # noqa: E402
     STATUS_NAMES as STATUS_NAMES,

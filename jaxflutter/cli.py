@@ -347,14 +347,15 @@ def _write_layout(path, data: dict) -> str:
 def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
                     out: str | None = None, checkpoint: str | None = None,
                     plot: str | None = None, progress: bool = True,
-                    settings=None) -> dict:
+                    settings=None, actuation_ramp: float = 0.0) -> dict:
     """Gradient-designed actuators against the NFCG/NKFEG layout at the same area, sensors,
     channel count and V_max (`jaxflutter.design`): place by gain norms; find that layout's
     λ_max; optimise the actuator densities (same actuator budget, the gain-norm sensors kept,
     each candidate on the channel of the nearest gain-norm actuator) at 0.9 × that λ_max
     (beyond λ_max the saturated loop of the starting layout diverges and the objective is
     undefined), starting from the gain-norm layout relaxed to densities; round to a 0/1
-    layout and find its λ_max with the hard clip; both layouts' closed loops at the design λ."""
+    layout and find its λ_max with the hard clip; both layouts' closed loops at the design λ.
+    `actuation_ramp`: RAMP q of the actuation's density interpolation (`jaxflutter.design`)."""
     import tempfile
 
     from .design import OptimizeSettings, design_space, optimize_layout
@@ -386,7 +387,8 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
     channel[sensors.covered] = -1
     lam = 0.9 * gain_norm["lambda_max"]
     space = design_space(case.panel, rom.basis, material(actuator), channel, sensors, [lam],
-                         float(case.yaw), float(case.ca), initial_density=act.astype(float))
+                         float(case.yaw), float(case.ca), initial_density=act.astype(float),
+                         actuation_ramp=actuation_ramp)
     initial = np.where(space.candidates, 0.7 * act + 0.3 * act.sum() / space.candidates.sum(),
                        0.0)
     result = optimize_layout(space, act.sum() / (nx * ny), settings, initial=initial,
@@ -416,6 +418,7 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
         "sensor_elements": int(sensors.covered.sum()), "symmetric": symmetric,
         "history": result.history, "stopped": result.stopped, "layout": data,
         "gain_norm_layout": placed["layout"], "settings": repr(settings),
+        "actuation_ramp": actuation_ramp,
         "inputs": case.inputs()}
     if out:
         report["out"] = optimized_file
@@ -576,6 +579,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--basis", help="reduced-order basis (default: the case's)")
     p.add_argument("--mesh", help="elements along x and y, e.g. 12x12")
     p.add_argument("--yaw", help="flow yaw angle in degrees (from x toward y)")
+    p.add_argument("--ramp", type=float, default=0.0, metavar="Q",
+                   help="actuation ∝ ρ/(1 + Q(1 − ρ)) (RAMP; default 0: ∝ ρ)")
     p.set_defaults(func=_cmd_optimize)
 
     p = sub.add_parser("placement", help="NFCG/NKFEG maps and the layout they select")
@@ -600,7 +605,7 @@ def _cmd_optimize(args) -> int:
     checkpoint = args.checkpoint or f"optimize-{case.name}-{args.actuator}.ckpt.npz"
     report = optimize_report(case, args.actuator, _parse_float("--area", args.area), args.steps,
                              out=args.out, checkpoint=checkpoint, plot=args.plot,
-                             progress=not args.json)
+                             progress=not args.json, actuation_ramp=args.ramp)
     if args.json:
         print(json.dumps(report, indent=2))
     else:

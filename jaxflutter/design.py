@@ -10,9 +10,11 @@ the patched panel's matrices and couplings are projected on it, so the basis its
 derivative — re-computing it on the final binary layout is part of the final evaluation). The
 design variables are
 
-- `density` (nelem,) ∈ [0, 1]: actuator patch density on each candidate element (mass,
-  stiffness and actuation scale with it; non-candidates are ignored; sensor elements always
-  carry their patches);
+- `density` (nelem,) ∈ [0, 1]: actuator patch density on each candidate element (mass and
+  stiffness scale with ρ, actuation with ρ or, with `actuation_ramp` q > 0, with the RAMP
+  interpolation ρ / (1 + q (1 − ρ)) — a part-density patch then weighs more than it actuates,
+  which steers the descent toward 0/1 layouts; non-candidates are ignored; sensor elements
+  always carry their patches);
 - `DesignWeights`: log c_R (c_Q = 1: only the ratio matters), per-mode state weights (positive,
   through their logs; mode r weighs q̂_r and q̂'_r by ω̂_r × exp(log_mode_weights_r)), and
   log c_e (the EKF's process-noise intensity).
@@ -96,7 +98,8 @@ class DesignSpace(eqx.Module):
     actuator candidate (−1: not a candidate); `sensors` a fixed `PatchLayout` of sensors only;
     `basis` the fixed reduced-order basis; `lams`, `yaws` (m,) the flight conditions, `ca`;
     `x_on` (m, 2n) their stored switch-on states; `v_max`; `reference` the `ControlWeights`
-    whose c_R is the yardstick R₀ and whose ε, p0 the EKF uses.
+    whose c_R is the yardstick R₀ and whose ε, p0 the EKF uses; `actuation_ramp` the RAMP
+    parameter q of the actuation's density interpolation (0: linear).
     """
 
     panel: Panel
@@ -112,6 +115,7 @@ class DesignSpace(eqx.Module):
     v_max: float = eqx.field(static=True)
     n_actuators: int = eqx.field(static=True)
     reference: ControlWeights = eqx.field(static=True)
+    actuation_ramp: float = eqx.field(static=True, default=0.0)
 
     @property
     def candidates(self) -> np.ndarray:
@@ -138,7 +142,10 @@ def design_reduced_model(space: DesignSpace, density) -> ReducedModel:
                         space.sensors.mesh, space.n_actuators, space.sensors.n_sensors,
                         space.sensors.embedded_depth)
     model = assemble_with_patches(space.panel, total)
-    return reduced_model(model, space.basis, actuator_coupling=actuator_coupling(model, actuators),
+    q = space.actuation_ramp
+    authority = eqx.tree_at(lambda a: a.density, actuators,
+                            actuators.density / (1.0 + q * (1.0 - actuators.density)))
+    return reduced_model(model, space.basis, actuator_coupling=actuator_coupling(model, authority),
                          sensor_coupling=sensor_coupling(model, space.sensors))
 
 
@@ -202,9 +209,12 @@ def design_space(panel: Panel, basis: ModalBasis, material: Piezoelectric,
                  actuator_channel, sensors: PatchLayout, lams, yaws=0.0, ca=0.0, *,
                  initial_density=None, fibre_angle: float = 0.0,
                  reference: ControlWeights = ControlWeights(),
-                 settings: LCOSettings = LCOSettings()) -> DesignSpace:
+                 settings: LCOSettings = LCOSettings(),
+                 actuation_ramp: float = 0.0) -> DesignSpace:
     """A `DesignSpace` with its switch-on states computed on the initial design
-    (`initial_density`, default: 0.5 on every candidate) at every (λ, yaw)."""
+    (`initial_density`, default: 0.5 on every candidate) at every (λ, yaw); `actuation_ramp`
+    q ≥ 0 of the actuation's density interpolation (`DesignSpace`)."""
+    check_nonnegative("actuation_ramp", actuation_ramp)
     channel = np.asarray(actuator_channel, dtype=int)
     nelem = panel.mesh[0] * panel.mesh[1]
     if channel.shape != (nelem,):
@@ -225,7 +235,7 @@ def design_space(panel: Panel, basis: ModalBasis, material: Piezoelectric,
                         jnp.asarray(channel), sensors, basis, jnp.asarray(lams),
                         jnp.asarray(yaws), jnp.asarray(float(ca)),
                         jnp.zeros((lams.size, 2 * basis.right.shape[1])),
-                        float(material.v_max), n_act, reference)
+                        float(material.v_max), n_act, reference, float(actuation_ramp))
     density = (np.where(channel >= 0, 0.5, 0.0) if initial_density is None
                else np.asarray(initial_density, dtype=float))
     rom = design_reduced_model(space, jnp.asarray(density))
@@ -338,7 +348,10 @@ def _mirror(space: DesignSpace) -> np.ndarray:
 def _checkpoint_key(space, settings, extra) -> str:
     from .sweep import _fingerprint
 
-    return _fingerprint(space, 0.0, settings.settings, {"settings": repr(settings), **extra})
+    static = {"actuation_ramp": space.actuation_ramp, "v_max": space.v_max,
+              "reference": repr(space.reference)}  # not among the arrays fingerprinted
+    return _fingerprint(space, 0.0, settings.settings,
+                        {"settings": repr(settings), **static, **extra})
 
 
 def _descend(value_and_grad, params, project, settings: OptimizeSettings, checkpoint, key,

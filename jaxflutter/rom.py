@@ -11,6 +11,8 @@ w-component is +1) and left vectors Φ_L with Φ_Lᵀ M_b Φ_R = I.
 - A multi-yaw AEM basis joins the sets of several yaw angles (each with its own λ0) and is
   re-biorthonormalised, Φ_L ← Φ_L (Φ_Rᵀ M_bᵀ Φ_L)⁻¹; the condition number of that matrix is
   kept (`ModalBasis.condition`) and a basis whose vectors are numerically dependent is an error.
+- A span basis (`span_basis`) keeps the space of such sets instead, dependent or not: the
+  in-vacuo Ritz modes of their union, with the dependent directions dropped.
 
 K_b is `FEModel.linear_stiffness` (in-plane DOF condensed). Bases are computed host-side (SciPy)
 and then held fixed: in design gradients they act as a Ritz basis, and gradients flow through
@@ -18,6 +20,7 @@ the projected matrices.
 
 **Basis specifications** (strings, as on the command line): `nm:N` (the N lowest NMs),
 `aem:N` (the N lowest AEMs at the case's yaw), `aem:N@Λ1,M@Λ2,…` (multi-yaw; Λ in degrees),
+`span:N@Λ1,M@Λ2,…` (the span basis of those AEM sets),
 and `nm:MxF` / `aem:MxF` — the M lowest modes of each of the y-half-wave families n = 1…F
 (dominant half-wave number n in a sine series of w along y), or of the listed families with
 `nm:Mx1,3,5`: the paper's "six NMs" of the square plate are `nm:6x1`, the (m, 1) modes
@@ -68,7 +71,8 @@ class ModalBasis(eqx.Module):
     `right`, `left` (nb, n): Φ_R (largest w-component of each column = +1) and Φ_L with
     Φ_Lᵀ M_b Φ_R = I. `frequencies_rad_s` (n,): ω of each mode at its λ0 (in vacuo for NMs).
     `lam0` (n,): the λ0 of each mode (0 for NMs); `yaw` (n,): the yaw angle (degrees) each mode
-    was computed at. `kind` is "nm" or "aem"; `condition` the condition number of the
+    was computed at. `kind` is "nm", "aem", "mixed" (`combine_bases`) or "span" (`span_basis`);
+    `condition` the condition number of the
     biorthonormalisation.
     """
 
@@ -274,6 +278,35 @@ def combine_bases(model: FEModel, bases: list[ModalBasis]) -> ModalBasis:
                       kinds.pop() if len(kinds) == 1 else "mixed", cond)
 
 
+def span_basis(model: FEModel, bases: list[ModalBasis], rtol: float = 1e-8) -> ModalBasis:
+    """The in-vacuo Ritz modes of the space the bases' right vectors span: a Galerkin basis
+    (Φ_L ∝ Φ_R) for sets that are numerically dependent, such as AEMs at several yaw angles on
+    a panel whose first AEMs barely change with yaw (`combine_bases` refuses those).
+
+    The union is M_b-orthonormalised through the eigen-decomposition of its Gram matrix; the
+    directions whose Gram eigenvalue is below `rtol` × the largest are dropped (so the result
+    may have fewer modes than the bases together); the rest are rotated to diagonalise the
+    projected stiffness K (ω² of the Ritz modes, ascending) and scaled as every basis (largest
+    w = +1). `lam0` is 0 and `yaw` NaN for every mode (they belong to no single flight state).
+    """
+    check_positive("rtol", rtol)
+    right = np.concatenate([np.asarray(b.right) for b in bases], axis=1)
+    mass = np.asarray(model.mass)
+    stiffness = np.asarray(model.linear_stiffness)
+    gram = right.T @ mass @ right
+    g, u = np.linalg.eigh(0.5 * (gram + gram.T))
+    keep = g > rtol * g.max()
+    orthonormal = right @ (u[:, keep] / np.sqrt(g[keep]))
+    k = orthonormal.T @ stiffness @ orthonormal
+    omega2, v = np.linalg.eigh(0.5 * (k + k.T))
+    modes = _scale_max_w(model, orthonormal @ v)
+    left, cond = _biorthonormal_left(mass, modes, modes)
+    n = modes.shape[1]
+    return ModalBasis(jnp.asarray(modes), jnp.asarray(left),
+                      jnp.asarray(np.sqrt(np.maximum(omega2, 0.0))), jnp.zeros(n),
+                      jnp.full(n, jnp.nan), "span", cond)
+
+
 def _check_count(model: FEModel, n: int) -> None:
     if not 1 <= n <= model.n_bending:
         raise ValueError(f"basis: the number of modes must be between 1 and the "
@@ -304,16 +337,18 @@ _FAMILY = re.compile(r"^\s*(\d+)\s*x\s*(\d+(?:\s*,\s*\d+)*)\s*$")
 
 
 def parse_basis(text: str) -> BasisSpec:
-    """Parse `nm:N`, `aem:N`, `nm:MxF`, `aem:MxF` or `aem:N@Λ,M@Λ,…` (see the module
-    docstring); a malformed string is a `ValueError` naming `basis`."""
-    usage = ("basis must look like nm:6, aem:2, nm:6x1, nm:8x1,3,5 or aem:2@0,2@90,1@45 "
-             f"(count@yaw in degrees), got {text!r}")
+    """Parse `nm:N`, `aem:N`, `nm:MxF`, `aem:MxF`, `aem:N@Λ,M@Λ,…` or `span:N@Λ,M@Λ,…` (see
+    the module docstring); a malformed string is a `ValueError` naming `basis`."""
+    usage = ("basis must look like nm:6, aem:2, nm:6x1, nm:8x1,3,5, aem:2@0,2@90,1@45 or "
+             f"span:7@60,7@15 (count@yaw in degrees), got {text!r}")
     kind, sep, rest = str(text).partition(":")
     kind = kind.strip().lower()
-    if not sep or kind not in ("nm", "aem") or not rest.strip():
+    if not sep or kind not in ("nm", "aem", "span") or not rest.strip():
         raise ValueError(usage)
     fam = _FAMILY.match(rest)
     if fam:
+        if kind == "span":
+            raise ValueError(usage)
         count = int(fam.group(1))
         numbers = [int(v) for v in fam.group(2).split(",")]
         if count < 1 or min(numbers) < 1 or len(set(numbers)) != len(numbers):
@@ -348,6 +383,11 @@ def modal_basis(model: FEModel, spec: str | BasisSpec, yaw_deg: float = 0.0,
     spec = parse_basis(spec) if isinstance(spec, str) else spec
     if spec.kind == "nm":
         return natural_mode_basis(model, spec.parts[0][0], spec.families)
+    if spec.kind == "span":
+        if lam0 is not None:
+            raise ValueError("lam0: a span basis uses the default λ0 at each yaw angle")
+        return span_basis(model, [aeroelastic_modes(model, c, yaw_deg if y is None else y)
+                                  for c, y in spec.parts])
     if len(spec.parts) == 1:
         count, yaw = spec.parts[0]
         return aeroelastic_modes(model, count, yaw_deg if yaw is None else yaw, lam0,

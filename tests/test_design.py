@@ -2,6 +2,8 @@
 densities and controller weights against central differences, the budget projection against
 SciPy, and the optimiser's checkpoint, NaN stop and input checks."""
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -84,6 +86,18 @@ def test_fixed_step_loop_matches_the_adaptive_solution(space):
     with pytest.raises(ValueError, match="fixed_step"):
         jf.closed_loop(rom, gain, lam, 0.0, space.ca, fixed_step=True,
                        noise=jf.ClosedLoopNoise(0, process=0.01), **kw)
+
+
+def test_actuation_ramp_scales_authority_not_mass(space):
+    """RAMP q: actuation ∝ ρ / (1 + q (1 − ρ)), mass and stiffness ∝ ρ; 0/1 layouts unchanged."""
+    ramped = dataclasses.replace(space, actuation_ramp=3.0)
+    cand = jnp.asarray(space.candidates)
+    for rho, ratio in ((0.5, 0.5 / 2.5 / 0.5), (1.0, 1.0)):
+        density = jnp.where(cand, rho, 0.0)
+        lin, ramp = (design.design_reduced_model(s, density) for s in (space, ramped))
+        np.testing.assert_allclose(ramp.actuation, ratio * lin.actuation, rtol=1e-12)
+        np.testing.assert_allclose(ramp.stiffness, lin.stiffness, rtol=1e-12)
+        np.testing.assert_allclose(ramp.sensing, lin.sensing, rtol=1e-12)
 
 
 def test_budget_projection_is_the_euclidean_one():

@@ -18,6 +18,7 @@ from jaxflutter.rom import BasisSpec, half_wave_numbers
     ("AEM: 3x2", BasisSpec("aem", ((3, None),), (1, 2))),
     ("nm:8x1,3,5", BasisSpec("nm", ((8, None),), (1, 3, 5))),
     ("aem:2@0,2@90,1@22.5", BasisSpec("aem", ((2, 0.0), (2, 90.0), (1, 22.5)))),
+    ("span:7@60,7@15", BasisSpec("span", ((7, 60.0), (7, 15.0)))),
 ])
 def test_parse_basis(text, spec):
     assert jf.parse_basis(text) == spec
@@ -26,7 +27,7 @@ def test_parse_basis(text, spec):
 
 @pytest.mark.parametrize("text", ["", "aem", "aem:", "mode:2", "nm:0", "aem:2@", "aem:two",
                                   "nm:2@30", "aem:2@0,3", "aem:1@nan", "nm:0x1",
-                                  "nm:6x1,1", "nm:6x0,3"])
+                                  "nm:6x1,1", "nm:6x0,3", "span:2x1", "span:2@0,3"])
 def test_malformed_basis_is_one_clear_error(text):
     with pytest.raises(ValueError, match="basis"):
         jf.parse_basis(text)
@@ -91,6 +92,29 @@ def test_multi_yaw_basis_is_rebiorthonormalised(composite_8):
     np.testing.assert_allclose(R[:, :2], parts[0].right)  # right vectors are kept as they are
     with pytest.raises(ValueError, match="dependent"):
         jf.combine_bases(m, [parts[0], parts[0]])
+
+
+def test_span_basis_keeps_the_span_and_drops_dependent_directions(composite_8):
+    m = composite_8
+    M, K = np.asarray(m.mass), np.asarray(m.linear_stiffness)
+    parts = [jf.aeroelastic_modes(m, 2, yaw, lambda_coalescence=lc)
+             for yaw, lc in ((0.0, 150.0), (90.0, 150.0))]
+    span = jf.span_basis(m, parts + [parts[0]])  # the repeat adds no direction
+    assert span.size == 4 and span.kind == "span"
+    R, L = np.asarray(span.right), np.asarray(span.left)
+    np.testing.assert_allclose(L.T @ M @ R, np.eye(4), atol=1e-9)
+    for p in parts:  # every input vector lies in the span (M-orthogonal projection)
+        v = np.asarray(p.right)
+        residual = v - R @ (L.T @ M @ v)
+        assert np.sqrt(np.sum(residual * (M @ residual))) < 1e-8 * np.sqrt(np.sum(v * (M @ v)))
+    # In-vacuo Ritz modes: K projected is diagonal with the reported ω².
+    k = L.T @ K @ R
+    np.testing.assert_allclose(k, np.diag(np.diag(k)), atol=1e-8 * np.abs(k).max())
+    np.testing.assert_allclose(np.sqrt(np.diag(k)), span.frequencies_rad_s, rtol=1e-10)
+    # The span of natural modes gives those modes' frequencies back (Rayleigh–Ritz is exact).
+    nm = jf.natural_mode_basis(m, 5)
+    np.testing.assert_allclose(jf.span_basis(m, [nm]).frequencies_rad_s, nm.frequencies_rad_s,
+                               rtol=1e-9)
 
 
 def test_deflection_matrix_interpolates_exactly(isotropic_8):
