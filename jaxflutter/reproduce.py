@@ -336,29 +336,44 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
     return result
 
 
+#: The basis of the yaw-robustness check (paper Fig. 13): the paper's multi-yaw AEM set, as its
+#: span on the patched panel (`span_basis`: one of its seven directions is dependent there).
+ROBUSTNESS_BASIS = "span" + MULTI_YAW_BASIS[len("aem"):]
+
+
 def _yaw_robustness(out: Path, layout_file: Path, yaw_design: float, yaw_test: float,
                     lam: float = 600.0) -> dict:
-    """Paper Fig. 13: the controller and layout designed at `yaw_design`, unchanged, at
-    `yaw_test` and λ = 600 (the basis: the patched panel's AEMs at `yaw_design`)."""
+    """Paper Fig. 13: the layout designed at `yaw_design` at `yaw_test` and λ = 600, on one
+    basis for both yaws (`ROBUSTNESS_BASIS`), with the LQR/EKF controller designed at
+    `yaw_design` and kept unchanged (the headline), and — to separate the gain from the
+    layout — redesigned at `yaw_test`; and the unchanged controller at its own yaw."""
     from .cli import _patched_reduced_model
     from .control import ControlWeights, closed_loop, controller_gain
     from .plotting import plot_control
 
-    case = load_case("composite-clamped-yaw").replace(yaw=yaw_design, basis=PATCHED_YAW_BASIS)
+    case = load_case("composite-clamped-yaw").replace(yaw=yaw_design, basis=ROBUSTNESS_BASIS)
     layout, _, rom = _patched_reduced_model(case, "mfc", str(layout_file))
     weights = ControlWeights()
-    gain = controller_gain(rom, lam, yaw_design, float(case.ca), weights)
     v_max = float(layout.material.v_max)
-    r = closed_loop(rom, gain, lam, yaw_test, float(case.ca), v_max=v_max, weights=weights)
-    status = ("diverged" if not bool(r.success)
-              else "suppressed" if bool(r.suppressed) else "not_suppressed")
-    plot_control(r, v_max, out / f"composite_yaw{yaw_test:g}_with_yaw{yaw_design:g}_controller"
-                 ".png", f"Λ = {yaw_design:g}° controller at Λ = {yaw_test:g}°, λ = {lam:g}: "
-                 f"{status}")
-    return {"lam": lam, "yaw_design": yaw_design, "yaw_test": yaw_test, "status": status,
-            "w_max_over_h_open_loop": float(r.w_max_over_h_open_loop),
-            "w_max_over_h_controlled": float(r.w_max_over_h_controlled),
-            "v_peak": float(r.v_peak), "v_peak_demanded": float(r.v_peak_demanded)}
+    runs = {}
+    for key, gain_yaw, run_yaw in (("unchanged", yaw_design, yaw_test),
+                                   ("redesigned", yaw_test, yaw_test),
+                                   ("at_design_yaw", yaw_design, yaw_design)):
+        gain = controller_gain(rom, lam, gain_yaw, float(case.ca), weights)
+        r = closed_loop(rom, gain, lam, run_yaw, float(case.ca), v_max=v_max, weights=weights)
+        status = ("diverged" if not bool(r.success)
+                  else "suppressed" if bool(r.suppressed) else "not_suppressed")
+        runs[key] = {"gain_yaw": gain_yaw, "yaw": run_yaw, "status": status,
+                     "w_max_over_h_open_loop": float(r.w_max_over_h_open_loop),
+                     "w_max_over_h_controlled": float(r.w_max_over_h_controlled),
+                     "v_peak": float(r.v_peak), "v_peak_demanded": float(r.v_peak_demanded)}
+        if key == "unchanged":
+            plot_control(r, v_max, out / f"composite_yaw{yaw_test:g}_with_yaw{yaw_design:g}_"
+                         "controller.png", f"Λ = {yaw_design:g}° controller at "
+                         f"Λ = {yaw_test:g}°, λ = {lam:g}: {status}")
+    return {"lam": lam, "yaw_design": yaw_design, "yaw_test": yaw_test,
+            "basis": ROBUSTNESS_BASIS, "basis_size": rom.size, **runs["unchanged"],
+            "runs": runs}
 
 
 def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
@@ -408,11 +423,20 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
             key = f"yaw{yaw_test:g}_with_yaw{yaw_design:g}_controller"
             data[key] = y = _yaw_robustness(out, out / f"{tag}_layout.toml", yaw_design,
                                             yaw_test)
-            lines += ["", f"Paper Fig. 13: the Λ = {yaw_design:g}° controller and layout at "
-                      f"Λ = {yaw_test:g}°, λ = {y['lam']:g}: W_max/h "
-                      f"{y['w_max_over_h_open_loop']:.4f} → {y['w_max_over_h_controlled']:.2e} "
-                      f"({y['status']}), peak voltage {y['v_peak']:.0f} V (demanded "
-                      f"{y['v_peak_demanded']:.0f} V)."]
+            lines += ["", f"Paper Fig. 13: the Λ = {yaw_design:g}° layout at "
+                      f"Λ = {yaw_test:g}°, λ = {y['lam']:g}, basis {y['basis']} "
+                      f"({y['basis_size']} modes on the patched panel), W_max/h open loop → "
+                      "closed loop:"]
+            labels = {"unchanged": f"Λ = {yaw_design:g}° controller, unchanged, at "
+                                   f"Λ = {yaw_test:g}° (the paper's check)",
+                      "redesigned": f"controller redesigned at Λ = {yaw_test:g}°",
+                      "at_design_yaw": f"Λ = {yaw_design:g}° controller at its own yaw"}
+            for k, label in labels.items():
+                r = y["runs"][k]
+                lines.append(f"- {label}: {r['w_max_over_h_open_loop']:.4f} → "
+                             f"{r['w_max_over_h_controlled']:.2e} ({r['status']}), peak "
+                             f"voltage {r['v_peak']:.0f} V (demanded "
+                             f"{r['v_peak_demanded']:.0f} V).")
     return data, lines
 
 
@@ -426,6 +450,13 @@ DESIGN_ROWS = (
 )
 #: Adam steps of each design run.
 DESIGN_STEPS = 15
+#: RAMP parameters q of the actuation's density interpolation, each row run with each (0:
+#: linear; neither wins everywhere: see the design table's notes).
+DESIGN_RAMPS = (0.0, 3.0)
+
+
+def _design_tag(name, actuator, yaw, ramp) -> str:
+    return f"design_{_control_tag(name, actuator, yaw)}" + (f"_ramp{ramp:g}" if ramp else "")
 
 
 def _design_study(out: Path) -> tuple[dict, list[str]]:
@@ -435,16 +466,17 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
     from .design import OptimizeSettings
 
     data = {}
-    for name, actuator, yaw in tqdm(DESIGN_ROWS, desc="layout design", unit="case"):
+    rows = [(*row, ramp) for row in DESIGN_ROWS for ramp in DESIGN_RAMPS]
+    for name, actuator, yaw, ramp in tqdm(rows, desc="layout design", unit="run"):
         case = load_case(name)
         if yaw is not None:
             case = case.replace(yaw=yaw)
         if case.basis == MULTI_YAW_BASIS:
             case = case.replace(basis=PATCHED_YAW_BASIS)
-        tag = "design_" + _control_tag(name, actuator, yaw)
+        tag = _design_tag(name, actuator, yaw, ramp)
         area = PAPER_CONTROL[(name, actuator)][0]
         key = json.loads(json.dumps({"case": case.inputs(), "actuator": actuator, "area": area,
-                                     "steps": DESIGN_STEPS}))
+                                     "steps": DESIGN_STEPS, "actuation_ramp": ramp}))
         saved = out / f"{tag}.json"
         old = json.loads(saved.read_text()) if saved.exists() else {}
         if old.get("key") == key:
@@ -455,7 +487,8 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
                                      out=str(out / f"{tag}_layout.toml"),
                                      checkpoint=str(out / f"{tag}_checkpoint.npz"),
                                      plot=str(out / f"{tag}.png"),
-                                     settings=OptimizeSettings(steps=DESIGN_STEPS))
+                                     settings=OptimizeSettings(steps=DESIGN_STEPS),
+                                     actuation_ramp=ramp)
         except ValueError as err:  # e.g. the initial design's closed loop fails
             result = {"error": str(err), "inputs": case.inputs()}
         saved.write_text(json.dumps({"key": key, "result": result}, indent=2))
@@ -469,13 +502,14 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
              "mode); rounded to 0/1 and evaluated with the hard clip exactly as the gain-norm "
              "layout (λ_max redesigned at each λ). At the design λ: W/h after control and the "
              "peak applied (demanded) voltage of both.", "",
-             "| case | actuator | yaw | area | λ_max gain-norm | λ_max optimised | change | "
-             "λ_cr gain-norm / optimised | at design λ: W/h, V peak (demanded) gain-norm | "
-             "optimised |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for name, actuator, yaw in DESIGN_ROWS:
-        r = data["design_" + _control_tag(name, actuator, yaw)]
+             "| case | actuator | yaw | RAMP q | area | λ_max gain-norm | λ_max optimised | "
+             "change | λ_cr gain-norm / optimised | at design λ: W/h, V peak (demanded) "
+             "gain-norm | optimised |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for name, actuator, yaw, ramp in rows:
+        r = data[_design_tag(name, actuator, yaw, ramp)]
         if "error" in r:
-            lines.append(f"| {name} | {actuator} | {r['inputs']['yaw']:g} | — | "
+            lines.append(f"| {name} | {actuator} | {r['inputs']['yaw']:g} | {ramp:g} | — | "
                          f"failed: {r['error']} | | | | | |")
             continue
         at = r["at_design_lambda"]
@@ -484,13 +518,16 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
             return (f"{_fmt(d['w_max_over_h_controlled'], '.1e')}, "
                     f"{_fmt(d['v_peak'], '.0f')} ({_fmt(d['v_peak_demanded'], '.0f')}) V")
 
-        lines.append(f"| {name} | {actuator} | {r['inputs']['yaw']:g} | {r['area']:.3f} | "
+        lines.append(f"| {name} | {actuator} | {r['inputs']['yaw']:g} | {ramp:g} | "
+                     f"{r['area']:.3f} | "
                      f"{r['lambda_max_gain_norm']:.1f} | {r['lambda_max_optimized']:.1f} | "
                      f"{r['lambda_max_optimized'] / r['lambda_max_gain_norm'] - 1:+.1%} | "
                      f"{r['lambda_cr_gain_norm']:.1f} / {r['lambda_cr_optimized']:.1f} | "
                      f"{cell(at['gain_norm'])} | {cell(at['optimized'])} |")
-    lines += ["", "Figures: `design_<tag>.png` (optimised densities, the 0/1 layout, the "
-              "gain-norm layout)."]
+    lines += ["", "RAMP q: the actuation follows ρ / (1 + q (1 − ρ)) of the density ρ, mass and "
+              "stiffness follow ρ (q = 0: all linear); a part-density patch then weighs more "
+              "than it actuates, which steers the descent toward 0/1. Figures: "
+              "`design_<tag>.png` (optimised densities, the 0/1 layout, the gain-norm layout)."]
     return data, lines
 
 
