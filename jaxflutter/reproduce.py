@@ -425,7 +425,9 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
                                             yaw_test)
             lines += ["", f"Paper Fig. 13: the Λ = {yaw_design:g}° layout at "
                       f"Λ = {yaw_test:g}°, λ = {y['lam']:g}, basis {y['basis']} "
-                      f"({y['basis_size']} modes on the patched panel), W_max/h open loop → "
+                      f"({y['basis_size']} modes on the patched panel: one basis for both "
+                      "yaws, as the paper's; less accurate at Λ = 60° than the 7 AEMs at the "
+                      "flight yaw of the λ_max table — see README), W_max/h open loop → "
                       "closed loop:"]
             labels = {"unchanged": f"Λ = {yaw_design:g}° controller, unchanged, at "
                                    f"Λ = {yaw_test:g}° (the paper's check)",
