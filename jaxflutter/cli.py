@@ -347,7 +347,8 @@ def _write_layout(path, data: dict) -> str:
 def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
                     out: str | None = None, checkpoint: str | None = None,
                     plot: str | None = None, progress: bool = True,
-                    settings=None, actuation_ramp: float = 0.0) -> dict:
+                    settings=None, actuation_ramp: float = 0.0,
+                    ramp_continuation: bool = False) -> dict:
     """Gradient-designed actuators against the NFCG/NKFEG layout at the same area, sensors,
     channel count and V_max (`jaxflutter.design`): place by gain norms; find that layout's
     λ_max; optimise the actuator densities (same actuator budget, the gain-norm sensors kept,
@@ -355,7 +356,8 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
     (beyond λ_max the saturated loop of the starting layout diverges and the objective is
     undefined), starting from the gain-norm layout relaxed to densities; round to a 0/1
     layout and find its λ_max with the hard clip; both layouts' closed loops at the design λ.
-    `actuation_ramp`: RAMP q of the actuation's density interpolation (`jaxflutter.design`)."""
+    `actuation_ramp`: RAMP q of the actuation's density interpolation (`jaxflutter.design`),
+    grown from 0 over the steps with `ramp_continuation` (when `settings` is not given)."""
     import tempfile
 
     from .design import OptimizeSettings, design_space, optimize_layout
@@ -366,7 +368,8 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
         raise ValueError(f"--steps must be a positive integer, got {steps}")
     if not 0.0 < area < 1.0:
         raise ValueError(f"--area must lie in (0, 1), got {area!r}")
-    settings = OptimizeSettings(steps=steps) if settings is None else settings
+    settings = (OptimizeSettings(steps=steps, ramp_continuation=ramp_continuation)
+                if settings is None else settings)
     symmetric = case.name == "isotropic-ss"
     work = Path(tempfile.mkdtemp(prefix="jaxflutter-optimize-"))
     gain_norm_file = str(work / "gain_norm_layout.toml")
@@ -418,7 +421,7 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
         "sensor_elements": int(sensors.covered.sum()), "symmetric": symmetric,
         "history": result.history, "stopped": result.stopped, "layout": data,
         "gain_norm_layout": placed["layout"], "settings": repr(settings),
-        "actuation_ramp": actuation_ramp,
+        "actuation_ramp": actuation_ramp, "ramp_continuation": settings.ramp_continuation,
         "inputs": case.inputs()}
     if out:
         report["out"] = optimized_file
@@ -581,6 +584,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--yaw", help="flow yaw angle in degrees (from x toward y)")
     p.add_argument("--ramp", type=float, default=0.0, metavar="Q",
                    help="actuation ∝ ρ/(1 + Q(1 − ρ)) (RAMP; default 0: ∝ ρ)")
+    p.add_argument("--ramp-continuation", action="store_true",
+                   help="grow the RAMP Q linearly from 0 over the steps")
     p.set_defaults(func=_cmd_optimize)
 
     p = sub.add_parser("placement", help="NFCG/NKFEG maps and the layout they select")
@@ -605,7 +610,8 @@ def _cmd_optimize(args) -> int:
     checkpoint = args.checkpoint or f"optimize-{case.name}-{args.actuator}.ckpt.npz"
     report = optimize_report(case, args.actuator, _parse_float("--area", args.area), args.steps,
                              out=args.out, checkpoint=checkpoint, plot=args.plot,
-                             progress=not args.json, actuation_ramp=args.ramp)
+                             progress=not args.json, actuation_ramp=args.ramp,
+                             ramp_continuation=args.ramp_continuation)
     if args.json:
         print(json.dumps(report, indent=2))
     else:

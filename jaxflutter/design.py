@@ -131,9 +131,10 @@ def actuator_layout(space: DesignSpace, density) -> PatchLayout:
                        space.n_actuators, 0, space.sensors.embedded_depth)
 
 
-def design_reduced_model(space: DesignSpace, density) -> ReducedModel:
+def design_reduced_model(space: DesignSpace, density, actuation_ramp=None) -> ReducedModel:
     """The patched panel at `density` (actuators) plus the fixed sensors, projected on the
-    fixed basis, with its actuation and sensing. Differentiable in `density`."""
+    fixed basis, with its actuation and sensing. Differentiable in `density`. `actuation_ramp`
+    overrides `space.actuation_ramp` (it may be traced: a continuation schedule)."""
     actuators = actuator_layout(space, density)
     sensed = jnp.where(jnp.asarray(space.sensors.covered), space.sensors.density, 0.0)
     total = PatchLayout(space.material, space.fibre_angle,
@@ -142,7 +143,7 @@ def design_reduced_model(space: DesignSpace, density) -> ReducedModel:
                         space.sensors.mesh, space.n_actuators, space.sensors.n_sensors,
                         space.sensors.embedded_depth)
     model = assemble_with_patches(space.panel, total)
-    q = space.actuation_ramp
+    q = space.actuation_ramp if actuation_ramp is None else actuation_ramp
     authority = eqx.tree_at(lambda a: a.density, actuators,
                             actuators.density / (1.0 + q * (1.0 - actuators.density)))
     return reduced_model(model, space.basis, actuator_coupling=actuator_coupling(model, authority),
@@ -169,11 +170,12 @@ class Objectives(eqx.Module):
 
 def closed_loop_objectives(space: DesignSpace, density, weights: DesignWeights, *,
                            duration: float = 5.0, final_window: float = 1.0,
-                           samples: int = 2000, settings: LCOSettings = LCOSettings()
-                           ) -> Objectives:
+                           samples: int = 2000, settings: LCOSettings = LCOSettings(),
+                           actuation_ramp=None) -> Objectives:
     """The objectives of the module docstring at every condition of `space` (vmapped), from
-    the stored switch-on states, with the smooth saturation."""
-    rom = design_reduced_model(space, density)
+    the stored switch-on states, with the smooth saturation (`actuation_ramp` as in
+    `design_reduced_model`)."""
+    rom = design_reduced_model(space, density, actuation_ramp)
     ref = space.reference
     Q0, _ = lqr_weights(rom, ControlWeights(c_q=1.0, c_r=ref.c_r))
     ekf = ControlWeights(c_q=1.0, c_r=ref.c_r, c_e=jnp.exp(weights.log_c_e),
@@ -273,7 +275,10 @@ class OptimizeSettings:
     layout); `residual_weight`, `voltage_weight` the weights of the mean residual RMS w/h and
     of the mean peak voltage / V_max beside the mean normalised cost Σ J_m/J_m(initial);
     `duration`, `final_window` (τ) and `samples` of each closed-loop run; `settings` the solver
-    tolerances (`LCOSettings.rtol`, `atol`, `max_steps`)."""
+    tolerances (`LCOSettings.rtol`, `atol`, `max_steps`); `ramp_continuation`: grow the RAMP q
+    of the actuation linearly from 0 at the first step to the space's `actuation_ramp` at the
+    last, as the penalty (layouts: start from the physical linear model, end steering to 0/1).
+    """
 
     steps: int = 30
     learning_rate: float = 0.05
@@ -284,6 +289,7 @@ class OptimizeSettings:
     final_window: float = 0.5
     samples: int = 800
     settings: LCOSettings = LCOSettings()
+    ramp_continuation: bool = False
 
     def __post_init__(self):
         if not isinstance(self.steps, int | np.integer) or self.steps < 1:
@@ -311,9 +317,9 @@ class OptimizationResult:
 
 
 def _loss_function(space: DesignSpace, settings: OptimizeSettings, density0, weights0):
-    """loss(density, weights, penalty_weight) → (scalar, (mean cost ratio, mean residual)),
-    the cost normalised by that of the initial design (`density0`, `weights0`), whose closed
-    loop must succeed."""
+    """loss(density, weights, penalty_weight, actuation_ramp) → (scalar, (mean cost ratio,
+    mean residual)), the cost normalised by that of the initial design (`density0`,
+    `weights0`, the space's own ramp), whose closed loop must succeed."""
     reference = closed_loop_objectives(space, density0, weights0, duration=settings.duration,
                                        final_window=settings.final_window,
                                        samples=settings.samples, settings=settings.settings)
@@ -322,10 +328,10 @@ def _loss_function(space: DesignSpace, settings: OptimizeSettings, density0, wei
                          "the settings")
     reference_cost = reference.cost
 
-    def loss(density, weights, beta):
+    def loss(density, weights, beta, ramp):
         o = closed_loop_objectives(space, density, weights, duration=settings.duration,
                                    final_window=settings.final_window, samples=settings.samples,
-                                   settings=settings.settings)
+                                   settings=settings.settings, actuation_ramp=ramp)
         cost = jnp.mean(o.cost / reference_cost)
         residual = jnp.mean(o.residual)
         value = (cost + settings.residual_weight * residual
@@ -355,8 +361,9 @@ def _checkpoint_key(space, settings, extra) -> str:
 
 
 def _descend(value_and_grad, params, project, settings: OptimizeSettings, checkpoint, key,
-             progress: bool, desc: str):
-    """Adam on `params` (a pytree), `project` after each step; checkpointed and resumable."""
+             progress: bool, desc: str, ramp_final: float = 0.0):
+    """Adam on `params` (a pytree), `project` after each step; checkpointed and resumable.
+    `value_and_grad(params, penalty_weight, actuation_ramp)`."""
     optimizer = optax.adam(settings.learning_rate)
     state = optimizer.init(params)
     history, start, stopped = [], 0, None
@@ -376,8 +383,10 @@ def _descend(value_and_grad, params, project, settings: OptimizeSettings, checkp
     with tqdm(total=settings.steps, initial=start, desc=desc, unit="step",
               disable=not progress) as bar:
         for step in range(start, settings.steps):
-            beta = settings.penalty * (step / max(settings.steps - 1, 1))
-            (value, (cost, residual)), grads = value_and_grad(params, beta)
+            progress_fraction = step / max(settings.steps - 1, 1)
+            beta = settings.penalty * progress_fraction
+            ramp = ramp_final * (progress_fraction if settings.ramp_continuation else 1.0)
+            (value, (cost, residual)), grads = value_and_grad(params, beta, ramp)
             finite = bool(jnp.isfinite(value)) and all(
                 bool(jnp.all(jnp.isfinite(g))) for g in jax.tree_util.tree_leaves(grads))
             if not finite:
@@ -456,11 +465,12 @@ def optimize_layout(space: DesignSpace, area_fraction: float,
     rho0 = (jnp.where(mask, budget / float(space.candidates.sum()), 0.0) if initial is None
             else project(jnp.asarray(initial, dtype=float)))
     loss = _loss_function(space, settings, rho0, weights)
-    grad = jax.jit(jax.value_and_grad(lambda rho, beta: loss(rho, weights, beta), has_aux=True))
+    grad = jax.jit(jax.value_and_grad(lambda rho, beta, q: loss(rho, weights, beta, q),
+                                      has_aux=True))
     key = _checkpoint_key(space, settings, {"area": float(area_fraction), "symmetric": symmetric,
                                             "kind": "layout", "initial": np.asarray(rho0).tolist()})
     rho, history, stopped = _descend(grad, rho0, project, settings, checkpoint, key, progress,
-                                     "optimize layout")
+                                     "optimize layout", space.actuation_ramp)
     return OptimizationResult(np.asarray(rho), binary_layout(space, rho, budget, symmetric),
                               weights, history, stopped, budget)
 
@@ -475,10 +485,11 @@ def optimize_gains(space: DesignSpace, density, settings: OptimizeSettings = Opt
                else weights)
     rho = jnp.asarray(density, dtype=float)
     loss = _loss_function(space, settings, rho, weights)
-    grad = jax.jit(jax.value_and_grad(lambda w, beta: loss(rho, w, 0.0), has_aux=True))
+    grad = jax.jit(jax.value_and_grad(  # the layout is fixed: no penalty, the space's ramp
+        lambda w, beta, q: loss(rho, w, 0.0, space.actuation_ramp), has_aux=True))
     key = _checkpoint_key(space, settings, {"kind": "gains", "density": np.asarray(rho).tolist()})
     weights, history, stopped = _descend(grad, weights, lambda w: w, settings, checkpoint, key,
-                                         progress, "optimize gains")
+                                         progress, "optimize gains", space.actuation_ramp)
     binary = np.asarray(rho) > 0.5
     return OptimizationResult(np.asarray(rho), binary, weights, history, stopped,
                               int(binary.sum()))

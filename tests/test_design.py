@@ -139,7 +139,7 @@ def test_budget_projection_is_the_euclidean_one():
 
 
 def test_descent_stops_on_nan_and_keeps_the_last_good_design(tmp_path):
-    def value_and_grad(x, beta):
+    def value_and_grad(x, beta, ramp):
         bad = x[0] < 0.5
         value = jnp.where(bad, jnp.nan, jnp.sum(x**2))
         return (value, (value, 0.0)), 2 * x
@@ -154,7 +154,7 @@ def test_descent_stops_on_nan_and_keeps_the_last_good_design(tmp_path):
     # Checkpoints resume where they stopped.
     path = tmp_path / "ck.npz"
     short = design.OptimizeSettings(steps=3, learning_rate=0.2)
-    ok = lambda x, beta: ((jnp.sum(x**2), (jnp.sum(x**2), 0.0)), 2 * x)  # noqa: E731
+    ok = lambda x, beta, ramp: ((jnp.sum(x**2), (jnp.sum(x**2), 0.0)), 2 * x)  # noqa: E731
     x3, h3, _ = design._descend(ok, jnp.array([1.0, 2.0]), lambda x: x, short, path, "k", False,
                                 "toy")
     longer = design.OptimizeSettings(steps=5, learning_rate=0.2)
@@ -167,6 +167,20 @@ def test_descent_stops_on_nan_and_keeps_the_last_good_design(tmp_path):
     with pytest.raises(ValueError, match="another design run"):
         design._descend(ok, jnp.array([1.0, 2.0]), lambda x: x, longer, path, "other", False,
                         "toy")
+    # Continuation: the penalty and (on request) the RAMP q grow linearly to their final values.
+    seen = []
+
+    def record(x, beta, ramp):
+        seen.append((float(beta), float(ramp)))
+        return ok(x, beta, ramp)
+
+    for continuation, ramps in ((False, [3.0, 3.0, 3.0]), (True, [0.0, 1.5, 3.0])):
+        seen.clear()
+        design._descend(record, jnp.array([1.0, 2.0]), lambda x: x,
+                        design.OptimizeSettings(steps=3, penalty=0.5,
+                                                ramp_continuation=continuation),
+                        None, "k", False, "toy", ramp_final=3.0)
+        assert seen == [(0.0, ramps[0]), (0.25, ramps[1]), (0.5, ramps[2])]
 
 
 @pytest.mark.parametrize("kwargs, field", [
