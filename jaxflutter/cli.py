@@ -348,7 +348,8 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
                     out: str | None = None, checkpoint: str | None = None,
                     plot: str | None = None, progress: bool = True,
                     settings=None, actuation_ramp: float = 0.0,
-                    ramp_continuation: bool = False) -> dict:
+                    ramp_continuation: bool = False,
+                    design_fractions: tuple[float, ...] = (0.9,)) -> dict:
     """Gradient-designed actuators against the NFCG/NKFEG layout at the same area, sensors,
     channel count and V_max (`jaxflutter.design`): place by gain norms; find that layout's
     λ_max; optimise the actuator densities (same actuator budget, the gain-norm sensors kept,
@@ -357,7 +358,10 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
     undefined), starting from the gain-norm layout relaxed to densities; round to a 0/1
     layout and find its λ_max with the hard clip; both layouts' closed loops at the design λ.
     `actuation_ramp`: RAMP q of the actuation's density interpolation (`jaxflutter.design`),
-    grown from 0 over the steps with `ramp_continuation` (when `settings` is not given)."""
+    grown from 0 over the steps with `ramp_continuation` (when `settings` is not given).
+    `design_fractions`: the design conditions, as fractions of the gain-norm λ_max (several:
+    one layout for all, the objective their mean; the closed loops are compared at the
+    first)."""
     import tempfile
 
     from .design import OptimizeSettings, design_space, optimize_layout
@@ -368,6 +372,9 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
         raise ValueError(f"--steps must be a positive integer, got {steps}")
     if not 0.0 < area < 1.0:
         raise ValueError(f"--area must lie in (0, 1), got {area!r}")
+    fractions = np.atleast_1d(np.asarray(design_fractions, dtype=float))
+    if fractions.size == 0 or not np.all((fractions > 0) & np.isfinite(fractions)):
+        raise ValueError(f"--design-fractions must be positive numbers, got {design_fractions!r}")
     settings = (OptimizeSettings(steps=steps, ramp_continuation=ramp_continuation)
                 if settings is None else settings)
     symmetric = case.name == "isotropic-ss"
@@ -388,8 +395,9 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
     nearest = np.argmin(np.linalg.norm(centres[:, None] - centres[act][None], axis=2), axis=1)
     channel = gain_norm_channel[act][nearest]
     channel[sensors.covered] = -1
-    lam = 0.9 * gain_norm["lambda_max"]
-    space = design_space(case.panel, rom.basis, material(actuator), channel, sensors, [lam],
+    lams = fractions * gain_norm["lambda_max"]
+    lam = float(lams[0])
+    space = design_space(case.panel, rom.basis, material(actuator), channel, sensors, lams,
                          float(case.yaw), float(case.ca), initial_density=act.astype(float),
                          actuation_ramp=actuation_ramp)
     initial = np.where(space.candidates, 0.7 * act + 0.3 * act.sum() / space.candidates.sum(),
@@ -413,7 +421,7 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
         "lambda_max_gain_norm": gain_norm["lambda_max"],
         "lambda_cr_optimized": optimized["lambda_cr"],
         "lambda_cr_gain_norm": gain_norm["lambda_cr"],
-        "design_lambda": lam, "at_design_lambda": at_design,
+        "design_lambda": lam, "design_lambdas": lams.tolist(), "at_design_lambda": at_design,
         "lambda_max_runs": {"gain_norm": gain_norm["runs"], "optimized": optimized["runs"]},
         "actuator_elements": int(act.sum()),
         "channels": {"gain_norm": len(placed["layout"]["actuators"]),
@@ -586,6 +594,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="actuation ∝ ρ/(1 + Q(1 − ρ)) (RAMP; default 0: ∝ ρ)")
     p.add_argument("--ramp-continuation", action="store_true",
                    help="grow the RAMP Q linearly from 0 over the steps")
+    p.add_argument("--design-fractions", default="0.9", metavar="F1,F2,...",
+                   help="design at these fractions of the gain-norm lambda_max (default 0.9)")
     p.set_defaults(func=_cmd_optimize)
 
     p = sub.add_parser("placement", help="NFCG/NKFEG maps and the layout they select")
@@ -611,7 +621,10 @@ def _cmd_optimize(args) -> int:
     report = optimize_report(case, args.actuator, _parse_float("--area", args.area), args.steps,
                              out=args.out, checkpoint=checkpoint, plot=args.plot,
                              progress=not args.json, actuation_ramp=args.ramp,
-                             ramp_continuation=args.ramp_continuation)
+                             ramp_continuation=args.ramp_continuation,
+                             design_fractions=tuple(
+                                 _parse_float("--design-fractions", f)
+                                 for f in args.design_fractions.split(",")))
     if args.json:
         print(json.dumps(report, indent=2))
     else:

@@ -225,6 +225,8 @@ def test_bad_lambda_max_arguments(capsys, extra, field):
     (["--area", "1.0", "--steps", "3"], "--area"),
     (["--area", "0.2", "--steps", "0"], "--steps"),
     (["--area", "nan", "--steps", "3"], "--area"),
+    (["--area", "0.2", "--steps", "3", "--design-fractions", "0.9,-1"], "--design-fractions"),
+    (["--area", "0.2", "--steps", "3", "--design-fractions", "0.9,x"], "--design-fractions"),
 ])
 def test_bad_optimize_arguments(capsys, extra, field):
     assert cli.main(["optimize", "isotropic-ss", "--actuator", "pzt5a", *extra]) == 2
