@@ -353,10 +353,11 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
     """Gradient-designed actuators against the NFCG/NKFEG layout at the same area, sensors,
     channel count and V_max (`jaxflutter.design`): place by gain norms; find that layout's
     λ_max; optimise the actuator densities (same actuator budget, the gain-norm sensors kept,
-    each candidate on the channel of the nearest gain-norm actuator) at 0.9 × that λ_max
-    (beyond λ_max the saturated loop of the starting layout diverges and the objective is
-    undefined), starting from the gain-norm layout relaxed to densities; round to a 0/1
-    layout and find its λ_max with the hard clip; both layouts' closed loops at the design λ.
+    each candidate on the channel of the nearest gain-norm actuator) at `design_fractions` ×
+    that λ_max (default 0.9; beyond λ_max the saturated loop of the starting layout diverges
+    and the objective is undefined), starting from the gain-norm layout relaxed to densities;
+    round to a 0/1 layout and find its λ_max with the hard clip; both layouts' closed loops at
+    the design λ.
     `actuation_ramp`: RAMP q of the actuation's density interpolation (`jaxflutter.design`),
     grown from 0 over the steps with `ramp_continuation` (when `settings` is not given).
     `design_fractions`: the design conditions, as fractions of the gain-norm λ_max (several:
