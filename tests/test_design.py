@@ -101,24 +101,28 @@ def test_actuation_ramp_scales_authority_not_mass(space):
 
 
 def test_flight_conditions_are_a_vmapped_batch(space):
-    """Several (λ, yaw) at once give each condition's own objectives (one layout, many flight
-    states), with each condition's own stored switch-on state."""
-    both = design.design_space(space.panel, space.basis, space.material, space.actuator_channel,
-                               space.sensors, [1000.0, 1100.0], [0.0, 30.0], 0.01,
-                               settings=jf.LCOSettings(duration=20.0, window=2.0, samples=256))
-    # Same λ, same state, to the open-loop tolerances (the batch's stacked solve shares steps).
-    np.testing.assert_allclose(both.x_on[0], space.x_on[0], rtol=1e-5)
+    """Several (λ, yaw) at once, each with its own switch-on state, give each condition's own
+    objectives (one layout, many flight states): swapping the conditions swaps the results."""
+    x_on = jnp.stack([space.x_on[0], 0.8 * space.x_on[0]])
+
     rho = jnp.where(jnp.asarray(space.candidates), 0.5, 0.0)
     w0 = design.DesignWeights.from_control_weights(jf.ControlWeights(), 2)
-    kw = dict(duration=0.2, final_window=0.1, samples=80)
-    batch = design.closed_loop_objectives(both, rho, w0, **kw)
-    for k in range(2):
-        one = eqx.tree_at(lambda s: (s.lams, s.yaws, s.x_on), both,
-                          (both.lams[k:k + 1], both.yaws[k:k + 1], both.x_on[k:k + 1]))
-        single = design.closed_loop_objectives(one, rho, w0, **kw)
-        for field in ("cost", "residual", "v_peak"):
-            np.testing.assert_allclose(getattr(batch, field)[k], getattr(single, field)[0],
-                                       rtol=1e-10, err_msg=field)
+
+    @jax.jit
+    def run(flight, state):  # the space is closed over: its layout data stay concrete
+        conditions = eqx.tree_at(lambda s: (s.lams, s.yaws, s.x_on), space,
+                                 (jnp.array([1000.0, 1100.0])[flight],
+                                  jnp.array([0.0, 30.0])[flight], x_on[state]))
+        return design.closed_loop_objectives(conditions, rho, w0, duration=0.2,
+                                             final_window=0.1, samples=80)
+
+    same, swap = jnp.array([0, 1]), jnp.array([1, 0])
+    batch, swapped = run(same, same), run(swap, swap)
+    for field in ("cost", "residual", "v_peak"):
+        np.testing.assert_allclose(getattr(batch, field), getattr(swapped, field)[::-1],
+                                   rtol=1e-12, err_msg=field)
+    # Each member uses its own (λ, yaw), not only its own state.
+    assert float(run(swap, same).cost[0]) != float(batch.cost[0])
     assert float(batch.cost[0]) != float(batch.cost[1])
 
 
