@@ -379,68 +379,70 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
     settings = (OptimizeSettings(steps=steps, ramp_continuation=ramp_continuation)
                 if settings is None else settings)
     symmetric = case.name == "isotropic-ss"
-    work = Path(tempfile.mkdtemp(prefix="jaxflutter-optimize-"))
-    gain_norm_file = str(work / "gain_norm_layout.toml")
-    placed = placement_report(case, actuator, area, symmetric=symmetric, out=gain_norm_file)
-    gain_norm = lambda_max_report(case, actuator, gain_norm_file)
-    layout, model, rom = _patched_reduced_model(case, actuator, gain_norm_file)
-    nx, ny = case.panel.mesh
-    sensors = patch_layout((nx, ny), layout.material, [],
-                           [[tuple(p) for p in g] for g in placed["layout"]["sensors"]])
-    # Every candidate takes the channel of the nearest gain-norm actuator: the starting layout
-    # keeps its channels exactly and the design has the same number of them.
-    gain_norm_channel = np.asarray(layout.actuator_channel)
-    act = gain_norm_channel >= 0
-    e = np.arange(nx * ny)
-    centres = np.stack([e % nx, e // nx], axis=1)
-    nearest = np.argmin(np.linalg.norm(centres[:, None] - centres[act][None], axis=2), axis=1)
-    channel = gain_norm_channel[act][nearest]
-    channel[sensors.covered] = -1
-    lams = fractions * gain_norm["lambda_max"]
-    lam = float(lams[0])
-    space = design_space(case.panel, rom.basis, material(actuator), channel, sensors, lams,
-                         float(case.yaw), float(case.ca), initial_density=act.astype(float),
-                         actuation_ramp=actuation_ramp)
-    initial = np.where(space.candidates, 0.7 * act + 0.3 * act.sum() / space.candidates.sum(),
-                       0.0)
-    result = optimize_layout(space, act.sum() / (nx * ny), settings, initial=initial,
-                             symmetric=symmetric, checkpoint=checkpoint, progress=progress)
-    chosen = np.flatnonzero(result.binary)
-    groups = [[[int(e % nx), int(e // nx)] for e in chosen if channel[e] == c]
-              for c in range(int(channel.max()) + 1)]
-    data = {"material": actuator, "fibre_angle": 0.0,
-            "actuators": [g for g in groups if g], "sensors": placed["layout"]["sensors"]}
-    optimized_file = out or str(work / "optimized_layout.toml")
-    _write_layout(optimized_file, data)
-    optimized = lambda_max_report(case, actuator, optimized_file)
-    at_design = {name: {k: control_report(case, lam, actuator, f)[k] for k in
-                        ("w_max_over_h_controlled", "v_peak", "v_peak_demanded", "status")}
-                 for name, f in (("gain_norm", gain_norm_file), ("optimized", optimized_file))}
-    report = {
-        "case": case.name, "actuator": actuator, "area": area, "steps": steps,
-        "lambda_max_optimized": optimized["lambda_max"],
-        "lambda_max_gain_norm": gain_norm["lambda_max"],
-        "lambda_cr_optimized": optimized["lambda_cr"],
-        "lambda_cr_gain_norm": gain_norm["lambda_cr"],
-        "design_lambda": lam, "design_lambdas": lams.tolist(), "at_design_lambda": at_design,
-        "lambda_max_runs": {"gain_norm": gain_norm["runs"], "optimized": optimized["runs"]},
-        "actuator_elements": int(act.sum()),
-        "channels": {"gain_norm": len(placed["layout"]["actuators"]),
-                     "optimized": len(data["actuators"])},  # a channel may empty on rounding
-        "sensor_elements": int(sensors.covered.sum()), "symmetric": symmetric,
-        "history": result.history, "stopped": result.stopped, "layout": data,
-        "gain_norm_layout": placed["layout"], "settings": repr(settings),
-        "actuation_ramp": actuation_ramp, "ramp_continuation": settings.ramp_continuation,
-        "inputs": case.inputs()}
-    if out:
-        report["out"] = optimized_file
-    if plot:
-        from .plotting import plot_optimized_layout
+    # The gain-norm layout (and the optimised one, without `out`) live in a scratch folder.
+    with tempfile.TemporaryDirectory(prefix="jaxflutter-optimize-") as scratch:
+        work = Path(scratch)
+        gain_norm_file = str(work / "gain_norm_layout.toml")
+        placed = placement_report(case, actuator, area, symmetric=symmetric, out=gain_norm_file)
+        gain_norm = lambda_max_report(case, actuator, gain_norm_file)
+        layout, model, rom = _patched_reduced_model(case, actuator, gain_norm_file)
+        nx, ny = case.panel.mesh
+        sensors = patch_layout((nx, ny), layout.material, [],
+                               [[tuple(p) for p in g] for g in placed["layout"]["sensors"]])
+        # Every candidate takes the channel of the nearest gain-norm actuator: the starting layout
+        # keeps its channels exactly and the design has the same number of them.
+        gain_norm_channel = np.asarray(layout.actuator_channel)
+        act = gain_norm_channel >= 0
+        e = np.arange(nx * ny)
+        centres = np.stack([e % nx, e // nx], axis=1)
+        nearest = np.argmin(np.linalg.norm(centres[:, None] - centres[act][None], axis=2), axis=1)
+        channel = gain_norm_channel[act][nearest]
+        channel[sensors.covered] = -1
+        lams = fractions * gain_norm["lambda_max"]
+        lam = float(lams[0])
+        space = design_space(case.panel, rom.basis, material(actuator), channel, sensors, lams,
+                             float(case.yaw), float(case.ca), initial_density=act.astype(float),
+                             actuation_ramp=actuation_ramp)
+        initial = np.where(space.candidates, 0.7 * act + 0.3 * act.sum() / space.candidates.sum(),
+                           0.0)
+        result = optimize_layout(space, act.sum() / (nx * ny), settings, initial=initial,
+                                 symmetric=symmetric, checkpoint=checkpoint, progress=progress)
+        chosen = np.flatnonzero(result.binary)
+        groups = [[[int(e % nx), int(e // nx)] for e in chosen if channel[e] == c]
+                  for c in range(int(channel.max()) + 1)]
+        data = {"material": actuator, "fibre_angle": 0.0,
+                "actuators": [g for g in groups if g], "sensors": placed["layout"]["sensors"]}
+        optimized_file = out or str(work / "optimized_layout.toml")
+        _write_layout(optimized_file, data)
+        optimized = lambda_max_report(case, actuator, optimized_file)
+        at_design = {name: {k: control_report(case, lam, actuator, f)[k] for k in
+                            ("w_max_over_h_controlled", "v_peak", "v_peak_demanded", "status")}
+                     for name, f in (("gain_norm", gain_norm_file), ("optimized", optimized_file))}
+        report = {
+            "case": case.name, "actuator": actuator, "area": area, "steps": steps,
+            "lambda_max_optimized": optimized["lambda_max"],
+            "lambda_max_gain_norm": gain_norm["lambda_max"],
+            "lambda_cr_optimized": optimized["lambda_cr"],
+            "lambda_cr_gain_norm": gain_norm["lambda_cr"],
+            "design_lambda": lam, "design_lambdas": lams.tolist(), "at_design_lambda": at_design,
+            "lambda_max_runs": {"gain_norm": gain_norm["runs"], "optimized": optimized["runs"]},
+            "actuator_elements": int(act.sum()),
+            "channels": {"gain_norm": len(placed["layout"]["actuators"]),
+                         "optimized": len(data["actuators"])},  # a channel may empty on rounding
+            "sensor_elements": int(sensors.covered.sum()), "symmetric": symmetric,
+            "history": result.history, "stopped": result.stopped, "layout": data,
+            "gain_norm_layout": placed["layout"], "settings": repr(settings),
+            "actuation_ramp": actuation_ramp, "ramp_continuation": settings.ramp_continuation,
+            "inputs": case.inputs()}
+        if out:
+            report["out"] = optimized_file
+        if plot:
+            from .plotting import plot_optimized_layout
 
-        report["plot"] = str(plot_optimized_layout(case.panel.mesh, result.density,
-                                                   result.binary, act, sensors.covered, plot,
-                                                   f"{case.name}, {actuator}"))
-    return report
+            report["plot"] = str(plot_optimized_layout(case.panel.mesh, result.density,
+                                                       result.binary, act, sensors.covered, plot,
+                                                       f"{case.name}, {actuator}"))
+        return report
 
 
 def placement_report(case: Case, actuator: str, area: float, lam: float | None = None,
