@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._checks import check_nonnegative
 from .assembly import assemble
 from .cases import CASES, Case, build_reduced_model, load_case
 from .flutter import flutter_boundary
@@ -373,6 +374,7 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
         raise ValueError(f"--steps must be a positive integer, got {steps}")
     if not 0.0 < area < 1.0:
         raise ValueError(f"--area must lie in (0, 1), got {area!r}")
+    check_nonnegative("--ramp", actuation_ramp)  # here, not after the gain-norm λ_max
     fractions = np.atleast_1d(np.asarray(design_fractions, dtype=float))
     if fractions.size == 0 or not np.all((fractions > 0) & np.isfinite(fractions)):
         raise ValueError(f"--design-fractions must be positive numbers, got {design_fractions!r}")

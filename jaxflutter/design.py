@@ -489,7 +489,7 @@ def optimize_gains(space: DesignSpace, density, settings: OptimizeSettings = Opt
         lambda w, beta, q: loss(rho, w, 0.0, space.actuation_ramp), has_aux=True))
     key = _checkpoint_key(space, settings, {"kind": "gains", "density": np.asarray(rho).tolist()})
     weights, history, stopped = _descend(grad, weights, lambda w: w, settings, checkpoint, key,
-                                         progress, "optimize gains", space.actuation_ramp)
+                                         progress, "optimize gains")
     binary = np.asarray(rho) > 0.5
     return OptimizationResult(np.asarray(rho), binary, weights, history, stopped,
                               int(binary.sum()))

@@ -338,7 +338,7 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
 
 #: The basis of the yaw-robustness check (paper Fig. 13): the paper's multi-yaw AEM set, as its
 #: span on the patched panel (`span_basis`: one of its seven directions is dependent there).
-ROBUSTNESS_BASIS = "span" + MULTI_YAW_BASIS[len("aem"):]
+ROBUSTNESS_BASIS = MULTI_YAW_BASIS.replace("aem:", "span:", 1)
 
 
 def _yaw_robustness(out: Path, layout_file: Path, yaw_design: float, yaw_test: float,
@@ -355,11 +355,13 @@ def _yaw_robustness(out: Path, layout_file: Path, yaw_design: float, yaw_test: f
     layout, _, rom = _patched_reduced_model(case, "mfc", str(layout_file))
     weights = ControlWeights()
     v_max = float(layout.material.v_max)
+    gains = {y: controller_gain(rom, lam, y, float(case.ca), weights)
+             for y in (yaw_design, yaw_test)}
     runs = {}
     for key, gain_yaw, run_yaw in (("unchanged", yaw_design, yaw_test),
                                    ("redesigned", yaw_test, yaw_test),
                                    ("at_design_yaw", yaw_design, yaw_design)):
-        gain = controller_gain(rom, lam, gain_yaw, float(case.ca), weights)
+        gain = gains[gain_yaw]
         r = closed_loop(rom, gain, lam, run_yaw, float(case.ca), v_max=v_max, weights=weights)
         status = ("diverged" if not bool(r.success)
                   else "suppressed" if bool(r.suppressed) else "not_suppressed")

@@ -103,8 +103,7 @@ def _shard_local_batch(rom, lams, yaws, ca, settings, mesh):
     arrays, static = eqx.partition(rom, eqx.is_array)
 
     def local(arrays, lams, yaws, ca):
-        r = lco_batch(eqx.combine(arrays, static), lams, yaws, ca, settings)
-        return {f: getattr(r, f) for f in _FIELDS}
+        return _batch(eqx.combine(arrays, static), lams, yaws, ca, settings)
 
     # check_vma off: the solver's while loop mixes replicated and per-shard values, which is
     # what is wanted here (no collective inside).

@@ -39,8 +39,10 @@ def test_gradients_match_central_differences(space):
     tight = jf.LCOSettings(rtol=1e-9, atol=1e-11)
 
     def loss(rho, w):
+        # With a RAMP q ≠ 0, so the actuation's interpolation is differentiated too (q = 0
+        # is the same expression).
         o = design.closed_loop_objectives(space, rho, w, duration=0.3, final_window=0.1,
-                                          samples=120, settings=tight)
+                                          samples=120, settings=tight, actuation_ramp=3.0)
         return jnp.sum(o.cost) + 10 * jnp.sum(o.residual) + 1e-3 * jnp.sum(o.v_peak)
 
     f = jax.jit(loss)
