@@ -345,12 +345,42 @@ def _write_layout(path, data: dict) -> str:
     return str(path)
 
 
+OBJECTIVES = ("cost", "log-energy")
+
+
+def _optimize_settings(rom, lams, yaw: float, ca: float, steps: int, objective: str,
+                       ramp_continuation: bool):
+    """`OptimizeSettings` for `optimize_report`'s `objective`."""
+    from .control import SETTLE_PERIODS, WINDOW_PERIODS
+    from .design import OptimizeSettings
+    from .simulate import lco_batch
+
+    if objective == "cost":
+        return OptimizeSettings(steps=steps, ramp_continuation=ramp_continuation)
+    developed = lco_batch(rom, np.asarray(lams, dtype=float), np.full(len(lams), yaw), ca)
+    omega = np.asarray(developed.frequency_rad_s) / float(rom.omega0)
+    if not np.all(np.isfinite(omega) & (omega > 0)):
+        raise ValueError("objective log-energy: the open loop has no settled LCO at a design "
+                         f"lambda ({', '.join(f'{x:.1f}' for x in lams)}); its period sets the "
+                         "horizon")
+    period = float(np.max(2 * np.pi / omega))
+    # A smaller step than the cost's: along the gradient the log energy leaves its
+    # linearisation beyond |Δρ| ≈ 0.1 (composite-clamped, measured), and Adam's first step
+    # moves every one of the ~140 candidate densities by the learning rate.
+    return OptimizeSettings(steps=steps, learning_rate=0.02,
+                            ramp_continuation=ramp_continuation, cost_weight=0.0,
+                            residual_weight=0.0, log_energy_weight=1.0,
+                            duration=(SETTLE_PERIODS + WINDOW_PERIODS) * period,
+                            final_window=WINDOW_PERIODS * period)
+
+
 def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
                     out: str | None = None, checkpoint: str | None = None,
                     plot: str | None = None, progress: bool = True,
                     settings=None, actuation_ramp: float = 0.0,
                     ramp_continuation: bool = False,
-                    design_fractions: tuple[float, ...] = (0.9,)) -> dict:
+                    design_fractions: tuple[float, ...] = (0.9,),
+                    objective: str = "cost") -> dict:
     """Gradient-designed actuators against the NFCG/NKFEG layout at the same area, sensors,
     channel count and V_max (`jaxflutter.design`): place by gain norms; find that layout's
     λ_max; optimise the actuator densities (same actuator budget, the gain-norm sensors kept,
@@ -363,10 +393,13 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
     grown from 0 over the steps with `ramp_continuation` (when `settings` is not given).
     `design_fractions`: the design conditions, as fractions of the gain-norm λ_max (several:
     one layout for all, the objective their mean; the closed loops are compared at the
-    first)."""
+    first). `objective` (when `settings` is not given): "cost", the normalised LQR cost plus
+    the residual RMS w/h over 2 τ; or "log-energy", the mean log energy (`jaxflutter.design`:
+    how fast the loop suppresses) over the λ_max rule's horizon, `SETTLE_PERIODS` +
+    `WINDOW_PERIODS` periods of the developed LCO (the longest among the design λ)."""
     import tempfile
 
-    from .design import OptimizeSettings, design_space, optimize_layout
+    from .design import design_space, optimize_layout
     from .materials import material
     from .piezo import patch_layout
 
@@ -378,8 +411,8 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
     fractions = np.atleast_1d(np.asarray(design_fractions, dtype=float))
     if fractions.size == 0 or not np.all((fractions > 0) & np.isfinite(fractions)):
         raise ValueError(f"--design-fractions must be positive numbers, got {design_fractions!r}")
-    settings = (OptimizeSettings(steps=steps, ramp_continuation=ramp_continuation)
-                if settings is None else settings)
+    if objective not in OBJECTIVES:
+        raise ValueError(f"--objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
     symmetric = case.name == "isotropic-ss"
     # The gain-norm layout (and the optimised one, without `out`) live in a scratch folder.
     with tempfile.TemporaryDirectory(prefix="jaxflutter-optimize-") as scratch:
@@ -402,6 +435,9 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
         channel[sensors.covered] = -1
         lams = fractions * gain_norm["lambda_max"]
         lam = float(lams[0])
+        if settings is None:
+            settings = _optimize_settings(rom, lams, float(case.yaw), float(case.ca), steps,
+                                          objective, ramp_continuation)
         space = design_space(case.panel, rom.basis, material(actuator), channel, sensors, lams,
                              float(case.yaw), float(case.ca), initial_density=act.astype(float),
                              actuation_ramp=actuation_ramp)
@@ -435,6 +471,7 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
             "history": result.history, "stopped": result.stopped, "layout": data,
             "gain_norm_layout": placed["layout"], "settings": repr(settings),
             "actuation_ramp": actuation_ramp, "ramp_continuation": settings.ramp_continuation,
+            "objective": objective,
             "inputs": case.inputs()}
         if out:
             report["out"] = optimized_file
@@ -601,6 +638,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="grow the RAMP Q linearly from 0 over the steps")
     p.add_argument("--design-fractions", default="0.9", metavar="F1,F2,...",
                    help="design at these fractions of the gain-norm lambda_max (default 0.9)")
+    p.add_argument("--objective", choices=OBJECTIVES, default="cost",
+                   help="cost: LQR cost + residual over 2 tau; log-energy: mean log energy "
+                        "over the lambda_max settle time (how fast the loop suppresses)")
     p.set_defaults(func=_cmd_optimize)
 
     p = sub.add_parser("placement", help="NFCG/NKFEG maps and the layout they select")
@@ -629,7 +669,8 @@ def _cmd_optimize(args) -> int:
                              ramp_continuation=args.ramp_continuation,
                              design_fractions=tuple(
                                  _parse_float("--design-fractions", f)
-                                 for f in args.design_fractions.split(",")))
+                                 for f in args.design_fractions.split(",")),
+                             objective=args.objective)
     if args.json:
         print(json.dumps(report, indent=2))
     else:

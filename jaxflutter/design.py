@@ -23,7 +23,16 @@ design variables are
 smooth saturation V_max tanh(U/V_max)): the LQR-type cost ∫ (XᵀQ₀X + UᵀR₀U) dτ over the horizon
 with the *reference* weights Q₀ = diag(ω̂, ω̂), R₀ = c_R,ref I (so changing the weights changes
 the controller, not the yardstick), the residual amplitude (RMS of w/h over the final window),
-and the peak applied voltage (a smooth maximum, the 16-norm over samples and channels).
+the peak applied voltage (a smooth maximum, the 16-norm over samples and channels), and the
+mean log energy ⟨ln(E(τ)/E(0) + ε)⟩ over the horizon, E = XᵀQ₀X, ε = `ENERGY_FLOOR`.
+
+**Why the log energy.** λ_max is decided by *how fast* the saturated loop suppresses the LCO,
+judged after a fixed settle time. The LQR cost is dominated by the first, saturated periods
+and the residual at a fixed time is a step function where the loop captures the LCO abruptly
+(the isotropic panel: W/h 0.47 at τ = 1.64, 0.003 at τ = 2.0, same run); the time average of
+ln E is smooth in both regimes — for an exponential decay e^{−2στ} it is linear in the decay
+rate σ, for a capture at τ_c it is linear in τ_c — and the floor ε stops it rewarding
+amplitudes far below the λ_max threshold.
 
 **Why the switch-on state is stored.** The phase of a long open-loop transient is not a design
 variable, and differentiating through τ = 60 of a limit cycle mostly measures that phase: every
@@ -158,13 +167,21 @@ def design_gain(rom: ReducedModel, weights: DesignWeights, lam, yaw_deg, ca):
     return lqr_gain(rom.linear_state_matrix(lam, yaw_deg, ca), rom.input_matrix(), Q, R)
 
 
+#: The floor ε of the log-energy objective, relative to the switch-on energy: amplitudes below
+#: 1/1000 of the LCO's count as suppressed (the λ_max rule, W/h < 0.01, is 1/160–1/260 of the
+#: LCOs it is applied to on the paper's panels).
+ENERGY_FLOOR = 1e-6
+
+
 class Objectives(eqx.Module):
     """Per condition (m,): `cost` ∫(XᵀQ₀X + UᵀR₀U)dτ, `residual` RMS w/h over the final
-    window, `v_peak` smooth peak applied voltage; `success` the solver finished."""
+    window, `v_peak` smooth peak applied voltage, `log_energy` the mean over the samples of
+    ln(E/E(0) + `ENERGY_FLOOR`), E = XᵀQ₀X; `success` the solver finished."""
 
     cost: Float[Array, " m"]
     residual: Float[Array, " m"]
     v_peak: Float[Array, " m"]
+    log_energy: Float[Array, " m"]
     success: Array
 
 
@@ -188,12 +205,13 @@ def closed_loop_objectives(space: DesignSpace, density, weights: DesignWeights, 
                         open_loop=settings, smooth=True, x_on=x_on, fixed_step=True)
         x = jnp.concatenate([r.q, r.q_dot], axis=1)
         u = r.voltage_applied
-        integrand = jnp.einsum("ti,ij,tj->t", x, Q0, x) + ref.c_r * jnp.sum(u**2, axis=1)
-        cost = jnp.trapezoid(integrand, r.ts)
+        energy = jnp.einsum("ti,ij,tj->t", x, Q0, x)
+        cost = jnp.trapezoid(energy + ref.c_r * jnp.sum(u**2, axis=1), r.ts)
+        log_energy = jnp.mean(jnp.log(energy / (x_on @ Q0 @ x_on) + ENERGY_FLOOR))
         late = r.ts >= duration - final_window
         residual = jnp.sqrt(jnp.sum(jnp.where(late, r.w**2, 0.0)) / jnp.sum(late))
         v_peak = jnp.sum(jnp.abs(u / space.v_max) ** 16) ** (1 / 16) * space.v_max
-        return cost, residual, v_peak, r.success
+        return cost, residual, v_peak, log_energy, r.success
 
     return Objectives(*jax.vmap(one)(space.lams, space.yaws, space.x_on))
 
@@ -272,8 +290,10 @@ class OptimizeSettings:
 
     `steps`, `learning_rate`; `penalty` the weight of the 0/1 penalty Σρ(1−ρ)/budget at the
     last step (continuation: it grows linearly from 0, pushing the densities toward a binary
-    layout); `residual_weight`, `voltage_weight` the weights of the mean residual RMS w/h and
-    of the mean peak voltage / V_max beside the mean normalised cost Σ J_m/J_m(initial);
+    layout); the loss is `cost_weight` × the mean normalised cost Σ J_m/J_m(initial) /m +
+    `residual_weight` × the mean residual RMS w/h + `voltage_weight` × the mean peak voltage /
+    V_max + `log_energy_weight` × the mean log energy (`Objectives`; the suppression-speed
+    objective, see the module docstring);
     `duration`, `final_window` (τ) and `samples` of each closed-loop run; `settings` the solver
     tolerances (`LCOSettings.rtol`, `atol`, `max_steps`); `ramp_continuation`: grow the RAMP q
     of the actuation linearly from 0 at the first step to the space's `actuation_ramp` at the
@@ -283,8 +303,10 @@ class OptimizeSettings:
     steps: int = 30
     learning_rate: float = 0.05
     penalty: float = 0.5
+    cost_weight: float = 1.0
     residual_weight: float = 1.0
     voltage_weight: float = 0.0
+    log_energy_weight: float = 0.0
     duration: float = 2.0
     final_window: float = 0.5
     samples: int = 800
@@ -295,8 +317,11 @@ class OptimizeSettings:
         if not isinstance(self.steps, int | np.integer) or self.steps < 1:
             raise ValueError(f"steps must be a positive integer, got {self.steps!r}")
         check_positive("learning_rate", self.learning_rate)
-        for name in ("penalty", "residual_weight", "voltage_weight"):
+        weights = ("cost_weight", "residual_weight", "voltage_weight", "log_energy_weight")
+        for name in ("penalty", *weights):
             check_nonnegative(name, getattr(self, name))
+        if not any(getattr(self, name) > 0 for name in weights):
+            raise ValueError(f"OptimizeSettings: one of {', '.join(weights)} must be positive")
         check_positive("duration", self.duration)
         check_positive("final_window", self.final_window)
 
@@ -305,7 +330,8 @@ class OptimizeSettings:
 class OptimizationResult:
     """What a design run found: `density` (nelem,) the final continuous densities, `binary`
     (nelem,) bool the layout kept (the `budget` highest densities), `weights` the
-    `DesignWeights`, `history` (step, loss, mean normalised cost, mean residual) per step,
+    `DesignWeights`, `history` (step, loss, mean normalised cost, mean residual, mean log
+    energy) per step,
     `stopped` None or why the run ended early (the last good design is kept)."""
 
     density: np.ndarray
@@ -318,8 +344,8 @@ class OptimizationResult:
 
 def _loss_function(space: DesignSpace, settings: OptimizeSettings, density0, weights0):
     """loss(density, weights, penalty_weight, actuation_ramp) → (scalar, (mean cost ratio,
-    mean residual)), the cost normalised by that of the initial design (`density0`,
-    `weights0`, the space's own ramp), whose closed loop must succeed."""
+    mean residual, mean log energy)), the cost normalised by that of the initial design
+    (`density0`, `weights0`, the space's own ramp), whose closed loop must succeed."""
     reference = closed_loop_objectives(space, density0, weights0, duration=settings.duration,
                                        final_window=settings.final_window,
                                        samples=settings.samples, settings=settings.settings)
@@ -334,13 +360,15 @@ def _loss_function(space: DesignSpace, settings: OptimizeSettings, density0, wei
                                    settings=settings.settings, actuation_ramp=ramp)
         cost = jnp.mean(o.cost / reference_cost)
         residual = jnp.mean(o.residual)
-        value = (cost + settings.residual_weight * residual
-                 + settings.voltage_weight * jnp.mean(o.v_peak) / space.v_max)
+        log_energy = jnp.mean(o.log_energy)
+        value = (settings.cost_weight * cost + settings.residual_weight * residual
+                 + settings.voltage_weight * jnp.mean(o.v_peak) / space.v_max
+                 + settings.log_energy_weight * log_energy)
         cand = jnp.asarray(space.candidates)
         binary = jnp.sum(jnp.where(cand, density * (1 - density), 0.0))
         value = value + beta * binary / jnp.maximum(jnp.sum(jnp.where(cand, density, 0.0)), 1.0)
         value = jnp.where(jnp.all(o.success), value, jnp.nan)
-        return value, (cost, residual)
+        return value, (cost, residual, log_energy)
 
     return loss
 
@@ -386,7 +414,7 @@ def _descend(value_and_grad, params, project, settings: OptimizeSettings, checkp
             progress_fraction = step / max(settings.steps - 1, 1)
             beta = settings.penalty * progress_fraction
             ramp = ramp_final * (progress_fraction if settings.ramp_continuation else 1.0)
-            (value, (cost, residual)), grads = value_and_grad(params, beta, ramp)
+            (value, (cost, residual, log_energy)), grads = value_and_grad(params, beta, ramp)
             finite = bool(jnp.isfinite(value)) and all(
                 bool(jnp.all(jnp.isfinite(g))) for g in jax.tree_util.tree_leaves(grads))
             if not finite:
@@ -396,7 +424,7 @@ def _descend(value_and_grad, params, project, settings: OptimizeSettings, checkp
                 break
             good = params
             history.append({"step": step, "loss": float(value), "cost": float(cost),
-                            "residual": float(residual)})
+                            "residual": float(residual), "log_energy": float(log_energy)})
             updates, state = optimizer.update(grads, state, params)
             params = project(optax.apply_updates(params, updates))
             bar.update(1)

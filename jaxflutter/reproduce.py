@@ -346,7 +346,10 @@ def _yaw_robustness(out: Path, layout_file: Path, yaw_design: float, yaw_test: f
     """Paper Fig. 13: the layout designed at `yaw_design` at `yaw_test` and λ = 600, on one
     basis for both yaws (`ROBUSTNESS_BASIS`), with the LQR/EKF controller designed at
     `yaw_design` and kept unchanged (the headline), and — to separate the gain from the
-    layout — redesigned at `yaw_test`; and the unchanged controller at its own yaw."""
+    layout — redesigned at `yaw_test`; and the unchanged controller at its own yaw. Each run
+    also reports the largest real part of the linearised closed loop's eigenvalues,
+    eig(A(λ, yaw) − B K) (positive: no saturation or observer explains the failure — the gain
+    itself leaves a flutter mode unstable; the EKF's poles are apart by separation)."""
     from .cli import _patched_reduced_model
     from .control import ControlWeights, closed_loop, controller_gain
     from .plotting import plot_control
@@ -363,12 +366,15 @@ def _yaw_robustness(out: Path, layout_file: Path, yaw_design: float, yaw_test: f
                                    ("at_design_yaw", yaw_design, yaw_design)):
         gain = gains[gain_yaw]
         r = closed_loop(rom, gain, lam, run_yaw, float(case.ca), v_max=v_max, weights=weights)
+        linear = np.linalg.eigvals(np.asarray(rom.linear_state_matrix(lam, run_yaw, case.ca)
+                                              - rom.input_matrix() @ gain))
         status = ("diverged" if not bool(r.success)
                   else "suppressed" if bool(r.suppressed) else "not_suppressed")
         runs[key] = {"gain_yaw": gain_yaw, "yaw": run_yaw, "status": status,
                      "w_max_over_h_open_loop": float(r.w_max_over_h_open_loop),
                      "w_max_over_h_controlled": float(r.w_max_over_h_controlled),
-                     "v_peak": float(r.v_peak), "v_peak_demanded": float(r.v_peak_demanded)}
+                     "v_peak": float(r.v_peak), "v_peak_demanded": float(r.v_peak_demanded),
+                     "linear_max_real": float(linear.real.max())}
         if key == "unchanged":
             plot_control(r, v_max, out / f"composite_yaw{yaw_test:g}_with_yaw{yaw_design:g}_"
                          "controller.png", f"Λ = {yaw_design:g}° controller at "
@@ -440,7 +446,8 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
                 lines.append(f"- {label}: {r['w_max_over_h_open_loop']:.4f} → "
                              f"{r['w_max_over_h_controlled']:.2e} ({r['status']}), peak "
                              f"voltage {r['v_peak']:.0f} V (demanded "
-                             f"{r['v_peak_demanded']:.0f} V).")
+                             f"{r['v_peak_demanded']:.0f} V); linearised loop max Re s "
+                             f"{r['linear_max_real']:.3g}.")
     return data, lines
 
 

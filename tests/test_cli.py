@@ -233,3 +233,8 @@ def test_bad_optimize_arguments(capsys, extra, field):
     assert cli.main(["optimize", "isotropic-ss", "--actuator", "pzt5a", *extra]) == 2
     err = capsys.readouterr().err.strip()
     assert field in err and len(err.splitlines()) == 1
+
+
+def test_bad_optimize_objective_is_refused_before_any_work():
+    with pytest.raises(ValueError, match="--objective"):  # argparse checks the CLI's choices
+        cli.optimize_report(load_case("isotropic-ss"), "pzt5a", 0.2, 3, objective="speed")

@@ -43,7 +43,8 @@ def test_gradients_match_central_differences(space):
         # is the same expression).
         o = design.closed_loop_objectives(space, rho, w, duration=0.3, final_window=0.1,
                                           samples=120, settings=tight, actuation_ramp=3.0)
-        return jnp.sum(o.cost) + 10 * jnp.sum(o.residual) + 1e-3 * jnp.sum(o.v_peak)
+        return (jnp.sum(o.cost) + 10 * jnp.sum(o.residual) + 1e-3 * jnp.sum(o.v_peak)
+                + jnp.sum(o.log_energy))
 
     f = jax.jit(loss)
     g_rho, g_w = jax.jit(jax.grad(loss, argnums=(0, 1)))(rho, w0)
@@ -120,7 +121,7 @@ def test_flight_conditions_are_a_vmapped_batch(space):
 
     same, swap = jnp.array([0, 1]), jnp.array([1, 0])
     batch, swapped = run(same, same), run(swap, swap)
-    for field in ("cost", "residual", "v_peak"):
+    for field in ("cost", "residual", "v_peak", "log_energy"):
         np.testing.assert_allclose(getattr(batch, field), getattr(swapped, field)[::-1],
                                    rtol=1e-12, err_msg=field)
     # Each member uses its own (λ, yaw), not only its own state.
@@ -148,7 +149,7 @@ def test_descent_stops_on_nan_and_keeps_the_last_good_design(tmp_path):
     def value_and_grad(x, beta, ramp):
         bad = x[0] < 0.5
         value = jnp.where(bad, jnp.nan, jnp.sum(x**2))
-        return (value, (value, 0.0)), 2 * x
+        return (value, (value, 0.0, 0.0)), 2 * x
 
     settings = design.OptimizeSettings(steps=50, learning_rate=0.2)
     x, history, stopped = design._descend(value_and_grad, jnp.array([1.0, 2.0]), lambda x: x,
@@ -160,7 +161,7 @@ def test_descent_stops_on_nan_and_keeps_the_last_good_design(tmp_path):
     # Checkpoints resume where they stopped.
     path = tmp_path / "ck.npz"
     short = design.OptimizeSettings(steps=3, learning_rate=0.2)
-    ok = lambda x, beta, ramp: ((jnp.sum(x**2), (jnp.sum(x**2), 0.0)), 2 * x)  # noqa: E731
+    ok = lambda x, beta, ramp: ((jnp.sum(x**2), (jnp.sum(x**2), 0.0, 0.0)), 2 * x)  # noqa: E731
     x3, h3, _ = design._descend(ok, jnp.array([1.0, 2.0]), lambda x: x, short, path, "k", False,
                                 "toy")
     longer = design.OptimizeSettings(steps=5, learning_rate=0.2)
@@ -191,7 +192,9 @@ def test_descent_stops_on_nan_and_keeps_the_last_good_design(tmp_path):
 
 @pytest.mark.parametrize("kwargs, field", [
     ({"steps": 0}, "steps"), ({"learning_rate": float("nan")}, "learning_rate"),
-    ({"learning_rate": -1.0}, "learning_rate"), ({"penalty": -1.0}, "penalty")])
+    ({"learning_rate": -1.0}, "learning_rate"), ({"penalty": -1.0}, "penalty"),
+    ({"log_energy_weight": -1.0}, "log_energy_weight"),
+    ({"cost_weight": 0.0, "residual_weight": 0.0}, "must be positive")])
 def test_bad_settings(kwargs, field):
     with pytest.raises(ValueError, match=field):
         design.OptimizeSettings(**kwargs)
