@@ -226,9 +226,11 @@ def _patched_reduced_model(case: Case, actuator: str, layout_file: str | None):
 
 
 def lambda_max_report(case: Case, actuator: str, layout_file: str | None = None,
-                      design_lam: float | None = None, check_points: int = 0) -> dict:
+                      design_lam: float | None = None, check_points: int = 0,
+                      switch_on_phases: int = 1) -> dict:
     """λ_cr with the patches on, λ_max and their ratio (`jaxflutter.control.lambda_max`),
-    checked by a vectorised sweep of `check_points` λ if > 0."""
+    checked by a vectorised sweep of `check_points` λ if > 0; suppressed at a λ only if at
+    every one of `switch_on_phases` switch-on phases (`jaxflutter.control.suppression_run`)."""
     from .control import ControlWeights, lambda_max
 
     if design_lam is not None and design_lam <= 0:
@@ -238,7 +240,8 @@ def lambda_max_report(case: Case, actuator: str, layout_file: str | None = None,
     lambda_cr = flutter_boundary(model, yaw, ca).lambda_cr
     weights = ControlWeights()
     result = lambda_max(rom, lambda_cr, v_max=float(layout.material.v_max), yaw_deg=yaw, ca=ca,
-                        weights=weights, design_lam=design_lam, check_points=check_points)
+                        weights=weights, design_lam=design_lam, check_points=check_points,
+                        switch_on_phases=switch_on_phases)
     return {"case": case.name, "actuator": actuator, "lambda_cr": lambda_cr,
             "lambda_max": result.lambda_max, "ratio": result.ratio,
             "lambda_fail": result.lambda_fail, "check": [list(c) for c in result.check],
@@ -249,6 +252,7 @@ def lambda_max_report(case: Case, actuator: str, layout_file: str | None = None,
                         else f"fixed, designed at lambda {design_lam:g}",
                         "v_max": float(layout.material.v_max), "suppressed_if": "W_max/h < 0.01 "
                         "over the last 2 of 22 periods of the developed LCO after switch-on",
+                        "switch_on_phases": switch_on_phases,
                         "area_fraction": layout.area_fraction, "weights":
                         dataclasses.asdict(weights), "bisection_rtol": 5e-3},
             "runs": [[lam, ok, _finite_or_none(w), _finite_or_none(v)]
@@ -260,7 +264,10 @@ def _cmd_lambda_max(args) -> int:
     design = None if args.design_lam is None else _parse_float("--design-lam", args.design_lam)
     if args.check < 0:
         raise ValueError(f"--check must be >= 0, got {args.check}")
-    report = lambda_max_report(case, args.actuator, args.layout, design, args.check)
+    if args.phases < 1:
+        raise ValueError(f"--phases must be a positive integer, got {args.phases}")
+    report = lambda_max_report(case, args.actuator, args.layout, design, args.check,
+                               args.phases)
     if args.json:
         print(json.dumps(report, indent=2))
     else:
@@ -612,6 +619,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--check", type=int, default=0, metavar="N",
                    help="check the bisected boundary by a vectorised sweep of N lambda "
                         "(default 0: no check)")
+    p.add_argument("--phases", type=int, default=1, metavar="K",
+                   help="suppressed only if at each of K switch-on phases of the LCO (default 1)")
     p.add_argument("--basis", help="reduced-order basis (default: the case's)")
     p.add_argument("--mesh", help="elements along x and y, e.g. 12x12")
     p.add_argument("--yaw", help="flow yaw angle in degrees (from x toward y)")

@@ -344,21 +344,43 @@ def suppression_run(rom: ReducedModel, gain, lam, yaw_deg=0.0, ca=0.0, *, v_max,
                     weights: ControlWeights = ControlWeights(),
                     settle_periods: float = SETTLE_PERIODS,
                     window_periods: float = WINDOW_PERIODS, samples: int = 4000,
-                    open_loop: LCOSettings = LCOSettings()) -> ClosedLoopResponse:
+                    open_loop: LCOSettings = LCOSettings(),
+                    switch_on_phases: int = 1) -> ClosedLoopResponse:
     """One λ_max test: develop the open-loop LCO, switch on, run `settle_periods` +
     `window_periods` LCO periods and judge the last `window_periods` (`closed_loop`). The
     period is the developed LCO's, or — where the open-loop response is not a settled LCO —
-    that of the most unstable linear mode at λ."""
+    that of the most unstable linear mode at λ.
+    `switch_on_phases` k > 1: switch on at k phases of the developed LCO, evenly spaced over
+    its last period (the states at the window's end and j/k periods before it, nearest
+    sample), all runs vmapped; suppressed only if every one is, and the response returned is
+    the worst one's (largest controlled amplitude; `v_peak_demanded` the largest of all). Near
+    λ_max whether a run is suppressed can depend on the phase at which the controller is
+    switched on."""
+    if not isinstance(switch_on_phases, int | np.integer) or switch_on_phases < 1:
+        raise ValueError(f"switch_on_phases must be a positive integer, got {switch_on_phases!r}")
     developed = lco_response(rom, lam, yaw_deg, ca, open_loop)
-    x_on = jnp.concatenate([developed.window.q[-1], developed.window.q_dot[-1]])
     eig = jnp.linalg.eigvals(rom.linear_state_matrix(lam, yaw_deg, ca))
     linear = jnp.abs(jnp.imag(eig[jnp.argmax(jnp.real(eig))]))
     omega = developed.frequency_rad_s / rom.omega0
     period = 2 * jnp.pi / jnp.where(jnp.isfinite(omega), omega, linear)
-    r = closed_loop(rom, gain, lam, yaw_deg, ca, v_max=v_max, weights=weights,
-                    duration=(settle_periods + window_periods) * period,
-                    settle_window=window_periods * period, samples=samples,
-                    open_loop=open_loop, x_on=x_on)
+    window = developed.window
+    dt = window.ts[1] - window.ts[0]
+    shift = jnp.round(jnp.arange(switch_on_phases) * period / switch_on_phases / dt)
+    last = window.ts.shape[0] - 1 - jnp.clip(shift.astype(int), 0, window.ts.shape[0] - 1)
+    x_on = jnp.concatenate([window.q[last], window.q_dot[last]], axis=1)
+
+    def run(x):
+        return closed_loop(rom, gain, lam, yaw_deg, ca, v_max=v_max, weights=weights,
+                           duration=(settle_periods + window_periods) * period,
+                           settle_window=window_periods * period, samples=samples,
+                           open_loop=open_loop, x_on=x)
+
+    runs = jax.vmap(run)(x_on)
+    worst = jnp.argmax(jnp.where(runs.success, runs.w_max_over_h_controlled, jnp.inf))
+    r = jax.tree_util.tree_map(lambda a: a[worst], runs)
+    r = eqx.tree_at(lambda c: (c.v_peak_demanded, c.success, c.suppressed), r,
+                    (jnp.max(runs.v_peak_demanded), jnp.all(runs.success),
+                     jnp.all(runs.suppressed)))
     ok = developed.status != DIVERGED  # a diverged open loop has nothing to switch on from
     return eqx.tree_at(lambda c: (c.w_max_over_h_open_loop, c.success, c.suppressed), r,
                        (developed.w_max_over_h, r.success & ok, r.suppressed & ok))

@@ -112,6 +112,36 @@ def test_suppression_sweep_matches_single_runs(controlled_rom):
                                22.0, rtol=0.1)  # 22 periods of the LCO at λ = 1400 (311 rad/s)
 
 
+def test_switch_on_phases_judge_the_worst_run(controlled_rom):
+    """`switch_on_phases=2`: the controller switched on at the developed LCO's last sample and
+    half a period earlier; suppressed only if both runs are, the worst run's amplitude and the
+    larger demanded peak (checked against the two single runs)."""
+    rom, lam = controlled_rom, 1400.0
+    gain = control.controller_gain(rom, lam, 0.0, CA)
+    two = control._suppression_run_jit(rom, gain, lam, 0.0, CA, v_max=820.0, samples=1500,
+                                       switch_on_phases=2)
+    developed = jf.lco_response(rom, lam, 0.0, CA)
+    period = 2 * np.pi / float(developed.frequency_rad_s / rom.omega0)
+    ts = np.asarray(developed.window.ts)
+    singles = []
+    for t_on in (ts[-1], ts[-1] - period / 2):
+        i = int(np.argmin(np.abs(ts - t_on)))
+        x_on = jnp.concatenate([developed.window.q[i], developed.window.q_dot[i]])
+        singles.append(control._closed_loop_jit(rom, gain, lam, 0.0, CA, v_max=820.0,
+                                                duration=22 * period,
+                                                settle_window=2 * period, samples=1500,
+                                                x_on=x_on))
+    np.testing.assert_allclose(float(two.w_max_over_h_controlled),
+                               max(float(r.w_max_over_h_controlled) for r in singles),
+                               rtol=1e-6)
+    np.testing.assert_allclose(float(two.v_peak_demanded),
+                               max(float(r.v_peak_demanded) for r in singles), rtol=1e-6)
+    assert bool(two.suppressed) == all(bool(r.suppressed) for r in singles)
+    assert float(singles[0].w[0]) != float(singles[1].w[0])  # two different switch-on states
+    with pytest.raises(ValueError, match="switch_on_phases"):
+        control.suppression_run(rom, gain, lam, 0.0, CA, v_max=820.0, switch_on_phases=0)
+
+
 def test_lambda_max_brackets_the_suppression_boundary(controlled_rom):
     """λ_max of the default layout: suppressed at λ_max, not at the failing bracket point, and
     the ratio is λ_max / λ_cr (coarse bisection; the options reuse the compiled single run)."""
