@@ -387,7 +387,7 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
                     settings=None, actuation_ramp: float = 0.0,
                     ramp_continuation: bool = False,
                     design_fractions: tuple[float, ...] = (0.9,),
-                    objective: str = "cost") -> dict:
+                    objective: str = "cost", switch_on_phases: int = 1) -> dict:
     """Gradient-designed actuators against the NFCG/NKFEG layout at the same area, sensors,
     channel count and V_max (`jaxflutter.design`): place by gain norms; find that layout's
     λ_max; optimise the actuator densities (same actuator budget, the gain-norm sensors kept,
@@ -403,9 +403,15 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
     first). `objective` (when `settings` is not given): "cost", the normalised LQR cost plus
     the residual RMS w/h over 2 τ; or "log-energy", the mean log energy (`jaxflutter.design`:
     how fast the loop suppresses) over the λ_max rule's horizon, `SETTLE_PERIODS` +
-    `WINDOW_PERIODS` periods of the developed LCO (the longest among the design λ)."""
+    `WINDOW_PERIODS` periods of the developed LCO (the longest among the design λ).
+    `switch_on_phases`: the objective averaged over that many switch-on phases of each design
+    λ's LCO (`jaxflutter.design.design_space`). Both layouts' λ_max is reported as defined
+    (one switch-on) and phase-robust (suppressed at each of `ROBUST_PHASES` switch-on phases
+    at every λ): near λ_max the single-switch-on verdict depends on the phase, by ±8 % on
+    `composite-clamped`, which is more than most design gains."""
     import tempfile
 
+    from .control import ROBUST_PHASES
     from .design import design_space, optimize_layout
     from .materials import material
     from .piezo import patch_layout
@@ -420,6 +426,8 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
         raise ValueError(f"--design-fractions must be positive numbers, got {design_fractions!r}")
     if objective not in OBJECTIVES:
         raise ValueError(f"--objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
+    if not isinstance(switch_on_phases, int) or switch_on_phases < 1:
+        raise ValueError(f"--phases must be a positive integer, got {switch_on_phases!r}")
     symmetric = case.name == "isotropic-ss"
     # The gain-norm layout (and the optimised one, without `out`) live in a scratch folder.
     with tempfile.TemporaryDirectory(prefix="jaxflutter-optimize-") as scratch:
@@ -447,7 +455,7 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
                                           objective, ramp_continuation)
         space = design_space(case.panel, rom.basis, material(actuator), channel, sensors, lams,
                              float(case.yaw), float(case.ca), initial_density=act.astype(float),
-                             actuation_ramp=actuation_ramp)
+                             actuation_ramp=actuation_ramp, switch_on_phases=switch_on_phases)
         initial = np.where(space.candidates, 0.7 * act + 0.3 * act.sum() / space.candidates.sum(),
                            0.0)
         result = optimize_layout(space, act.sum() / (nx * ny), settings, initial=initial,
@@ -460,6 +468,8 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
         optimized_file = out or str(work / "optimized_layout.toml")
         _write_layout(optimized_file, data)
         optimized = lambda_max_report(case, actuator, optimized_file)
+        robust = {name: lambda_max_report(case, actuator, f, switch_on_phases=ROBUST_PHASES)
+                  for name, f in (("gain_norm", gain_norm_file), ("optimized", optimized_file))}
         at_design = {name: {k: control_report(case, lam, actuator, f)[k] for k in
                             ("w_max_over_h_controlled", "v_peak", "v_peak_demanded", "status")}
                      for name, f in (("gain_norm", gain_norm_file), ("optimized", optimized_file))}
@@ -467,10 +477,15 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
             "case": case.name, "actuator": actuator, "area": area, "steps": steps,
             "lambda_max_optimized": optimized["lambda_max"],
             "lambda_max_gain_norm": gain_norm["lambda_max"],
+            "lambda_max_optimized_robust": robust["optimized"]["lambda_max"],
+            "lambda_max_gain_norm_robust": robust["gain_norm"]["lambda_max"],
+            "robust_phases": ROBUST_PHASES, "switch_on_phases": switch_on_phases,
             "lambda_cr_optimized": optimized["lambda_cr"],
             "lambda_cr_gain_norm": gain_norm["lambda_cr"],
             "design_lambda": lam, "design_lambdas": lams.tolist(), "at_design_lambda": at_design,
-            "lambda_max_runs": {"gain_norm": gain_norm["runs"], "optimized": optimized["runs"]},
+            "lambda_max_runs": {"gain_norm": gain_norm["runs"], "optimized": optimized["runs"],
+                                "gain_norm_robust": robust["gain_norm"]["runs"],
+                                "optimized_robust": robust["optimized"]["runs"]},
             "actuator_elements": int(act.sum()),
             "channels": {"gain_norm": len(placed["layout"]["actuators"]),
                          "optimized": len(data["actuators"])},  # a channel may empty on rounding
@@ -647,6 +662,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="grow the RAMP Q linearly from 0 over the steps")
     p.add_argument("--design-fractions", default="0.9", metavar="F1,F2,...",
                    help="design at these fractions of the gain-norm lambda_max (default 0.9)")
+    p.add_argument("--phases", type=int, default=1, metavar="K",
+                   help="average the objective over K switch-on phases of the LCO (default 1)")
     p.add_argument("--objective", choices=OBJECTIVES, default="cost",
                    help="cost: LQR cost + residual over 2 tau; log-energy: mean log energy "
                         "over the lambda_max settle time (how fast the loop suppresses)")
@@ -679,14 +696,16 @@ def _cmd_optimize(args) -> int:
                              design_fractions=tuple(
                                  _parse_float("--design-fractions", f)
                                  for f in args.design_fractions.split(",")),
-                             objective=args.objective)
+                             objective=args.objective, switch_on_phases=args.phases)
     if args.json:
         print(json.dumps(report, indent=2))
     else:
         print(f"case {case.name}, {args.actuator}, {report['actuator_elements']} actuator + "
               f"{report['sensor_elements']} sensor elements, {args.steps} steps: lambda_max "
               f"{report['lambda_max_gain_norm']:.1f} (gain norms) -> "
-              f"{report['lambda_max_optimized']:.1f} (optimised)")
+              f"{report['lambda_max_optimized']:.1f} (optimised); phase-robust "
+              f"{report['lambda_max_gain_norm_robust']:.1f} -> "
+              f"{report['lambda_max_optimized_robust']:.1f}")
     return 0
 
 

@@ -49,7 +49,7 @@ from jaxtyping import Array, Float
 from ._checks import check_nonnegative, check_positive
 from .riccati import lqr_gain
 from .rom import ReducedModel
-from .simulate import DIVERGED, LCOSettings, lco_response
+from .simulate import DIVERGED, LCOSettings, Trajectory, lco_response
 
 #: Flatness threshold of a suppressed response (W_max/h over the final window; DESIGN.md).
 SUPPRESSED_TOLERANCE = 0.01
@@ -338,6 +338,18 @@ _gain_jit = eqx.filter_jit(controller_gain)
 #: over the last WINDOW_PERIODS.
 SETTLE_PERIODS = 20.0
 WINDOW_PERIODS = 2.0
+#: Switch-on phases of the phase-robust λ_max the reports give beside the defined one
+#: (`suppression_run(switch_on_phases=…)`).
+ROBUST_PHASES = 4
+
+
+def phase_states(window: Trajectory, period, phases: int) -> Float[Array, "phases 2n"]:
+    """States (q̂, q̂') of a developed LCO's `window` at `phases` phases evenly spaced over its
+    last `period` (τ): the last sample and j/`phases` periods before it (nearest sample)."""
+    dt = window.ts[1] - window.ts[0]
+    shift = jnp.round(jnp.arange(phases) * period / phases / dt).astype(int)
+    last = window.ts.shape[0] - 1 - jnp.clip(shift, 0, window.ts.shape[0] - 1)
+    return jnp.concatenate([window.q[last], window.q_dot[last]], axis=1)
 
 
 def suppression_run(rom: ReducedModel, gain, lam, yaw_deg=0.0, ca=0.0, *, v_max,
@@ -363,11 +375,7 @@ def suppression_run(rom: ReducedModel, gain, lam, yaw_deg=0.0, ca=0.0, *, v_max,
     linear = jnp.abs(jnp.imag(eig[jnp.argmax(jnp.real(eig))]))
     omega = developed.frequency_rad_s / rom.omega0
     period = 2 * jnp.pi / jnp.where(jnp.isfinite(omega), omega, linear)
-    window = developed.window
-    dt = window.ts[1] - window.ts[0]
-    shift = jnp.round(jnp.arange(switch_on_phases) * period / switch_on_phases / dt)
-    last = window.ts.shape[0] - 1 - jnp.clip(shift.astype(int), 0, window.ts.shape[0] - 1)
-    x_on = jnp.concatenate([window.q[last], window.q_dot[last]], axis=1)
+    x_on = phase_states(developed.window, period, switch_on_phases)
 
     def run(x):
         return closed_loop(rom, gain, lam, yaw_deg, ca, v_max=v_max, weights=weights,

@@ -72,7 +72,7 @@ from tqdm.auto import tqdm
 
 from ._checks import check_nonnegative, check_positive
 from .assembly import Panel
-from .control import ControlWeights, closed_loop, lqr_weights
+from .control import ControlWeights, closed_loop, lqr_weights, phase_states
 from .materials import Piezoelectric
 from .piezo import (
     PatchLayout,
@@ -216,13 +216,22 @@ def closed_loop_objectives(space: DesignSpace, density, weights: DesignWeights, 
     return Objectives(*jax.vmap(one)(space.lams, space.yaws, space.x_on))
 
 
-def switch_on_states(rom: ReducedModel, lams, yaws, ca, settings: LCOSettings = LCOSettings()
-                     ) -> Float[Array, "m 2n"]:
-    """The developed open-loop LCO state (last sample of the window) at each (λ, yaw): the
-    stored switch-on states of a `DesignSpace`."""
+def switch_on_states(rom: ReducedModel, lams, yaws, ca, settings: LCOSettings = LCOSettings(),
+                     phases: int = 1) -> Float[Array, "m 2n"]:
+    """The developed open-loop LCO state at each (λ, yaw): the stored switch-on states of a
+    `DesignSpace`. `phases` k: k states per condition, evenly spaced over the LCO's last period
+    (`phase_states`; (m k, 2n), condition-major), the first the window's last sample."""
     r = lco_batch(rom, jnp.asarray(lams, dtype=float), jnp.asarray(yaws, dtype=float), ca,
                   settings)
-    return jnp.concatenate([r.window.q[:, -1], r.window.q_dot[:, -1]], axis=1)
+    if phases == 1:
+        return jnp.concatenate([r.window.q[:, -1], r.window.q_dot[:, -1]], axis=1)
+    omega = np.asarray(r.frequency_rad_s) / float(rom.omega0)
+    if not np.all(np.isfinite(omega)):
+        raise ValueError("phases: the open loop has no settled LCO at a design condition "
+                         f"(lambda {np.asarray(lams)[~np.isfinite(omega)]}), no period to "
+                         "space switch-on phases over")
+    states = jax.vmap(lambda w, p: phase_states(w, p, phases))(r.window, 2 * np.pi / omega)
+    return states.reshape(-1, states.shape[-1])
 
 
 def design_space(panel: Panel, basis: ModalBasis, material: Piezoelectric,
@@ -230,11 +239,16 @@ def design_space(panel: Panel, basis: ModalBasis, material: Piezoelectric,
                  initial_density=None, fibre_angle: float = 0.0,
                  reference: ControlWeights = ControlWeights(),
                  settings: LCOSettings = LCOSettings(),
-                 actuation_ramp: float = 0.0) -> DesignSpace:
+                 actuation_ramp: float = 0.0, switch_on_phases: int = 1) -> DesignSpace:
     """A `DesignSpace` with its switch-on states computed on the initial design
     (`initial_density`, default: 0.5 on every candidate) at every (λ, yaw); `actuation_ramp`
-    q ≥ 0 of the actuation's density interpolation (`DesignSpace`)."""
+    q ≥ 0 of the actuation's density interpolation (`DesignSpace`). `switch_on_phases` k: each
+    (λ, yaw) becomes k conditions switched on at k phases of its LCO (`switch_on_states`), so
+    the objective is averaged over the switch-on phase (near λ_max whether the loop suppresses
+    can depend on it)."""
     check_nonnegative("actuation_ramp", actuation_ramp)
+    if not isinstance(switch_on_phases, int | np.integer) or switch_on_phases < 1:
+        raise ValueError(f"switch_on_phases must be a positive integer, got {switch_on_phases!r}")
     channel = np.asarray(actuator_channel, dtype=int)
     nelem = panel.mesh[0] * panel.mesh[1]
     if channel.shape != (nelem,):
@@ -250,6 +264,8 @@ def design_space(panel: Panel, basis: ModalBasis, material: Piezoelectric,
     lams = np.atleast_1d(np.asarray(lams, dtype=float))
     yaws = np.broadcast_to(np.asarray(yaws, dtype=float), lams.shape)
     check_positive("lams", lams)
+    flight = (lams, yaws)
+    lams, yaws = (np.repeat(a, switch_on_phases) for a in flight)
     n_act = int(channel.max()) + 1
     space = DesignSpace(panel, material, jnp.asarray(fibre_angle, dtype=float),
                         jnp.asarray(channel), sensors, basis, jnp.asarray(lams),
@@ -259,7 +275,7 @@ def design_space(panel: Panel, basis: ModalBasis, material: Piezoelectric,
     density = (np.where(channel >= 0, 0.5, 0.0) if initial_density is None
                else np.asarray(initial_density, dtype=float))
     rom = design_reduced_model(space, jnp.asarray(density))
-    x_on = switch_on_states(rom, lams, yaws, float(ca), settings)
+    x_on = switch_on_states(rom, *flight, float(ca), settings, switch_on_phases)
     return eqx.tree_at(lambda s: s.x_on, space, x_on)
 
 

@@ -26,6 +26,7 @@ from tqdm import tqdm
 
 from .assembly import assemble
 from .cases import CASES, MULTI_YAW_BASIS, load_case
+from .control import ROBUST_PHASES
 from .rom import (
     aeroelastic_modes,
     critical_pressure,
@@ -293,7 +294,8 @@ def _control_tag(name, actuator, yaw=None, basis=None) -> str:
 def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float | None = None,
                   basis: str | None = None) -> dict:
     """Placement at `area` → layout file and maps; λ_max with the controller redesigned at each
-    λ (checked by a sweep) and with one fixed at that λ_max; the suppression history at λ_max.
+    λ (checked by a sweep), phase-robust (`ROBUST_PHASES` switch-on phases) and with one fixed
+    at that λ_max; the suppression history at λ_max.
     `yaw`, `basis` override the case's. The result is written to `<tag>.json` and reused by a
     rerun with the same inputs (nothing computed is lost when a long `--all` run is
     interrupted)."""
@@ -308,7 +310,7 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
         case = case.replace(basis=PATCHED_YAW_BASIS)
     tag = _control_tag(name, actuator, yaw, basis)
     key = {"case": case.inputs(), "actuator": actuator, "area": area,
-           "check_points": CHECK_POINTS}
+           "check_points": CHECK_POINTS, "robust_phases": ROBUST_PHASES}
     saved = out / f"{tag}.json"
     if saved.exists():
         old = json.loads(saved.read_text())
@@ -319,6 +321,7 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
     placed = placement_report(case, actuator, area, symmetric=name == "isotropic-ss",
                               out=str(layout_file), plot=str(out / f"{tag}_placement.png"))
     redesigned = lambda_max_report(case, actuator, str(layout_file), check_points=CHECK_POINTS)
+    robust = lambda_max_report(case, actuator, str(layout_file), switch_on_phases=ROBUST_PHASES)
     try:
         fixed = lambda_max_report(case, actuator, str(layout_file),
                                   design_lam=redesigned["lambda_max"])
@@ -328,7 +331,7 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
                              plot=str(out / f"{tag}_suppression.png"))
     result = {"placement": {k: placed[k] for k in ("design_lam", "area_fraction", "elements",
                                                    "symmetric", "layout")},
-              "redesigned": redesigned, "fixed": fixed,
+              "redesigned": redesigned, "robust": robust, "fixed": fixed,
               "history": {k: history[k] for k in ("lam", "w_max_over_h_open_loop",
                                                   "w_max_over_h_controlled", "v_peak",
                                                   "v_peak_demanded", "status")}}
@@ -406,9 +409,9 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
              f"yawed panel uses {PATCHED_YAW_BASIS} at its yaw (the paper's multi-yaw set is "
              "numerically dependent on the patched panel).",
              "", "| case | actuator | yaw | basis | area | λ_cr | λ_max | λ_max/λ_cr | sweep "
-             "consistent (conservative λ_max) | λ_max fixed gain | paper area, λ_cr, λ_max, "
-             "ratio |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "consistent (conservative λ_max) | λ_max phase-robust | λ_max fixed gain | paper "
+             "area, λ_cr, λ_max, ratio |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for name, actuator, yaw, basis, _ in rows:
         d = data[_control_tag(name, actuator, yaw, basis)]
         r, f = d["redesigned"], d["fixed"]
@@ -418,9 +421,13 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
                      f"{r['inputs']['basis']} | {d['placement']['area_fraction']:.3f} | "
                      f"{r['lambda_cr']:.1f} | {r['lambda_max']:.1f} | {r['ratio']:.2f} | "
                      f"{r['consistent']} ({_fmt(r.get('lambda_max_conservative'), '.1f')}) | "
-                     f"{fixed} | {paper[0]:.3f}, {paper[1]:g}, "
+                     f"{d['robust']['lambda_max']:.1f} | {fixed} | {paper[0]:.3f}, {paper[1]:g}, "
                      f"{paper[2]:g}, {paper[3]:g} |")
-    lines += ["", "The fixed gain is designed once at the redesigned λ_max and kept for every λ. "
+    lines += ["", "Phase-robust: at each λ the controller is switched on at "
+              f"{ROBUST_PHASES} phases evenly spaced over the developed LCO's last period and "
+              "the λ counts as suppressed only if every run is (near λ_max one run's verdict "
+              "depends on that phase). "
+              "The fixed gain is designed once at the redesigned λ_max and kept for every λ. "
               "A sweep that is not consistent found the suppression boundary ragged (a λ below "
               "λ_max failing or one above it passing): the closed loop near the boundary "
               "depends on the switch-on state. Figures: `<tag>_placement.png` (maps and "
@@ -514,16 +521,19 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
              "layout (λ_max redesigned at each λ). At the design λ: W/h after control and the "
              "peak applied (demanded) voltage of both.", "",
              "| case | actuator | yaw | RAMP q | area | λ_max gain-norm | λ_max optimised | "
-             "change | λ_cr gain-norm / optimised | at design λ: W/h, V peak (demanded) "
+             f"change | phase-robust ({ROBUST_PHASES} switch-on phases) gain-norm → optimised "
+             "(change) | λ_cr gain-norm / optimised | at design λ: W/h, V peak (demanded) "
              "gain-norm | optimised |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for name, actuator, yaw, ramp in rows:
         r = data[_design_tag(name, actuator, yaw, ramp)]
         if "error" in r:
             lines.append(f"| {name} | {actuator} | {r['inputs']['yaw']:g} | {ramp:g} | — | "
-                         f"failed: {r['error']} | | | | | |")
+                         f"failed: {r['error']} | | | | | | |")
             continue
         at = r["at_design_lambda"]
+        robust, robust_gain_norm = (r["lambda_max_optimized_robust"],
+                                    r["lambda_max_gain_norm_robust"])
 
         def cell(d):
             return (f"{_fmt(d['w_max_over_h_controlled'], '.1e')}, "
@@ -533,7 +543,8 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
                      f"{r['area']:.3f} | "
                      f"{r['lambda_max_gain_norm']:.1f} | {r['lambda_max_optimized']:.1f} | "
                      f"{r['lambda_max_optimized'] / r['lambda_max_gain_norm'] - 1:+.1%} | "
-                     f"{r['lambda_cr_gain_norm']:.1f} / {r['lambda_cr_optimized']:.1f} | "
+                     f"{robust_gain_norm:.1f} → {robust:.1f} ({robust / robust_gain_norm - 1:+.1%})"
+                     f" | {r['lambda_cr_gain_norm']:.1f} / {r['lambda_cr_optimized']:.1f} | "
                      f"{cell(at['gain_norm'])} | {cell(at['optimized'])} |")
     lines += ["", "RAMP q: the actuation follows ρ / (1 + q (1 − ρ)) of the density ρ, mass and "
               "stiffness follow ρ (q = 0: all linear); a part-density patch then weighs more "

@@ -29,3 +29,32 @@ def test_reproduce_quick_writes_summary(tmp_path):
         assert abs(sum(r["participation"]) - 1) < 1e-9
     for fig in ("fig1_aem_vs_lco.png", "fig2_lco_amplitude.png", "fig3_lco_800.png"):
         assert (tmp_path / fig).stat().st_size > 0
+
+
+def test_design_table_from_stubbed_runs(tmp_path, monkeypatch):
+    """The `reproduce --all` design table (never run whole in the suite: hours) from stubbed
+    design runs: every row × RAMP q, the phase-robust column, a failed row, and the cache."""
+    from jaxflutter import reproduce
+
+    calls = []
+
+    def fake(case, actuator, area, steps, **kwargs):
+        calls.append((case.name, float(case.yaw), kwargs["actuation_ramp"]))
+        if case.name == "composite-clamped-yaw" and kwargs["actuation_ramp"]:
+            raise ValueError("the initial design's closed loop fails")
+        side = {"w_max_over_h_controlled": 1e-5, "v_peak": 800.0, "v_peak_demanded": 900.0}
+        return {"area": area, "lambda_max_gain_norm": 1000.0, "lambda_max_optimized": 1100.0,
+                "lambda_max_gain_norm_robust": 900.0, "lambda_max_optimized_robust": 1035.0,
+                "lambda_cr_gain_norm": 400.0, "lambda_cr_optimized": 410.0,
+                "at_design_lambda": {"gain_norm": side, "optimized": side},
+                "inputs": case.inputs()}
+
+    monkeypatch.setattr(cli, "optimize_report", fake)
+    data, lines = reproduce._design_study(tmp_path)
+    rows = [line for line in lines if line.startswith("| ") and "---" not in line][1:]
+    assert len(rows) == len(reproduce.DESIGN_ROWS) * len(reproduce.DESIGN_RAMPS) == len(calls)
+    assert sum("failed: the initial design's closed loop fails" in r for r in rows) == 1
+    assert sum("+10.0% | 900.0 → 1035.0 (+15.0%)" in r for r in rows) == len(rows) - 1
+    assert all(r.count("|") == rows[0].count("|") for r in rows)
+    again, _ = reproduce._design_study(tmp_path)  # cached: no new runs
+    assert len(calls) == len(rows) and again == data
