@@ -129,6 +129,28 @@ def test_flight_conditions_are_a_vmapped_batch(space):
     assert float(batch.cost[0]) != float(batch.cost[1])
 
 
+def test_switch_on_phases_repeat_each_condition(space):
+    """`switch_on_phases=2`: the condition twice, switched on at the LCO's last sample (the
+    one-phase state) and half a period before it."""
+    settings = jf.LCOSettings(duration=20.0, window=2.0, samples=256)
+    two = design.design_space(space.panel, space.basis, space.material, space.actuator_channel,
+                              space.sensors, [1000.0], 0.0, 0.01, settings=settings,
+                              switch_on_phases=2)
+    np.testing.assert_array_equal(two.lams, [1000.0, 1000.0])
+    np.testing.assert_allclose(two.x_on[0], space.x_on[0], rtol=1e-12)
+    rom = design.design_reduced_model(space, jnp.where(jnp.asarray(space.candidates), 0.5, 0.0))
+    developed = jf.lco_response(rom, 1000.0, 0.0, 0.01, settings)
+    period = 2 * np.pi / float(developed.frequency_rad_s / rom.omega0)
+    ts = np.asarray(developed.window.ts)
+    i = int(np.argmin(np.abs(ts - (ts[-1] - period / 2))))
+    np.testing.assert_allclose(two.x_on[1], np.concatenate([developed.window.q[i],
+                                                            developed.window.q_dot[i]]),
+                               rtol=1e-6, atol=1e-9 * float(jnp.max(jnp.abs(two.x_on))))
+    with pytest.raises(ValueError, match="switch_on_phases"):
+        design.design_space(space.panel, space.basis, space.material, space.actuator_channel,
+                            space.sensors, [1000.0], switch_on_phases=0)
+
+
 def test_budget_projection_is_the_euclidean_one():
     rng = np.random.default_rng(1)
     theta = rng.normal(0.4, 0.6, 12)
