@@ -344,14 +344,21 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
 ROBUSTNESS_BASIS = MULTI_YAW_BASIS.replace("aem:", "span:", 1)
 
 
+#: c_R of the Fig. 13 check besides the default (`ControlWeights`): the paper gives no weight
+#: constants, and whether a gain designed at one yaw stabilises the flutter mode of another
+#: depends on them (README).
+ROBUSTNESS_C_R = (1e-3, 1e-2)
+
+
 def _yaw_robustness(out: Path, layout_file: Path, yaw_design: float, yaw_test: float,
                     lam: float = 600.0) -> dict:
     """Paper Fig. 13: the layout designed at `yaw_design` at `yaw_test` and λ = 600, on one
     basis for both yaws (`ROBUSTNESS_BASIS`), with the LQR/EKF controller designed at
     `yaw_design` and kept unchanged (the headline), and — to separate the gain from the
-    layout — redesigned at `yaw_test`; and the unchanged controller at its own yaw. Each run
-    also reports the largest real part of the linearised closed loop's eigenvalues,
-    eig(A(λ, yaw) − B K) (positive: no saturation or observer explains the failure — the gain
+    layout — redesigned at `yaw_test`; and the unchanged controller at its own yaw; with the
+    default weights (the headline) and with each c_R of `ROBUSTNESS_C_R`. Each run also
+    reports the largest real part of the linearised closed loop's eigenvalues,
+    eig(A(λ, yaw) − B K) (positive: no saturation or observer explains a failure — the gain
     itself leaves a flutter mode unstable; the EKF's poles are apart by separation)."""
     from .cli import _patched_reduced_model
     from .control import ControlWeights, closed_loop, controller_gain
@@ -359,32 +366,37 @@ def _yaw_robustness(out: Path, layout_file: Path, yaw_design: float, yaw_test: f
 
     case = load_case("composite-clamped-yaw").replace(yaw=yaw_design, basis=ROBUSTNESS_BASIS)
     layout, _, rom = _patched_reduced_model(case, "mfc", str(layout_file))
-    weights = ControlWeights()
     v_max = float(layout.material.v_max)
-    gains = {y: controller_gain(rom, lam, y, float(case.ca), weights)
-             for y in (yaw_design, yaw_test)}
-    runs = {}
-    for key, gain_yaw, run_yaw in (("unchanged", yaw_design, yaw_test),
-                                   ("redesigned", yaw_test, yaw_test),
-                                   ("at_design_yaw", yaw_design, yaw_design)):
-        gain = gains[gain_yaw]
-        r = closed_loop(rom, gain, lam, run_yaw, float(case.ca), v_max=v_max, weights=weights)
-        linear = np.linalg.eigvals(np.asarray(rom.linear_state_matrix(lam, run_yaw, case.ca)
-                                              - rom.input_matrix() @ gain))
-        status = ("diverged" if not bool(r.success)
-                  else "suppressed" if bool(r.suppressed) else "not_suppressed")
-        runs[key] = {"gain_yaw": gain_yaw, "yaw": run_yaw, "status": status,
-                     "w_max_over_h_open_loop": float(r.w_max_over_h_open_loop),
-                     "w_max_over_h_controlled": float(r.w_max_over_h_controlled),
-                     "v_peak": float(r.v_peak), "v_peak_demanded": float(r.v_peak_demanded),
-                     "linear_max_real": float(linear.real.max())}
-        if key == "unchanged":
-            plot_control(r, v_max, out / f"composite_yaw{yaw_test:g}_with_yaw{yaw_design:g}_"
-                         "controller.png", f"Λ = {yaw_design:g}° controller at "
-                         f"Λ = {yaw_test:g}°, λ = {lam:g}: {status}")
+    by_weight = {}
+    for weights in (ControlWeights(), *(ControlWeights(c_r=c) for c in ROBUSTNESS_C_R)):
+        gains = {y: controller_gain(rom, lam, y, float(case.ca), weights)
+                 for y in (yaw_design, yaw_test)}
+        runs = {}
+        for key, gain_yaw, run_yaw in (("unchanged", yaw_design, yaw_test),
+                                       ("redesigned", yaw_test, yaw_test),
+                                       ("at_design_yaw", yaw_design, yaw_design)):
+            gain = gains[gain_yaw]
+            r = closed_loop(rom, gain, lam, run_yaw, float(case.ca), v_max=v_max,
+                            weights=weights)
+            linear = np.linalg.eigvals(np.asarray(rom.linear_state_matrix(lam, run_yaw, case.ca)
+                                                  - rom.input_matrix() @ gain))
+            status = ("diverged" if not bool(r.success)
+                      else "suppressed" if bool(r.suppressed) else "not_suppressed")
+            runs[key] = {"gain_yaw": gain_yaw, "yaw": run_yaw, "status": status,
+                         "w_max_over_h_open_loop": float(r.w_max_over_h_open_loop),
+                         "w_max_over_h_controlled": float(r.w_max_over_h_controlled),
+                         "v_peak": float(r.v_peak),
+                         "v_peak_demanded": float(r.v_peak_demanded),
+                         "linear_max_real": float(linear.real.max())}
+            if key == "unchanged" and weights == ControlWeights():
+                plot_control(r, v_max, out / f"composite_yaw{yaw_test:g}_with_yaw"
+                             f"{yaw_design:g}_controller.png", f"Λ = {yaw_design:g}° "
+                             f"controller at Λ = {yaw_test:g}°, λ = {lam:g}: {status}")
+        by_weight[weights.c_r] = runs
+    runs = by_weight[ControlWeights().c_r]
     return {"lam": lam, "yaw_design": yaw_design, "yaw_test": yaw_test,
             "basis": ROBUSTNESS_BASIS, "basis_size": rom.size, **runs["unchanged"],
-            "runs": runs}
+            "runs": runs, "runs_by_c_r": {f"{c:g}": v for c, v in by_weight.items()}}
 
 
 def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
@@ -448,13 +460,15 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
                                    f"Λ = {yaw_test:g}° (the paper's check)",
                       "redesigned": f"controller redesigned at Λ = {yaw_test:g}°",
                       "at_design_yaw": f"Λ = {yaw_design:g}° controller at its own yaw"}
-            for k, label in labels.items():
-                r = y["runs"][k]
-                lines.append(f"- {label}: {r['w_max_over_h_open_loop']:.4f} → "
-                             f"{r['w_max_over_h_controlled']:.2e} ({r['status']}), peak "
-                             f"voltage {r['v_peak']:.0f} V (demanded "
-                             f"{r['v_peak_demanded']:.0f} V); linearised loop max Re s "
-                             f"{r['linear_max_real']:.3g}.")
+            for i, (c_r, runs) in enumerate(y["runs_by_c_r"].items()):
+                lines.append(f"- c_R = {c_r}" + (" (the default)" if i == 0 else "") + ":")
+                for k, label in labels.items():
+                    r = runs[k]
+                    lines.append(f"  - {label}: {r['w_max_over_h_open_loop']:.4f} → "
+                                 f"{r['w_max_over_h_controlled']:.2e} ({r['status']}), peak "
+                                 f"voltage {r['v_peak']:.0f} V (demanded "
+                                 f"{r['v_peak_demanded']:.0f} V); linearised loop max Re s "
+                                 f"{r['linear_max_real']:.3g}.")
     return data, lines
 
 
