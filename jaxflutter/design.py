@@ -32,7 +32,9 @@ and the residual at a fixed time is a step function where the loop captures the 
 (the isotropic panel: W/h 0.47 at τ = 1.64, 0.003 at τ = 2.0, same run); the time average of
 ln E is smooth in both regimes — for an exponential decay e^{−2στ} it is linear in the decay
 rate σ, for a capture at τ_c it is linear in τ_c — and the floor ε stops it rewarding
-amplitudes far below the λ_max threshold.
+amplitudes far below the λ_max threshold. Measured (README): it improves in the continuum,
+but at the small Adam step it needs the rounded layouts stayed the gain-norm ones or did not
+beat them once λ_max is taken over several switch-on phases.
 
 **Why the switch-on state is stored.** The phase of a long open-loop transient is not a design
 variable, and differentiating through τ = 60 of a limit cycle mostly measures that phase: every
