@@ -383,12 +383,15 @@ def suppression_run(rom: ReducedModel, gain, lam, yaw_deg=0.0, ca=0.0, *, v_max,
                            settle_window=window_periods * period, samples=samples,
                            open_loop=open_loop, x_on=x)
 
-    runs = jax.vmap(run)(x_on)
-    worst = jnp.argmax(jnp.where(runs.success, runs.w_max_over_h_controlled, jnp.inf))
-    r = jax.tree_util.tree_map(lambda a: a[worst], runs)
-    r = eqx.tree_at(lambda c: (c.v_peak_demanded, c.success, c.suppressed), r,
-                    (jnp.max(runs.v_peak_demanded), jnp.all(runs.success),
-                     jnp.all(runs.suppressed)))
+    if switch_on_phases == 1:  # the defined λ_max test: one run, no batch axis
+        r = run(x_on[0])
+    else:
+        runs = jax.vmap(run)(x_on)
+        worst = jnp.argmax(jnp.where(runs.success, runs.w_max_over_h_controlled, jnp.inf))
+        r = jax.tree_util.tree_map(lambda a: a[worst], runs)
+        r = eqx.tree_at(lambda c: (c.v_peak_demanded, c.success, c.suppressed), r,
+                        (jnp.max(runs.v_peak_demanded), jnp.all(runs.success),
+                         jnp.all(runs.suppressed)))
     ok = developed.status != DIVERGED  # a diverged open loop has nothing to switch on from
     return eqx.tree_at(lambda c: (c.w_max_over_h_open_loop, c.success, c.suppressed), r,
                        (developed.w_max_over_h, r.success & ok, r.suppressed & ok))
