@@ -41,6 +41,12 @@ def check_nonnegative(name: str, value) -> None:
         raise ValueError(f"{name} must be non-negative and finite, got {value!r}")
 
 
+def check_positive_integer(name: str, value) -> None:
+    """`value` is an integer ≥ 1 (a count: steps, phases)."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+
+
 def check_range(name: str, value, low: float, high: float) -> None:
     """`low < value < high` (open interval)."""
     arr = _concrete(value)

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._checks import check_nonnegative
+from ._checks import check_nonnegative, check_positive_integer
 from .assembly import assemble
 from .cases import CASES, Case, build_reduced_model, load_case
 from .flutter import flutter_boundary
@@ -264,8 +264,7 @@ def _cmd_lambda_max(args) -> int:
     design = None if args.design_lam is None else _parse_float("--design-lam", args.design_lam)
     if args.check < 0:
         raise ValueError(f"--check must be >= 0, got {args.check}")
-    if args.phases < 1:
-        raise ValueError(f"--phases must be a positive integer, got {args.phases}")
+    check_positive_integer("--phases", args.phases)  # here, not after λ_cr
     report = lambda_max_report(case, args.actuator, args.layout, design, args.check,
                                args.phases)
     if args.json:
@@ -416,8 +415,7 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
     from .materials import material
     from .piezo import patch_layout
 
-    if steps < 1:
-        raise ValueError(f"--steps must be a positive integer, got {steps}")
+    check_positive_integer("--steps", steps)
     if not 0.0 < area < 1.0:
         raise ValueError(f"--area must lie in (0, 1), got {area!r}")
     check_nonnegative("--ramp", actuation_ramp)  # here, not after the gain-norm λ_max
@@ -426,8 +424,7 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
         raise ValueError(f"--design-fractions must be positive numbers, got {design_fractions!r}")
     if objective not in OBJECTIVES:
         raise ValueError(f"--objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
-    if not isinstance(switch_on_phases, int) or switch_on_phases < 1:
-        raise ValueError(f"--phases must be a positive integer, got {switch_on_phases!r}")
+    check_positive_integer("--phases", switch_on_phases)
     symmetric = case.name == "isotropic-ss"
     # The gain-norm layout (and the optimised one, without `out`) live in a scratch folder.
     with tempfile.TemporaryDirectory(prefix="jaxflutter-optimize-") as scratch:

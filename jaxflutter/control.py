@@ -46,7 +46,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Float
 
-from ._checks import check_nonnegative, check_positive
+from ._checks import check_nonnegative, check_positive, check_positive_integer
 from .riccati import lqr_gain
 from .rom import ReducedModel
 from .simulate import DIVERGED, LCOSettings, Trajectory, lco_response
@@ -368,8 +368,7 @@ def suppression_run(rom: ReducedModel, gain, lam, yaw_deg=0.0, ca=0.0, *, v_max,
     the worst one's (largest controlled amplitude; `v_peak_demanded` the largest of all). Near
     λ_max whether a run is suppressed can depend on the phase at which the controller is
     switched on."""
-    if not isinstance(switch_on_phases, int | np.integer) or switch_on_phases < 1:
-        raise ValueError(f"switch_on_phases must be a positive integer, got {switch_on_phases!r}")
+    check_positive_integer("switch_on_phases", switch_on_phases)
     developed = lco_response(rom, lam, yaw_deg, ca, open_loop)
     eig = jnp.linalg.eigvals(rom.linear_state_matrix(lam, yaw_deg, ca))
     linear = jnp.abs(jnp.imag(eig[jnp.argmax(jnp.real(eig))]))

@@ -72,7 +72,7 @@ import optax
 from jaxtyping import Array, Float, Int
 from tqdm.auto import tqdm
 
-from ._checks import check_nonnegative, check_positive
+from ._checks import check_nonnegative, check_positive, check_positive_integer
 from .assembly import Panel
 from .control import ControlWeights, closed_loop, lqr_weights, phase_states
 from .materials import Piezoelectric
@@ -249,8 +249,7 @@ def design_space(panel: Panel, basis: ModalBasis, material: Piezoelectric,
     the objective is averaged over the switch-on phase (near λ_max whether the loop suppresses
     can depend on it)."""
     check_nonnegative("actuation_ramp", actuation_ramp)
-    if not isinstance(switch_on_phases, int | np.integer) or switch_on_phases < 1:
-        raise ValueError(f"switch_on_phases must be a positive integer, got {switch_on_phases!r}")
+    check_positive_integer("switch_on_phases", switch_on_phases)
     channel = np.asarray(actuator_channel, dtype=int)
     nelem = panel.mesh[0] * panel.mesh[1]
     if channel.shape != (nelem,):
@@ -332,8 +331,7 @@ class OptimizeSettings:
     ramp_continuation: bool = False
 
     def __post_init__(self):
-        if not isinstance(self.steps, int | np.integer) or self.steps < 1:
-            raise ValueError(f"steps must be a positive integer, got {self.steps!r}")
+        check_positive_integer("steps", self.steps)
         check_positive("learning_rate", self.learning_rate)
         weights = ("cost_weight", "residual_weight", "voltage_weight", "log_energy_weight")
         for name in ("penalty", *weights):

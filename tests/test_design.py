@@ -89,6 +89,24 @@ def test_fixed_step_loop_matches_the_adaptive_solution(space):
     with pytest.raises(ValueError, match="fixed_step"):
         jf.closed_loop(rom, gain, lam, 0.0, space.ca, fixed_step=True,
                        noise=jf.ClosedLoopNoise(0, process=0.01), **kw)
+    # The objectives from that same run, recomputed here in NumPy from Q₀ = diag(ω̂, ω̂),
+    # R₀ = c_R,ref I: the cost (trapezoid), the log energy and the residual.
+    o = design.closed_loop_objectives(space, rho, weights, duration=0.3, final_window=0.1,
+                                      samples=120)
+    omega = np.asarray(rom.basis.frequencies_rad_s / rom.omega0)
+    x = np.concatenate([np.asarray(fixed.q), np.asarray(fixed.q_dot)], axis=1)
+    energy = x**2 @ np.concatenate([omega, omega])
+    u = np.asarray(fixed.voltage_applied)
+    ts = np.asarray(fixed.ts)
+    integrand = energy + space.reference.c_r * np.sum(u**2, axis=1)
+    cost = np.sum(0.5 * (integrand[1:] + integrand[:-1]) * np.diff(ts))
+    np.testing.assert_allclose(float(o.cost[0]), cost, rtol=1e-10)
+    np.testing.assert_allclose(float(o.log_energy[0]),
+                               np.mean(np.log(energy / energy[0] + design.ENERGY_FLOOR)),
+                               rtol=1e-10)
+    late = ts >= 0.3 - 0.1
+    np.testing.assert_allclose(float(o.residual[0]),
+                               np.sqrt(np.mean(np.asarray(fixed.w)[late] ** 2)), rtol=1e-10)
 
 
 def test_actuation_ramp_scales_authority_not_mass(space):
