@@ -1,0 +1,288 @@
+"""Binary refinement of an actuator layout: swap moves ranked by the closed-loop gradient and
+judged by the phase-robust λ_max test itself.
+
+**Why.** The continuous descent of `jaxflutter.design` lowers its objective at the design λ,
+and rounding to a 0/1 layout loses much of that (measured, README): on `composite-clamped` no
+rounded design beat the NFCG/NKFEG layout once λ_max is taken over several switch-on phases.
+There λ_max is decided by how fast the saturated loop decays: near it the worst switch-on
+phase leaves W_max/h ≈ 0.01–0.02 in the judged window over a wide band of λ (0.0098 at 850,
+0.0139 at 880, 0.0175 at 920, 0.032 at 950 on the gain-norm layout), so the controlled
+amplitude at a λ just above λ_max is a continuous measure of how far a layout is from
+suppressing there.
+
+**What it does** (`refine_layout`). It works on 0/1 layouts only (nothing is lost to
+rounding). Each round, at the test λ:
+
+1. the gradient g = ∂L/∂ρ of the log-energy objective (`jaxflutter.design`, smooth
+   saturation, fixed steps) at the current layout, from its own developed LCO at
+   `gradient_phases` switch-on phases, over the λ_max rule's `SETTLE_PERIODS` +
+   `WINDOW_PERIODS` periods;
+2. swap moves (one actuator element off, one free candidate on; whole mirror pairs for a
+   symmetric layout; no voltage channel may empty) ranked by the first-order change
+   g_on − g_off. A swap moves densities by 1, far outside the range where the linearisation
+   holds (|Δρ| ≈ 0.1 on the composite panel), so the ranking only proposes;
+3. the current layout and the next `moves` ranked swaps judged in one vmapped batch by the
+   λ_max test (`layout_margin`: the layout's own LCO at the test λ, hard clip at V_max, the
+   controller redesigned at λ, `phases` switch-on phases; the score is the worst phase's
+   W_max/h over the judged window, a failed run scoring +∞);
+4. the best swap is kept if it lowers the score; if none does, the next `moves` of the same
+   ranking are tried, and the search ends after `patience` batches without a better one.
+   When the current layout suppresses at the test λ, the test λ grows by `lambda_growth`.
+
+The reduced basis stays the design space's (fixed); the final layout's λ_max with its own
+basis is the caller's evaluation (`jaxflutter.cli.optimize_report`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+from ._checks import check_positive, check_positive_integer
+from .control import ROBUST_PHASES, SETTLE_PERIODS, WINDOW_PERIODS, controller_gain, suppression_run
+from .design import (
+    DesignSpace,
+    DesignWeights,
+    _mirror,
+    closed_loop_objectives,
+    design_reduced_model,
+    developed_switch_on,
+)
+from .simulate import LCOSettings
+
+
+@dataclasses.dataclass(frozen=True)
+class RefineSettings:
+    """`refine_layout`'s search (module docstring): `rounds` the most rounds (one gradient and
+    one batch each); `moves` swaps judged per batch; `patience` batches without a better swap
+    before the search ends; `phases` switch-on phases of the λ_max test; `gradient_phases` those
+    the ranking gradient averages over; `lambda_growth` > 1 the test λ's factor once the layout
+    suppresses there; `samples` of the gradient's closed-loop runs; `settings` the solver's."""
+
+    rounds: int = 12
+    moves: int = 8
+    patience: int = 2
+    phases: int = ROBUST_PHASES
+    gradient_phases: int = 2
+    lambda_growth: float = 1.03
+    samples: int = 1500
+    settings: LCOSettings = LCOSettings()
+
+    def __post_init__(self):
+        for name in ("rounds", "moves", "patience", "phases", "gradient_phases", "samples"):
+            check_positive_integer(name, getattr(self, name))
+        if not np.isfinite(self.lambda_growth) or self.lambda_growth <= 1.0:
+            raise ValueError(f"lambda_growth must be > 1, got {self.lambda_growth!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class RefineResult:
+    """`binary` (nelem,) bool the refined layout; `lam` the last test λ it was judged at;
+    `score` its worst-phase W_max/h there; `history` one entry per round (test λ, the current
+    score, the best swap's, the swap kept as [off elements, on elements] or None, the mean log
+    energy of the ranking gradient); `stopped` why the search ended before `rounds`, or None."""
+
+    binary: np.ndarray
+    lam: float
+    score: float
+    history: list
+    stopped: str | None
+
+
+class LayoutMargin(eqx.Module):
+    """The λ_max test of a batch of layouts at one λ (arrays over the batch): `suppressed`,
+    `success`, `w_max_over_h_controlled` the worst switch-on phase's W_max/h over the judged
+    window, `v_peak_demanded` the largest demanded voltage."""
+
+    suppressed: jax.Array
+    success: jax.Array
+    w_max_over_h_controlled: jax.Array
+    v_peak_demanded: jax.Array
+
+    @property
+    def score(self) -> np.ndarray:
+        """W_max/h of the worst phase, +∞ for a failed run."""
+        return np.where(np.asarray(self.success), np.asarray(self.w_max_over_h_controlled),
+                        np.inf)
+
+
+def _margin_function(space: DesignSpace, phases: int, settings: LCOSettings):
+    """`layout_margin` compiled for `space` (closed over: its layout data stay concrete)."""
+    def one(rho, lam):
+        rom = design_reduced_model(space, rho)
+        gain = controller_gain(rom, lam, space.yaws[0], space.ca, space.reference)
+        r = suppression_run(rom, gain, lam, space.yaws[0], space.ca, v_max=space.v_max,
+                            weights=space.reference, open_loop=settings,
+                            switch_on_phases=phases)
+        return LayoutMargin(r.suppressed, r.success, r.w_max_over_h_controlled,
+                            r.v_peak_demanded)
+
+    return jax.jit(jax.vmap(one, in_axes=(0, None)))
+
+
+def layout_margin(space: DesignSpace, densities, lam: float, phases: int = ROBUST_PHASES,
+                  settings: LCOSettings = LCOSettings()) -> LayoutMargin:
+    """The phase-robust λ_max test (`jaxflutter.control.suppression_run`) of each layout of
+    `densities` (B, nelem) at `lam`, on the space's fixed basis at its first yaw, with the
+    space's reference weights and V_max (hard clip)."""
+    check_positive("lam", lam)
+    check_positive_integer("phases", phases)
+    rho = jnp.atleast_2d(jnp.asarray(densities, dtype=float))
+    return _margin_function(space, phases, settings)(rho, jnp.asarray(float(lam)))
+
+
+def _gradient_function(space: DesignSpace, weights: DesignWeights, duration: float,
+                       window: float, samples: int, settings: LCOSettings):
+    """(x_on (m, 2n), λ, ρ) → ((mean log energy, all succeeded), ∂/∂ρ), the space's conditions
+    replaced by λ at its first yaw from the switch-on states `x_on`."""
+    def mean_log_energy(rho, x_on, lam):
+        m = x_on.shape[0]
+        at = eqx.tree_at(lambda s: (s.lams, s.yaws, s.x_on), space,
+                         (jnp.full(m, lam), jnp.full(m, space.yaws[0]), x_on))
+        o = closed_loop_objectives(at, rho, weights, duration=duration, final_window=window,
+                                   samples=samples, settings=settings)
+        return jnp.mean(o.log_energy), jnp.all(o.success)
+
+    return jax.jit(jax.value_and_grad(mean_log_energy, has_aux=True))
+
+
+def _orbits(space: DesignSpace, symmetric: bool) -> list[tuple[int, ...]]:
+    """The candidates grouped into what one move adds or removes: single elements, or mirror
+    pairs (an element on the mirror line alone)."""
+    mirror = _mirror(space) if symmetric else np.arange(space.candidates.size)
+    seen, orbits = set(), []
+    for e in np.flatnonzero(space.candidates):
+        if e not in seen:
+            orbit = tuple(sorted({int(e), int(mirror[e])}))
+            seen.update(orbit)
+            orbits.append(orbit)
+    return orbits
+
+
+def ranked_swaps(gradient, binary, channel, orbits) -> list[tuple[tuple, tuple]]:
+    """Every swap (orbit off, orbit on) of equal size, ranked by the first-order change of the
+    loss, Σ g(on) − Σ g(off), best first, leaving no voltage channel of the layout empty."""
+    g = np.asarray(gradient, dtype=float)
+    binary = np.asarray(binary, dtype=bool)
+    channel = np.asarray(channel)
+    counts = np.bincount(channel[binary], minlength=int(channel.max()) + 1)
+    on = [o for o in orbits if binary[list(o)].all()]
+    off = [o for o in orbits if not binary[list(o)].any()]
+    swaps = []
+    for a in on:
+        for b in off:
+            if len(a) != len(b):
+                continue
+            change = np.bincount(channel[list(b)], minlength=counts.size) - np.bincount(
+                channel[list(a)], minlength=counts.size)
+            if np.any((counts > 0) & (counts + change <= 0)):
+                continue
+            swaps.append((float(g[list(b)].sum() - g[list(a)].sum()), a, b))
+    swaps.sort(key=lambda s: s[0])
+    return [(a, b) for _, a, b in swaps]
+
+
+def refine_layout(space: DesignSpace, binary, lam: float,
+                  settings: RefineSettings = RefineSettings(), *, symmetric: bool = False,
+                  weights: DesignWeights | None = None, checkpoint=None,
+                  progress: bool = True) -> RefineResult:
+    """Refine the 0/1 actuator layout `binary` (nelem,) by swap moves at the test λ `lam`
+    (module docstring). Mirror-symmetric moves when `symmetric`. `checkpoint`: a JSON file
+    written after every round; a rerun with the same inputs resumes from it."""
+    from .design import _checkpoint_key
+
+    check_positive("lam", lam)
+    current = np.asarray(binary, dtype=bool).copy()
+    if current.shape != space.candidates.shape:
+        raise ValueError(f"binary must have shape {space.candidates.shape}, got {current.shape}")
+    if np.any(current & ~space.candidates):
+        raise ValueError("binary: an actuator element is not an actuator candidate")
+    n = space.basis.right.shape[1]
+    weights = (DesignWeights.from_control_weights(space.reference, n) if weights is None
+               else weights)
+    orbits = _orbits(space, symmetric)
+    channel = np.asarray(space.actuator_channel)
+    key = _checkpoint_key(space, settings, {"kind": "refine", "lam": float(lam),
+                                            "symmetric": symmetric,
+                                            "binary": current.astype(int).tolist()})
+    lam = float(lam)
+    history, start = [], 0
+    path = None if checkpoint is None else Path(checkpoint)
+    if path is not None and path.exists():
+        old = json.loads(path.read_text())
+        if old.get("key") != key:
+            raise ValueError(f"checkpoint: {path} belongs to another refinement; remove it or "
+                             "choose another file")
+        current, lam, history = np.asarray(old["binary"], dtype=bool), old["lam"], old["history"]
+        start = len(history)
+    # The horizon is fixed once (the starting layout's LCO period at the first test λ): a
+    # new duration would recompile the gradient.
+    _, period = developed_switch_on(design_reduced_model(space, current), [lam],
+                                    space.yaws[:1], space.ca, settings.settings, 1)
+    period = float(period[0])
+    duration, window = (SETTLE_PERIODS + WINDOW_PERIODS) * period, WINDOW_PERIODS * period
+    gradient = _gradient_function(space, weights, duration, window, settings.samples,
+                                  settings.settings)
+    margin_of = _margin_function(space, settings.phases, settings.settings)
+    stopped, ranking, offset, failures, score, margin0 = None, None, 0, 0, None, False
+    judged, value = lam, float("nan")
+    with tqdm(total=settings.rounds, initial=start, desc="refine layout", unit="round",
+              disable=not progress) as bar:
+        for step in range(start, settings.rounds):
+            if ranking is None:
+                rom = design_reduced_model(space, current)
+                x_on, _ = developed_switch_on(rom, [lam], space.yaws[:1], space.ca,
+                                              settings.settings, settings.gradient_phases)
+                (value, ok), g = gradient(jnp.asarray(current, dtype=float), x_on,
+                                          jnp.asarray(lam))
+                if not (bool(ok) and np.all(np.isfinite(np.asarray(g)))):
+                    stopped = (f"the gradient's closed loop failed at round {step} (lambda "
+                               f"{lam:.1f}); the last layout is kept")
+                    break
+                ranking, offset = ranked_swaps(g, current, channel, orbits), 0
+            batch = ranking[offset:offset + settings.moves]
+            layouts = [current.copy() for _ in range(settings.moves + 1)]
+            for k, (a, b) in enumerate(batch, start=1):
+                layouts[k][list(a)] = False
+                layouts[k][list(b)] = True
+            margin = margin_of(jnp.asarray(np.stack(layouts), dtype=float), jnp.asarray(lam))
+            scores = margin.score
+            score = float(scores[0])
+            best = 1 + int(np.argmin(scores[1:len(batch) + 1])) if batch else 0
+            kept = None
+            if batch and scores[best] < score:
+                current, score, kept = layouts[best], float(scores[best]), batch[best - 1]
+                ranking, failures = None, 0
+            else:
+                offset, failures = offset + settings.moves, failures + 1
+            history.append({"round": step, "lambda": lam, "score": float(scores[0]),
+                            "best_swap_score": float(scores[best]) if batch else None,
+                            "swap": None if kept is None else [list(kept[0]), list(kept[1])],
+                            "log_energy": float(value)})
+            judged = lam
+            margin0 = bool(np.asarray(margin.suppressed)[best if kept else 0])
+            if margin0:
+                lam, ranking, failures = lam * settings.lambda_growth, None, 0
+            bar.update(1)
+            if path is not None:
+                tmp = path.with_name(path.name + ".tmp")
+                tmp.write_text(json.dumps({"key": key, "binary": current.astype(int).tolist(),
+                                           "lam": lam, "history": history}))
+                os.replace(tmp, path)
+            if failures >= settings.patience or (not batch and not margin0):
+                stopped = (f"no swap among the {offset} best ranked improves the score at lambda "
+                           f"{lam:.1f}")
+                break
+    if score is None:  # resumed past the last round, or stopped before any batch
+        judged = lam
+        score = float(margin_of(jnp.asarray(current[None], dtype=float),
+                                jnp.asarray(lam)).score[0])
+    return RefineResult(current, judged, score, history, stopped)

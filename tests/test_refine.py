@@ -1,0 +1,131 @@
+"""Binary layout refinement: the swap ranking against a brute-force enumeration, the batched
+λ_max test against single `suppression_run`s, and the search's invariants, checkpoint and
+input checks."""
+
+import itertools
+import json
+
+import numpy as np
+import pytest
+
+import jaxflutter as jf
+from jaxflutter import design, refine
+from jaxflutter.cases import load_case
+from jaxflutter.piezo import patch_layout
+
+MESH = (6, 6)
+SETTINGS = jf.LCOSettings(duration=20.0, window=2.0, samples=256)
+
+
+@pytest.fixture(scope="module")
+def space():
+    panel = load_case("isotropic-ss").panel.with_mesh(MESH)
+    sensors = patch_layout(MESH, jf.pzt5a(), [], [[(4, 2), (4, 3)]])
+    i = np.arange(36) % 6
+    channel = np.where(i < 3, 0, 1)
+    channel[sensors.covered] = -1
+    basis = jf.aeroelastic_modes(jf.assemble(panel), 2, 0.0)
+    return design.design_space(panel, basis, jf.pzt5a(), channel, sensors, [1000.0], 0.0, 0.01,
+                               settings=SETTINGS)
+
+
+def _layout(space, elements):
+    binary = np.zeros(36, dtype=bool)
+    binary[list(elements)] = True
+    assert np.all(space.candidates[binary])
+    return binary
+
+
+def test_swaps_ranked_by_first_order_change_keep_every_channel(space):
+    rng = np.random.default_rng(1)
+    g = rng.normal(size=36)
+    binary = _layout(space, [0, 7, 14, 10])  # channel 0: 0, 7, 14; channel 1: 10 alone
+    channel = np.asarray(space.actuator_channel)
+    orbits = refine._orbits(space, symmetric=False)
+    swaps = refine.ranked_swaps(g, binary, channel, orbits)
+    on, off = np.flatnonzero(binary), np.flatnonzero(space.candidates & ~binary)
+    expected = [((a,), (b,)) for a, b in itertools.product(on, off)
+                if not (a == 10 and channel[b] == 0)]  # moving 10 to channel 0 empties 1
+    assert sorted(swaps) == sorted(expected)
+    change = [g[b[0]] - g[a[0]] for a, b in swaps]
+    assert np.all(np.diff(change) >= 0)
+
+
+def test_symmetric_swaps_move_mirror_pairs(space):
+    orbits = refine._orbits(space, symmetric=True)
+    mirror = design._mirror(space)
+    assert all(len(o) == 2 and mirror[o[0]] == o[1] for o in orbits)  # 6 rows: no mirror line
+    binary = _layout(space, [0, 30, 8, 26])
+    g = np.arange(36, dtype=float)
+    swaps = refine.ranked_swaps(g, binary, np.asarray(space.actuator_channel), orbits)
+    for a, b in swaps:
+        assert binary[list(a)].all() and not binary[list(b)].any()
+    a, b = swaps[0]  # Σg of an orbit is 30 + 2 × its column: off the column-2 pair, on column 0
+    assert a == (8, 26) and b in ((6, 24), (12, 18))
+
+
+@pytest.fixture(scope="module")
+def refined(space, tmp_path_factory):
+    path = tmp_path_factory.mktemp("refine") / "refine.json"
+    start = _layout(space, [0, 6, 12, 5, 11, 17])
+    settings = refine.RefineSettings(rounds=1, moves=2, phases=2, gradient_phases=1,
+                                     samples=400, settings=SETTINGS)
+    result = refine.refine_layout(space, start, 1000.0, settings, checkpoint=path,
+                                  progress=False)
+    return start, settings, path, result
+
+
+def test_layout_margin_is_the_suppression_run_of_each_layout(space, refined):
+    start, _, _, result = refined
+    lam = 1000.0
+    margin = refine.layout_margin(space, np.stack([start, result.binary]), lam, 2, SETTINGS)
+    for k, rho in enumerate((start, result.binary)):
+        rom = design.design_reduced_model(space, rho.astype(float))
+        gain = jf.controller_gain(rom, lam, 0.0, space.ca, space.reference)
+        r = jf.suppression_run(rom, gain, lam, 0.0, space.ca, v_max=space.v_max,
+                               weights=space.reference, open_loop=SETTINGS,
+                               switch_on_phases=2)
+        np.testing.assert_allclose(float(margin.w_max_over_h_controlled[k]),
+                                   float(r.w_max_over_h_controlled), rtol=1e-8)
+        assert bool(margin.suppressed[k]) == bool(r.suppressed)
+
+
+def test_refinement_keeps_area_channels_and_a_better_score(space, refined):
+    start, settings, path, result = refined
+    assert result.binary.sum() == start.sum()
+    channel = np.asarray(space.actuator_channel)
+    assert set(channel[result.binary]) == set(channel[start])
+    (entry,) = result.history
+    assert entry["lambda"] == 1000.0 and np.isfinite(entry["log_energy"])
+    if entry["swap"] is None:  # no better swap: the layout stays
+        assert np.array_equal(result.binary, start)
+        assert entry["best_swap_score"] >= entry["score"]
+    else:
+        (off,), (on,) = entry["swap"]
+        assert start[off] and not start[on] and result.binary[on] and not result.binary[off]
+        assert entry["best_swap_score"] < entry["score"]
+    margin = refine.layout_margin(space, result.binary[None], result.lam, 2, SETTINGS)
+    np.testing.assert_allclose(result.score, margin.score[0], rtol=1e-8)
+    # A rerun resumes from the checkpoint: nothing left to do, the same layout.
+    again = refine.refine_layout(space, start, 1000.0, settings, checkpoint=path,
+                                 progress=False)
+    assert np.array_equal(again.binary, result.binary) and again.history == result.history
+    other = path.with_name("other.json")
+    other.write_text(json.dumps({"key": "another run"}))
+    with pytest.raises(ValueError, match="checkpoint"):
+        refine.refine_layout(space, start, 1000.0, settings, checkpoint=other, progress=False)
+
+
+@pytest.mark.parametrize("kwargs, field", [({"rounds": 0}, "rounds"), ({"moves": 0}, "moves"),
+                                           ({"lambda_growth": 1.0}, "lambda_growth"),
+                                           ({"phases": 1.5}, "phases")])
+def test_bad_refine_settings(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        refine.RefineSettings(**kwargs)
+
+
+def test_bad_start_layout(space):
+    with pytest.raises(ValueError, match="binary"):
+        refine.refine_layout(space, np.ones(36, dtype=bool), 1000.0, progress=False)
+    with pytest.raises(ValueError, match="binary"):
+        refine.refine_layout(space, np.ones(35, dtype=bool), 1000.0, progress=False)
