@@ -44,6 +44,14 @@ from .design import (  # noqa: E402
     optimize_gains as optimize_gains,
     optimize_layout as optimize_layout,
 )
+from .refine import (  # noqa: E402
+    LayoutMargin as LayoutMargin,
+    RefineResult as RefineResult,
+    RefineSettings as RefineSettings,
+    layout_margin as layout_margin,
+    ranked_swaps as ranked_swaps,
+    refine_layout as refine_layout,
+)
 from .element import (  # noqa: E402
     ElementBasis as ElementBasis,
     element_matrices as element_matrices,

@@ -386,7 +386,8 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
                     settings=None, actuation_ramp: float = 0.0,
                     ramp_continuation: bool = False,
                     design_fractions: tuple[float, ...] = (0.9,),
-                    objective: str = "cost", switch_on_phases: int = 1) -> dict:
+                    objective: str = "cost", switch_on_phases: int = 1,
+                    swap_rounds: int = 0) -> dict:
     """Gradient-designed actuators against the NFCG/NKFEG layout at the same area, sensors,
     channel count and V_max (`jaxflutter.design`): place by gain norms; find that layout's
     λ_max; optimise the actuator densities (same actuator budget, the gain-norm sensors kept,
@@ -407,7 +408,11 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
     λ's LCO (`jaxflutter.design.design_space`). Both layouts' λ_max is reported as defined
     (one switch-on) and phase-robust (suppressed at each of `ROBUST_PHASES` switch-on phases
     at every λ): near λ_max the single-switch-on verdict depends on the phase, by ±8 % on
-    `composite-clamped`, which is more than most design gains."""
+    `composite-clamped`, which is more than most design gains.
+    `swap_rounds` N > 0: then refine the 0/1 layout by up to N rounds of gradient-ranked swap
+    moves judged by the phase-robust λ_max test (`jaxflutter.refine`) at `lambda_growth` × the
+    gain-norm layout's phase-robust λ_max, starting from whichever of the rounded descent
+    layout and the gain-norm layout scores better there."""
     import tempfile
 
     from .control import ROBUST_PHASES
@@ -425,6 +430,8 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
     if objective not in OBJECTIVES:
         raise ValueError(f"--objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
     check_positive_integer("--phases", switch_on_phases)
+    if isinstance(swap_rounds, bool) or not isinstance(swap_rounds, int) or swap_rounds < 0:
+        raise ValueError(f"--swap-rounds must be a non-negative integer, got {swap_rounds!r}")
     symmetric = case.name == "isotropic-ss"
     # The gain-norm layout (and the optimised one, without `out`) live in a scratch folder.
     with tempfile.TemporaryDirectory(prefix="jaxflutter-optimize-") as scratch:
@@ -457,7 +464,16 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
                            0.0)
         result = optimize_layout(space, act.sum() / (nx * ny), settings, initial=initial,
                                  symmetric=symmetric, checkpoint=checkpoint, progress=progress)
-        chosen = np.flatnonzero(result.binary)
+        robust = {"gain_norm": lambda_max_report(case, actuator, gain_norm_file,
+                                                 switch_on_phases=ROBUST_PHASES)}
+        binary, refined = result.binary, None
+        if swap_rounds:
+            refined = _refine(space, {"descent": result.binary, "gain_norm": act},
+                              robust["gain_norm"]["lambda_max"], swap_rounds, symmetric,
+                              None if checkpoint is None else f"{checkpoint}.refine.json",
+                              progress)
+            binary = np.asarray(refined.pop("binary"))
+        chosen = np.flatnonzero(binary)
         groups = [[[int(e % nx), int(e // nx)] for e in chosen if channel[e] == c]
                   for c in range(int(channel.max()) + 1)]
         data = {"material": actuator, "fibre_angle": 0.0,
@@ -465,8 +481,8 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
         optimized_file = out or str(work / "optimized_layout.toml")
         _write_layout(optimized_file, data)
         optimized = lambda_max_report(case, actuator, optimized_file)
-        robust = {name: lambda_max_report(case, actuator, f, switch_on_phases=ROBUST_PHASES)
-                  for name, f in (("gain_norm", gain_norm_file), ("optimized", optimized_file))}
+        robust["optimized"] = lambda_max_report(case, actuator, optimized_file,
+                                                switch_on_phases=ROBUST_PHASES)
         at_design = {name: {k: control_report(case, lam, actuator, f)[k] for k in
                             ("w_max_over_h_controlled", "v_peak", "v_peak_demanded", "status")}
                      for name, f in (("gain_norm", gain_norm_file), ("optimized", optimized_file))}
@@ -490,7 +506,7 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
             "history": result.history, "stopped": result.stopped, "layout": data,
             "gain_norm_layout": placed["layout"], "settings": repr(settings),
             "actuation_ramp": actuation_ramp, "ramp_continuation": settings.ramp_continuation,
-            "objective": objective,
+            "objective": objective, "swap_rounds": swap_rounds, "refine": refined,
             "inputs": case.inputs()}
         if out:
             report["out"] = optimized_file
@@ -498,9 +514,30 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
             from .plotting import plot_optimized_layout
 
             report["plot"] = str(plot_optimized_layout(case.panel.mesh, result.density,
-                                                       result.binary, act, sensors.covered, plot,
+                                                       binary, act, sensors.covered, plot,
                                                        f"{case.name}, {actuator}"))
         return report
+
+
+def _refine(space, starts: dict, lambda_max_robust: float, rounds: int, symmetric: bool,
+            checkpoint, progress: bool) -> dict:
+    """`optimize_report`'s swap refinement (`jaxflutter.refine`) from the better-scoring of
+    the `starts` layouts at `lambda_growth` × `lambda_max_robust`; a plain-data record."""
+    from .refine import RefineSettings, layout_margin, refine_layout
+
+    settings = RefineSettings(rounds=rounds)
+    lam = settings.lambda_growth * lambda_max_robust
+    names = list(starts)
+    scores = layout_margin(space, np.stack([starts[k] for k in names]).astype(float), lam,
+                           settings.phases, settings.settings).score
+    start = names[int(np.argmin(scores))]
+    r = refine_layout(space, starts[start], lam, settings, symmetric=symmetric,
+                      checkpoint=checkpoint, progress=progress)
+    return {"binary": r.binary.tolist(), "start": start, "lambda_test": lam,
+            "start_scores": {k: _finite_or_none(v) for k, v in zip(names, scores)},
+            "lambda": r.lam, "score": _finite_or_none(r.score), "history": r.history,
+            "stopped": r.stopped, "settings": repr(settings),
+            "changed_elements": int(np.sum(r.binary != starts[start]))}
 
 
 def placement_report(case: Case, actuator: str, area: float, lam: float | None = None,
@@ -664,6 +701,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--objective", choices=OBJECTIVES, default="cost",
                    help="cost: LQR cost + residual over 2 tau; log-energy: mean log energy "
                         "over the lambda_max settle time (how fast the loop suppresses)")
+    p.add_argument("--swap-rounds", type=int, default=0, metavar="N",
+                   help="then refine the 0/1 layout by up to N rounds of gradient-ranked swaps "
+                        "judged by the phase-robust lambda_max test (default 0: none)")
     p.set_defaults(func=_cmd_optimize)
 
     p = sub.add_parser("placement", help="NFCG/NKFEG maps and the layout they select")
@@ -693,7 +733,8 @@ def _cmd_optimize(args) -> int:
                              design_fractions=tuple(
                                  _parse_float("--design-fractions", f)
                                  for f in args.design_fractions.split(",")),
-                             objective=args.objective, switch_on_phases=args.phases)
+                             objective=args.objective, switch_on_phases=args.phases,
+                             swap_rounds=args.swap_rounds)
     if args.json:
         print(json.dumps(report, indent=2))
     else:

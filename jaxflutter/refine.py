@@ -21,7 +21,7 @@ rounding). Each round, at the test λ:
    symmetric layout; no voltage channel may empty) ranked by the first-order change
    g_on − g_off. A swap moves densities by 1, far outside the range where the linearisation
    holds (|Δρ| ≈ 0.1 on the composite panel), so the ranking only proposes;
-3. the current layout and the next `moves` ranked swaps judged in one vmapped batch by the
+3. the current layout and the next `moves` ranked swaps judged by the
    λ_max test (`layout_margin`: the layout's own LCO at the test λ, hard clip at V_max, the
    controller redesigned at λ, `phases` switch-on phases; the score is the worst phase's
    W_max/h over the judged window, a failed run scoring +∞);
@@ -125,7 +125,16 @@ def _margin_function(space: DesignSpace, phases: int, settings: LCOSettings):
         return LayoutMargin(r.suppressed, r.success, r.w_max_over_h_controlled,
                             r.v_peak_demanded)
 
-    return jax.jit(jax.vmap(one, in_axes=(0, None)))
+    one = jax.jit(one)
+
+    def batch(densities, lam):
+        # One compiled layout at a time: vmapping the whole λ_max test over layouts hung in
+        # XLA:CPU here (idle, blocked on the executable; jax 0.10.2, 2 cores), and on two cores a
+        # batch buys little.
+        runs = [one(rho, lam) for rho in densities]
+        return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *runs)
+
+    return batch
 
 
 def layout_margin(space: DesignSpace, densities, lam: float, phases: int = ROBUST_PHASES,
@@ -190,6 +199,16 @@ def ranked_swaps(gradient, binary, channel, orbits) -> list[tuple[tuple, tuple]]
     return [(a, b) for _, a, b in swaps]
 
 
+def _swapped(binary, off, on):
+    out = binary.copy()
+    out[list(off)], out[list(on)] = False, True
+    return out
+
+
+def _take(margin: LayoutMargin, k) -> LayoutMargin:
+    return jax.tree_util.tree_map(lambda a: a[k], margin)
+
+
 def refine_layout(space: DesignSpace, binary, lam: float,
                   settings: RefineSettings = RefineSettings(), *, symmetric: bool = False,
                   weights: DesignWeights | None = None, checkpoint=None,
@@ -213,6 +232,11 @@ def refine_layout(space: DesignSpace, binary, lam: float,
     key = _checkpoint_key(space, settings, {"kind": "refine", "lam": float(lam),
                                             "symmetric": symmetric,
                                             "binary": current.astype(int).tolist()})
+    # The horizon is fixed once (the starting layout's LCO period at the first test λ): a
+    # new duration would recompile the gradient.
+    _, period = developed_switch_on(design_reduced_model(space, current), [lam],
+                                    space.yaws[:1], space.ca, settings.settings, 1)
+    period = float(period[0])
     lam = float(lam)
     history, start = [], 0
     path = None if checkpoint is None else Path(checkpoint)
@@ -223,17 +247,12 @@ def refine_layout(space: DesignSpace, binary, lam: float,
                              "choose another file")
         current, lam, history = np.asarray(old["binary"], dtype=bool), old["lam"], old["history"]
         start = len(history)
-    # The horizon is fixed once (the starting layout's LCO period at the first test λ): a
-    # new duration would recompile the gradient.
-    _, period = developed_switch_on(design_reduced_model(space, current), [lam],
-                                    space.yaws[:1], space.ca, settings.settings, 1)
-    period = float(period[0])
     duration, window = (SETTLE_PERIODS + WINDOW_PERIODS) * period, WINDOW_PERIODS * period
     gradient = _gradient_function(space, weights, duration, window, settings.samples,
                                   settings.settings)
     margin_of = _margin_function(space, settings.phases, settings.settings)
-    stopped, ranking, offset, failures, score, margin0 = None, None, 0, 0, None, False
-    judged, value = lam, float("nan")
+    stopped, ranking, offset, failures, judged_at = None, None, 0, 0, None
+    value = float("nan")
     with tqdm(total=settings.rounds, initial=start, desc="refine layout", unit="round",
               disable=not progress) as bar:
         for step in range(start, settings.rounds):
@@ -249,39 +268,43 @@ def refine_layout(space: DesignSpace, binary, lam: float,
                     break
                 ranking, offset = ranked_swaps(g, current, channel, orbits), 0
             batch = ranking[offset:offset + settings.moves]
-            layouts = [current.copy() for _ in range(settings.moves + 1)]
-            for k, (a, b) in enumerate(batch, start=1):
-                layouts[k][list(a)] = False
-                layouts[k][list(b)] = True
+            layouts = [_swapped(current, a, b) for a, b in batch]
+            if judged_at is None:  # the current layout is not yet judged at this λ
+                layouts.insert(0, current)
+            if not layouts:
+                stopped = f"no swap left to try at lambda {lam:.1f}"
+                break
             margin = margin_of(jnp.asarray(np.stack(layouts), dtype=float), jnp.asarray(lam))
+            if judged_at is None:
+                judged_at, margin = _take(margin, 0), _take(margin, slice(1, None))
             scores = margin.score
-            score = float(scores[0])
-            best = 1 + int(np.argmin(scores[1:len(batch) + 1])) if batch else 0
+            before = float(judged_at.score)
+            best = int(np.argmin(scores)) if batch else None
             kept = None
-            if batch and scores[best] < score:
-                current, score, kept = layouts[best], float(scores[best]), batch[best - 1]
+            if batch and scores[best] < before:
+                current, judged_at, kept = layouts[-len(batch):][best], _take(margin, best), \
+                    batch[best]
                 ranking, failures = None, 0
             else:
                 offset, failures = offset + settings.moves, failures + 1
-            history.append({"round": step, "lambda": lam, "score": float(scores[0]),
+            history.append({"round": step, "lambda": lam, "score": before,
                             "best_swap_score": float(scores[best]) if batch else None,
                             "swap": None if kept is None else [list(kept[0]), list(kept[1])],
                             "log_energy": float(value)})
-            judged = lam
-            margin0 = bool(np.asarray(margin.suppressed)[best if kept else 0])
-            if margin0:
-                lam, ranking, failures = lam * settings.lambda_growth, None, 0
+            judged, score = lam, float(judged_at.score)
+            if bool(judged_at.suppressed):  # suppressed here: judge the next λ up
+                lam, ranking, failures, judged_at = lam * settings.lambda_growth, None, 0, None
             bar.update(1)
             if path is not None:
                 tmp = path.with_name(path.name + ".tmp")
                 tmp.write_text(json.dumps({"key": key, "binary": current.astype(int).tolist(),
                                            "lam": lam, "history": history}))
                 os.replace(tmp, path)
-            if failures >= settings.patience or (not batch and not margin0):
+            if failures >= settings.patience:
                 stopped = (f"no swap among the {offset} best ranked improves the score at lambda "
                            f"{lam:.1f}")
                 break
-    if score is None:  # resumed past the last round, or stopped before any batch
+    if not history or len(history) == start:  # nothing judged in this call
         judged = lam
         score = float(margin_of(jnp.asarray(current[None], dtype=float),
                                 jnp.asarray(lam)).score[0])

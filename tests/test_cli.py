@@ -228,6 +228,7 @@ def test_bad_lambda_max_arguments(capsys, extra, field):
     (["--area", "0.2", "--steps", "3", "--design-fractions", "0.9,-1"], "--design-fractions"),
     (["--area", "0.2", "--steps", "3", "--design-fractions", "0.9,x"], "--design-fractions"),
     (["--area", "0.2", "--steps", "3", "--ramp", "-1"], "--ramp"),
+    (["--area", "0.2", "--steps", "3", "--swap-rounds", "-1"], "--swap-rounds"),
 ])
 def test_bad_optimize_arguments(capsys, extra, field):
     assert cli.main(["optimize", "isotropic-ss", "--actuator", "pzt5a", *extra]) == 2

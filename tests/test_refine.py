@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import jaxflutter as jf
-from jaxflutter import design, refine
+from jaxflutter import control, design, refine
 from jaxflutter.cases import load_case
 from jaxflutter.piezo import patch_layout
 
@@ -82,7 +82,7 @@ def test_layout_margin_is_the_suppression_run_of_each_layout(space, refined):
     for k, rho in enumerate((start, result.binary)):
         rom = design.design_reduced_model(space, rho.astype(float))
         gain = jf.controller_gain(rom, lam, 0.0, space.ca, space.reference)
-        r = jf.suppression_run(rom, gain, lam, 0.0, space.ca, v_max=space.v_max,
+        r = control.suppression_run(rom, gain, lam, 0.0, space.ca, v_max=space.v_max,
                                weights=space.reference, open_loop=SETTINGS,
                                switch_on_phases=2)
         np.testing.assert_allclose(float(margin.w_max_over_h_controlled[k]),
