@@ -352,6 +352,20 @@ def phase_states(window: Trajectory, period, phases: int) -> Float[Array, "phase
     return jnp.concatenate([window.q[last], window.q_dot[last]], axis=1)
 
 
+def switch_on_points(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0,
+                     open_loop: LCOSettings = LCOSettings(), phases: int = 1):
+    """(developed LCO response, period τ, states (phases, 2n)): where the λ_max test switches
+    the controller on — the developed open-loop LCO at `phases` phases of its last period
+    (`phase_states`). The period is the LCO's, or — where the open-loop response is not a
+    settled LCO — that of the most unstable linear mode at λ."""
+    developed = lco_response(rom, lam, yaw_deg, ca, open_loop)
+    eig = jnp.linalg.eigvals(rom.linear_state_matrix(lam, yaw_deg, ca))
+    linear = jnp.abs(jnp.imag(eig[jnp.argmax(jnp.real(eig))]))
+    omega = developed.frequency_rad_s / rom.omega0
+    period = 2 * jnp.pi / jnp.where(jnp.isfinite(omega), omega, linear)
+    return developed, period, phase_states(developed.window, period, phases)
+
+
 def suppression_run(rom: ReducedModel, gain, lam, yaw_deg=0.0, ca=0.0, *, v_max,
                     weights: ControlWeights = ControlWeights(),
                     settle_periods: float = SETTLE_PERIODS,
@@ -359,9 +373,8 @@ def suppression_run(rom: ReducedModel, gain, lam, yaw_deg=0.0, ca=0.0, *, v_max,
                     open_loop: LCOSettings = LCOSettings(),
                     switch_on_phases: int = 1) -> ClosedLoopResponse:
     """One λ_max test: develop the open-loop LCO, switch on, run `settle_periods` +
-    `window_periods` LCO periods and judge the last `window_periods` (`closed_loop`). The
-    period is the developed LCO's, or — where the open-loop response is not a settled LCO —
-    that of the most unstable linear mode at λ.
+    `window_periods` LCO periods and judge the last `window_periods` (`closed_loop`); the
+    switch-on states and the period are `switch_on_points`'.
     `switch_on_phases` k > 1: switch on at k phases of the developed LCO, evenly spaced over
     its last period (the states at the window's end and j/k periods before it, nearest
     sample), all runs vmapped; suppressed only if every one is, and the response returned is
@@ -369,12 +382,8 @@ def suppression_run(rom: ReducedModel, gain, lam, yaw_deg=0.0, ca=0.0, *, v_max,
     λ_max whether a run is suppressed can depend on the phase at which the controller is
     switched on."""
     check_positive_integer("switch_on_phases", switch_on_phases)
-    developed = lco_response(rom, lam, yaw_deg, ca, open_loop)
-    eig = jnp.linalg.eigvals(rom.linear_state_matrix(lam, yaw_deg, ca))
-    linear = jnp.abs(jnp.imag(eig[jnp.argmax(jnp.real(eig))]))
-    omega = developed.frequency_rad_s / rom.omega0
-    period = 2 * jnp.pi / jnp.where(jnp.isfinite(omega), omega, linear)
-    x_on = phase_states(developed.window, period, switch_on_phases)
+    developed, period, x_on = switch_on_points(rom, lam, yaw_deg, ca, open_loop,
+                                               switch_on_phases)
 
     def run(x):
         return closed_loop(rom, gain, lam, yaw_deg, ca, v_max=v_max, weights=weights,

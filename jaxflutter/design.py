@@ -218,34 +218,22 @@ def closed_loop_objectives(space: DesignSpace, density, weights: DesignWeights, 
     return Objectives(*jax.vmap(one)(space.lams, space.yaws, space.x_on))
 
 
-def developed_switch_on(rom: ReducedModel, lams, yaws, ca,
-                        settings: LCOSettings = LCOSettings(), phases: int = 1):
-    """(states, periods): `switch_on_states` and the developed LCO's period (τ) at each
-    (λ, yaw), (m,)."""
-    r = lco_batch(rom, jnp.asarray(lams, dtype=float), jnp.asarray(yaws, dtype=float), ca,
-                  settings)
-    omega = np.asarray(r.frequency_rad_s) / float(rom.omega0)
-    if not np.all(np.isfinite(omega) & (omega > 0)):
-        raise ValueError("the open loop has no settled LCO at a design condition (lambda "
-                         f"{np.asarray(lams)[~(np.isfinite(omega) & (omega > 0))]}), no period "
-                         "to space switch-on phases over")
-    period = 2 * np.pi / omega
-    if phases == 1:
-        return jnp.concatenate([r.window.q[:, -1], r.window.q_dot[:, -1]], axis=1), period
-    states = jax.vmap(lambda w, p: phase_states(w, p, phases))(r.window, period)
-    return states.reshape(-1, states.shape[-1]), period
-
-
 def switch_on_states(rom: ReducedModel, lams, yaws, ca, settings: LCOSettings = LCOSettings(),
                      phases: int = 1) -> Float[Array, "m 2n"]:
     """The developed open-loop LCO state at each (λ, yaw): the stored switch-on states of a
     `DesignSpace`. `phases` k: k states per condition, evenly spaced over the LCO's last period
     (`phase_states`; (m k, 2n), condition-major), the first the window's last sample."""
-    if phases == 1:  # no period needed: a condition need not have settled
-        r = lco_batch(rom, jnp.asarray(lams, dtype=float), jnp.asarray(yaws, dtype=float), ca,
-                      settings)
+    r = lco_batch(rom, jnp.asarray(lams, dtype=float), jnp.asarray(yaws, dtype=float), ca,
+                  settings)
+    if phases == 1:
         return jnp.concatenate([r.window.q[:, -1], r.window.q_dot[:, -1]], axis=1)
-    return developed_switch_on(rom, lams, yaws, ca, settings, phases)[0]
+    omega = np.asarray(r.frequency_rad_s) / float(rom.omega0)
+    if not np.all(np.isfinite(omega)):
+        raise ValueError("phases: the open loop has no settled LCO at a design condition "
+                         f"(lambda {np.asarray(lams)[~np.isfinite(omega)]}), no period to "
+                         "space switch-on phases over")
+    states = jax.vmap(lambda w, p: phase_states(w, p, phases))(r.window, 2 * np.pi / omega)
+    return states.reshape(-1, states.shape[-1])
 
 
 def design_space(panel: Panel, basis: ModalBasis, material: Piezoelectric,

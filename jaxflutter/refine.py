@@ -47,14 +47,21 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from ._checks import check_positive, check_positive_integer
-from .control import ROBUST_PHASES, SETTLE_PERIODS, WINDOW_PERIODS, controller_gain, suppression_run
+from .control import (
+    ROBUST_PHASES,
+    SETTLE_PERIODS,
+    WINDOW_PERIODS,
+    controller_gain,
+    suppression_run,
+    switch_on_points,
+)
 from .design import (
     DesignSpace,
     DesignWeights,
+    _checkpoint_key,
     _mirror,
     closed_loop_objectives,
     design_reduced_model,
-    developed_switch_on,
 )
 from .simulate import LCOSettings
 
@@ -216,8 +223,6 @@ def refine_layout(space: DesignSpace, binary, lam: float,
     """Refine the 0/1 actuator layout `binary` (nelem,) by swap moves at the test λ `lam`
     (module docstring). Mirror-symmetric moves when `symmetric`. `checkpoint`: a JSON file
     written after every round; a rerun with the same inputs resumes from it."""
-    from .design import _checkpoint_key
-
     check_positive("lam", lam)
     current = np.asarray(binary, dtype=bool).copy()
     if current.shape != space.candidates.shape:
@@ -234,9 +239,9 @@ def refine_layout(space: DesignSpace, binary, lam: float,
                                             "binary": current.astype(int).tolist()})
     # The horizon is fixed once (the starting layout's LCO period at the first test λ): a
     # new duration would recompile the gradient.
-    _, period = developed_switch_on(design_reduced_model(space, current), [lam],
-                                    space.yaws[:1], space.ca, settings.settings, 1)
-    period = float(period[0])
+    _, period, _ = switch_on_points(design_reduced_model(space, current), lam, space.yaws[0],
+                                    space.ca, settings.settings)
+    period = float(period)
     lam = float(lam)
     history, start = [], 0
     path = None if checkpoint is None else Path(checkpoint)
@@ -258,7 +263,7 @@ def refine_layout(space: DesignSpace, binary, lam: float,
         for step in range(start, settings.rounds):
             if ranking is None:
                 rom = design_reduced_model(space, current)
-                x_on, _ = developed_switch_on(rom, [lam], space.yaws[:1], space.ca,
+                _, _, x_on = switch_on_points(rom, lam, space.yaws[0], space.ca,
                                               settings.settings, settings.gradient_phases)
                 (value, ok), g = gradient(jnp.asarray(current, dtype=float), x_on,
                                           jnp.asarray(lam))
