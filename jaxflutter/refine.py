@@ -251,7 +251,7 @@ def refine_layout(space: DesignSpace, binary, lam: float,
             raise ValueError(f"checkpoint: {path} belongs to another refinement; remove it or "
                              "choose another file")
         current, lam, history = np.asarray(old["binary"], dtype=bool), old["lam"], old["history"]
-        start = len(history)
+        judged, score, start = old["judged"], old["score"], len(history)
     duration, window = (SETTLE_PERIODS + WINDOW_PERIODS) * period, WINDOW_PERIODS * period
     gradient = _gradient_function(space, weights, duration, window, settings.samples,
                                   settings.settings)
@@ -303,13 +303,14 @@ def refine_layout(space: DesignSpace, binary, lam: float,
             if path is not None:
                 tmp = path.with_name(path.name + ".tmp")
                 tmp.write_text(json.dumps({"key": key, "binary": current.astype(int).tolist(),
-                                           "lam": lam, "history": history}))
+                                           "lam": lam, "judged": judged, "score": score,
+                                           "history": history}))
                 os.replace(tmp, path)
             if failures >= settings.patience:
                 stopped = (f"no swap among the {offset} best ranked improves the score at lambda "
                            f"{lam:.1f}")
                 break
-    if not history or len(history) == start:  # nothing judged in this call
+    if not history:  # nothing judged yet (the first gradient failed)
         judged = lam
         score = float(margin_of(jnp.asarray(current[None], dtype=float),
                                 jnp.asarray(lam)).score[0])

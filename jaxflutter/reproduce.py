@@ -482,13 +482,15 @@ DESIGN_ROWS = (
 )
 #: Adam steps of each design run.
 DESIGN_STEPS = 15
-#: RAMP parameters q of the actuation's density interpolation, each row run with each (0:
-#: linear; neither wins everywhere: see the design table's notes).
-DESIGN_RAMPS = (0.0, 3.0)
+#: The design variants each row runs: (RAMP q of the actuation's density interpolation,
+#: rounds of swap refinement of the 0/1 layout, `jaxflutter.refine`). q = 0: linear; neither q
+#: wins everywhere (see the design table's notes); the swaps refine the q = 0 descent.
+DESIGN_VARIANTS = ((0.0, 0), (3.0, 0), (0.0, 8))
 
 
-def _design_tag(name, actuator, yaw, ramp) -> str:
-    return f"design_{_control_tag(name, actuator, yaw)}" + (f"_ramp{ramp:g}" if ramp else "")
+def _design_tag(name, actuator, yaw, ramp, swaps=0) -> str:
+    return (f"design_{_control_tag(name, actuator, yaw)}" + (f"_ramp{ramp:g}" if ramp else "")
+            + (f"_swaps{swaps}" if swaps else ""))
 
 
 def _design_study(out: Path) -> tuple[dict, list[str]]:
@@ -498,17 +500,18 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
     from .design import OptimizeSettings
 
     data = {}
-    rows = [(*row, ramp) for row in DESIGN_ROWS for ramp in DESIGN_RAMPS]
-    for name, actuator, yaw, ramp in tqdm(rows, desc="layout design", unit="run"):
+    rows = [(*row, *variant) for row in DESIGN_ROWS for variant in DESIGN_VARIANTS]
+    for name, actuator, yaw, ramp, swaps in tqdm(rows, desc="layout design", unit="run"):
         case = load_case(name)
         if yaw is not None:
             case = case.replace(yaw=yaw)
         if case.basis == MULTI_YAW_BASIS:
             case = case.replace(basis=PATCHED_YAW_BASIS)
-        tag = _design_tag(name, actuator, yaw, ramp)
+        tag = _design_tag(name, actuator, yaw, ramp, swaps)
         area = PAPER_CONTROL[(name, actuator)][0]
         key = json.loads(json.dumps({"case": case.inputs(), "actuator": actuator, "area": area,
-                                     "steps": DESIGN_STEPS, "actuation_ramp": ramp}))
+                                     "steps": DESIGN_STEPS, "actuation_ramp": ramp,
+                                     **({"swap_rounds": swaps} if swaps else {})}))
         saved = out / f"{tag}.json"
         old = json.loads(saved.read_text()) if saved.exists() else {}
         if old.get("key") == key:
@@ -520,7 +523,7 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
                                      checkpoint=str(out / f"{tag}_checkpoint.npz"),
                                      plot=str(out / f"{tag}.png"),
                                      settings=OptimizeSettings(steps=DESIGN_STEPS),
-                                     actuation_ramp=ramp)
+                                     actuation_ramp=ramp, swap_rounds=swaps)
         except ValueError as err:  # e.g. the initial design's closed loop fails
             result = {"error": str(err), "inputs": case.inputs()}
         saved.write_text(json.dumps({"key": key, "result": result}, indent=2))
@@ -533,17 +536,21 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
              "τ = 2 plus the residual RMS w/h (smooth saturation, fixed-step Dopri8, reverse "
              "mode); rounded to 0/1 and evaluated with the hard clip exactly as the gain-norm "
              "layout (λ_max redesigned at each λ). At the design λ: W/h after control and the "
-             "peak applied (demanded) voltage of both.", "",
-             "| case | actuator | yaw | RAMP q | area | λ_max gain-norm | λ_max optimised | "
-             f"change | phase-robust ({ROBUST_PHASES} switch-on phases) gain-norm → optimised "
-             "(change) | λ_cr gain-norm / optimised | at design λ: W/h, V peak (demanded) "
-             "gain-norm | optimised |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for name, actuator, yaw, ramp in rows:
-        r = data[_design_tag(name, actuator, yaw, ramp)]
+             "peak applied (demanded) voltage of both. Swap rounds N > 0: the 0/1 layout then "
+             "refined by up to N rounds of swap moves ranked by the log-energy gradient and "
+             "judged by the phase-robust λ_max test just above the gain-norm layout's "
+             "(`jaxflutter.refine`), from the better of the rounded and the gain-norm layout.",
+             "",
+             "| case | actuator | yaw | RAMP q | swap rounds | area | λ_max gain-norm | "
+             f"λ_max optimised | change | phase-robust ({ROBUST_PHASES} switch-on phases) "
+             "gain-norm → optimised (change) | λ_cr gain-norm / optimised | at design λ: W/h, "
+             "V peak (demanded) gain-norm | optimised |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for name, actuator, yaw, ramp, swaps in rows:
+        r = data[_design_tag(name, actuator, yaw, ramp, swaps)]
         if "error" in r:
-            lines.append(f"| {name} | {actuator} | {r['inputs']['yaw']:g} | {ramp:g} | — | "
-                         f"failed: {r['error']} | | | | | | |")
+            lines.append(f"| {name} | {actuator} | {r['inputs']['yaw']:g} | {ramp:g} | {swaps} "
+                         f"| — | failed: {r['error']} | | | | | | |")
             continue
         at = r["at_design_lambda"]
         robust, robust_gain_norm = (r["lambda_max_optimized_robust"],
@@ -553,7 +560,7 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
             return (f"{_fmt(d['w_max_over_h_controlled'], '.1e')}, "
                     f"{_fmt(d['v_peak'], '.0f')} ({_fmt(d['v_peak_demanded'], '.0f')}) V")
 
-        lines.append(f"| {name} | {actuator} | {r['inputs']['yaw']:g} | {ramp:g} | "
+        lines.append(f"| {name} | {actuator} | {r['inputs']['yaw']:g} | {ramp:g} | {swaps} | "
                      f"{r['area']:.3f} | "
                      f"{r['lambda_max_gain_norm']:.1f} | {r['lambda_max_optimized']:.1f} | "
                      f"{r['lambda_max_optimized'] / r['lambda_max_gain_norm'] - 1:+.1%} | "

@@ -75,28 +75,13 @@ def refined(space, tmp_path_factory):
     return start, settings, path, result
 
 
-def test_layout_margin_is_the_suppression_run_of_each_layout(space, refined):
-    start, _, _, result = refined
-    lam = 1000.0
-    margin = refine.layout_margin(space, np.stack([start, result.binary]), lam, 2, SETTINGS)
-    for k, rho in enumerate((start, result.binary)):
-        rom = design.design_reduced_model(space, rho.astype(float))
-        gain = jf.controller_gain(rom, lam, 0.0, space.ca, space.reference)
-        r = control.suppression_run(rom, gain, lam, 0.0, space.ca, v_max=space.v_max,
-                               weights=space.reference, open_loop=SETTINGS,
-                               switch_on_phases=2)
-        np.testing.assert_allclose(float(margin.w_max_over_h_controlled[k]),
-                                   float(r.w_max_over_h_controlled), rtol=1e-8)
-        assert bool(margin.suppressed[k]) == bool(r.suppressed)
-
-
 def test_refinement_keeps_area_channels_and_a_better_score(space, refined):
     start, settings, path, result = refined
     assert result.binary.sum() == start.sum()
     channel = np.asarray(space.actuator_channel)
     assert set(channel[result.binary]) == set(channel[start])
     (entry,) = result.history
-    assert entry["lambda"] == 1000.0 and np.isfinite(entry["log_energy"])
+    assert entry["lambda"] == result.lam == 1000.0 and np.isfinite(entry["log_energy"])
     if entry["swap"] is None:  # no better swap: the layout stays
         assert np.array_equal(result.binary, start)
         assert entry["best_swap_score"] >= entry["score"]
@@ -104,12 +89,25 @@ def test_refinement_keeps_area_channels_and_a_better_score(space, refined):
         (off,), (on,) = entry["swap"]
         assert start[off] and not start[on] and result.binary[on] and not result.binary[off]
         assert entry["best_swap_score"] < entry["score"]
-    margin = refine.layout_margin(space, result.binary[None], result.lam, 2, SETTINGS)
-    np.testing.assert_allclose(result.score, margin.score[0], rtol=1e-8)
-    # A rerun resumes from the checkpoint: nothing left to do, the same layout.
+    # The scores are the λ_max test's: the batched test of both layouts against a direct
+    # `suppression_run` of the start, and the search's own record of both.
+    margin = refine.layout_margin(space, np.stack([start, result.binary]), 1000.0, 2, SETTINGS)
+    np.testing.assert_allclose(margin.score, [entry["score"], result.score], rtol=1e-8)
+    rom = design.design_reduced_model(space, start.astype(float))
+    gain = jf.controller_gain(rom, 1000.0, 0.0, space.ca, space.reference)
+    r = control.suppression_run(rom, gain, 1000.0, 0.0, space.ca, v_max=space.v_max,
+                                weights=space.reference, open_loop=SETTINGS, switch_on_phases=2)
+    np.testing.assert_allclose(float(margin.w_max_over_h_controlled[0]),
+                               float(r.w_max_over_h_controlled), rtol=1e-8)
+    assert bool(margin.suppressed[0]) == bool(r.suppressed)
+
+
+def test_refinement_resumes_from_its_checkpoint(space, refined):
+    start, settings, path, result = refined
     again = refine.refine_layout(space, start, 1000.0, settings, checkpoint=path,
-                                 progress=False)
+                                 progress=False)  # nothing left to do: the same result
     assert np.array_equal(again.binary, result.binary) and again.history == result.history
+    assert (again.lam, again.score) == (result.lam, result.score)
     other = path.with_name("other.json")
     other.write_text(json.dumps({"key": "another run"}))
     with pytest.raises(ValueError, match="checkpoint"):

@@ -33,13 +33,15 @@ def test_reproduce_quick_writes_summary(tmp_path):
 
 def test_design_table_from_stubbed_runs(tmp_path, monkeypatch):
     """The `reproduce --all` design table (never run whole in the suite: hours) from stubbed
-    design runs: every row × RAMP q, the phase-robust column, a failed row, and the cache."""
+    design runs: every row × variant (RAMP q, swap rounds), the phase-robust column, a failed
+    row, and the cache."""
     from jaxflutter import reproduce
 
     calls = []
 
     def fake(case, actuator, area, steps, **kwargs):
-        calls.append((case.name, float(case.yaw), kwargs["actuation_ramp"]))
+        calls.append((case.name, float(case.yaw), kwargs["actuation_ramp"],
+                      kwargs["swap_rounds"]))
         if case.name == "composite-clamped-yaw" and kwargs["actuation_ramp"]:
             raise ValueError("the initial design's closed loop fails")
         side = {"w_max_over_h_controlled": 1e-5, "v_peak": 800.0, "v_peak_demanded": 900.0}
@@ -52,7 +54,8 @@ def test_design_table_from_stubbed_runs(tmp_path, monkeypatch):
     monkeypatch.setattr(cli, "optimize_report", fake)
     data, lines = reproduce._design_study(tmp_path)
     rows = [line for line in lines if line.startswith("| ") and "---" not in line][1:]
-    assert len(rows) == len(reproduce.DESIGN_ROWS) * len(reproduce.DESIGN_RAMPS) == len(calls)
+    assert len(rows) == len(reproduce.DESIGN_ROWS) * len(reproduce.DESIGN_VARIANTS) == len(calls)
+    assert len(set(calls)) == len(calls)  # every variant its own run
     assert sum("failed: the initial design's closed loop fails" in r for r in rows) == 1
     assert sum("+10.0% | 900.0 → 1035.0 (+15.0%)" in r for r in rows) == len(rows) - 1
     assert all(r.count("|") == rows[0].count("|") for r in rows)
