@@ -469,7 +469,8 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
         binary, refined = result.binary, None
         if swap_rounds:
             refined = _refine(space, {"descent": result.binary, "gain_norm": act},
-                              robust["gain_norm"]["lambda_max"], swap_rounds, symmetric,
+                              robust["gain_norm"]["lambda_max"], gain_norm["lambda_cr"],
+                              swap_rounds, symmetric,
                               None if checkpoint is None else f"{checkpoint}.refine.json",
                               progress)
             binary = np.asarray(refined.pop("binary"))
@@ -519,21 +520,26 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
         return report
 
 
-def _refine(space, starts: dict, lambda_max_robust: float, rounds: int, symmetric: bool,
-            checkpoint, progress: bool) -> dict:
+def _refine(space, starts: dict, lambda_max_robust: float, lambda_cr: float, rounds: int,
+            symmetric: bool, checkpoint, progress: bool) -> dict:
     """`optimize_report`'s swap refinement (`jaxflutter.refine`) from the better-scoring of
-    the `starts` layouts at `lambda_growth` × `lambda_max_robust`; a plain-data record."""
+    the `starts` layouts at `lambda_growth` × `lambda_max_robust`, guarded at λ_max's
+    bracketing points below it (from `lambda_cr`: a layout failing at one of them has its λ_max
+    there, whatever it does higher up); a plain-data record."""
+    from .control import BRACKET_GROWTH, BRACKET_START
     from .refine import RefineSettings, layout_margin, refine_layout
 
     settings = RefineSettings(rounds=rounds)
     lam = settings.lambda_growth * lambda_max_robust
+    guards = BRACKET_START * lambda_cr * BRACKET_GROWTH ** np.arange(64)
+    guards = guards[guards < lam].tolist()
     names = list(starts)
     scores = layout_margin(space, np.stack([starts[k] for k in names]).astype(float), lam,
                            settings.phases, settings.settings).score
     start = names[int(np.argmin(scores))]
-    r = refine_layout(space, starts[start], lam, settings, symmetric=symmetric,
+    r = refine_layout(space, starts[start], lam, settings, symmetric=symmetric, guards=guards,
                       checkpoint=checkpoint, progress=progress)
-    return {"binary": r.binary.tolist(), "start": start, "lambda_test": lam,
+    return {"binary": r.binary.tolist(), "start": start, "lambda_test": lam, "guards": guards,
             "start_scores": {k: _finite_or_none(v) for k, v in zip(names, scores)},
             "lambda": r.lam, "score": _finite_or_none(r.score), "history": r.history,
             "stopped": r.stopped, "settings": repr(settings),

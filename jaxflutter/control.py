@@ -304,7 +304,12 @@ class LambdaMax:
         return dataclasses.asdict(self)
 
 
-def suppression_boundary(suppressed, lam_start: float, *, growth: float = 1.25,
+#: λ_max's bracketing (DESIGN.md): from `BRACKET_START` × λ_cr upward by × `BRACKET_GROWTH`.
+BRACKET_START = 1.1
+BRACKET_GROWTH = 1.25
+
+
+def suppression_boundary(suppressed, lam_start: float, *, growth: float = BRACKET_GROWTH,
                          rtol: float = 5e-3, lam_limit: float = 1e5):
     """The largest λ ≥ `lam_start` with `suppressed(λ)` True, for a predicate that is True up to
     a boundary and False beyond: bracket by multiplying λ by `growth`, then bisect to `rtol`.
@@ -449,7 +454,8 @@ def suppression_sweep(rom: ReducedModel, lams, *, v_max: float, yaw_deg: float =
 
 def lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float, yaw_deg: float = 0.0,
                ca: float = 0.0, weights: ControlWeights = ControlWeights(),
-               design_lam: float | None = None, start: float = 1.1, rtol: float = 5e-3,
+               design_lam: float | None = None, start: float = BRACKET_START,
+               rtol: float = 5e-3,
                check_points: int = 0, **run_options) -> LambdaMax:
     """λ_max (DESIGN.md): at each λ, develop the open-loop LCO, switch LQR + EKF on, clip at
     `v_max`, and call the run suppressed if W_max/h < 0.01 over the last `WINDOW_PERIODS`

@@ -25,9 +25,16 @@ rounding). Each round, at the test λ:
    λ_max test (`layout_margin`: the layout's own LCO at the test λ, hard clip at V_max, the
    controller redesigned at λ, `phases` switch-on phases; the score is the worst phase's
    W_max/h over the judged window, a failed run scoring +∞);
-4. the best swap is kept if it lowers the score; if none does, the next `moves` of the same
-   ranking are tried, and the search ends after `patience` batches without a better one.
+4. the best swap is kept if it lowers the score and the swapped layout also passes the λ_max
+   test at every guard λ (the caller's, e.g. λ_max's bracketing points, and each test λ the
+   layout has passed) — else the next better one; if none is kept, the next `moves` of the
+   same ranking are tried, and the search ends after `patience` batches without one kept.
    When the current layout suppresses at the test λ, the test λ grows by `lambda_growth`.
+
+**Why guards.** λ_max is the first failure going up, and suppression is not monotone in λ:
+unguarded, one mirror-pair swap took the isotropic gain-norm layout from W/h 0.59 to 0.013
+at λ = 2291 while its λ_max fell from 2224.6 to 1282.1 (it fails near λ_max's bracketing
+point 1287).
 
 The reduced basis stays the design space's (fixed); the final layout's λ_max with its own
 basis is the caller's evaluation (`jaxflutter.cli.optimize_report`).
@@ -218,10 +225,12 @@ def _take(margin: LayoutMargin, k) -> LayoutMargin:
 
 def refine_layout(space: DesignSpace, binary, lam: float,
                   settings: RefineSettings = RefineSettings(), *, symmetric: bool = False,
-                  weights: DesignWeights | None = None, checkpoint=None,
+                  guards=(), weights: DesignWeights | None = None, checkpoint=None,
                   progress: bool = True) -> RefineResult:
     """Refine the 0/1 actuator layout `binary` (nelem,) by swap moves at the test λ `lam`
-    (module docstring). Mirror-symmetric moves when `symmetric`. `checkpoint`: a JSON file
+    (module docstring). Mirror-symmetric moves when `symmetric`. `guards`: λ below `lam` at
+    which a swap is kept only if the swapped layout also passes the λ_max test (each test λ
+    the layout has passed joins them). `checkpoint`: a JSON file
     written after every round; a rerun with the same inputs resumes from it."""
     check_positive("lam", lam)
     current = np.asarray(binary, dtype=bool).copy()
@@ -234,8 +243,11 @@ def refine_layout(space: DesignSpace, binary, lam: float,
                else weights)
     orbits = _orbits(space, symmetric)
     channel = np.asarray(space.actuator_channel)
+    guards = sorted(float(g) for g in guards)
+    for g in guards:
+        check_positive("guards", g)
     key = _checkpoint_key(space, settings, {"kind": "refine", "lam": float(lam),
-                                            "symmetric": symmetric,
+                                            "symmetric": symmetric, "guards": guards,
                                             "binary": current.astype(int).tolist()})
     # The horizon is fixed once (the starting layout's LCO period at the first test λ): a
     # new duration would recompile the gradient.
@@ -251,7 +263,7 @@ def refine_layout(space: DesignSpace, binary, lam: float,
             raise ValueError(f"checkpoint: {path} belongs to another refinement; remove it or "
                              "choose another file")
         current, lam, history = np.asarray(old["binary"], dtype=bool), old["lam"], old["history"]
-        judged, score, start = old["judged"], old["score"], len(history)
+        judged, score, guards, start = old["judged"], old["score"], old["guards"], len(history)
     duration, window = (SETTLE_PERIODS + WINDOW_PERIODS) * period, WINDOW_PERIODS * period
     gradient = _gradient_function(space, weights, duration, window, settings.samples,
                                   settings.settings)
@@ -284,27 +296,35 @@ def refine_layout(space: DesignSpace, binary, lam: float,
                 judged_at, margin = _take(margin, 0), _take(margin, slice(1, None))
             scores = margin.score
             before = float(judged_at.score)
-            best = int(np.argmin(scores)) if batch else None
-            kept = None
-            if batch and scores[best] < before:
-                current, judged_at, kept = layouts[-len(batch):][best], _take(margin, best), \
-                    batch[best]
-                ranking, failures = None, 0
-            else:
+            kept, vetoed = None, []
+            swapped = layouts[-len(batch):] if batch else []
+            for k in np.argsort(scores):  # better swaps first, kept if they pass the guards
+                if not scores[k] < before:
+                    break
+                failed = next((g for g in guards if not bool(
+                    margin_of(jnp.asarray(swapped[k][None], dtype=float),
+                              jnp.asarray(g)).suppressed[0])), None)
+                if failed is None:
+                    current, judged_at, kept = swapped[k], _take(margin, int(k)), batch[k]
+                    ranking, failures = None, 0
+                    break
+                vetoed.append([[list(batch[k][0]), list(batch[k][1])], failed])
+            if kept is None:
                 offset, failures = offset + settings.moves, failures + 1
             history.append({"round": step, "lambda": lam, "score": before,
-                            "best_swap_score": float(scores[best]) if batch else None,
+                            "best_swap_score": float(np.min(scores)) if batch else None,
                             "swap": None if kept is None else [list(kept[0]), list(kept[1])],
-                            "log_energy": float(value)})
+                            "vetoed": vetoed, "log_energy": float(value)})
             judged, score = lam, float(judged_at.score)
             if bool(judged_at.suppressed):  # suppressed here: judge the next λ up
+                guards = sorted({*guards, lam})
                 lam, ranking, failures, judged_at = lam * settings.lambda_growth, None, 0, None
             bar.update(1)
             if path is not None:
                 tmp = path.with_name(path.name + ".tmp")
                 tmp.write_text(json.dumps({"key": key, "binary": current.astype(int).tolist(),
                                            "lam": lam, "judged": judged, "score": score,
-                                           "history": history}))
+                                           "guards": guards, "history": history}))
                 os.replace(tmp, path)
             if failures >= settings.patience:
                 stopped = (f"no swap among the {offset} best ranked improves the score at lambda "

@@ -70,8 +70,8 @@ def refined(space, tmp_path_factory):
     start = _layout(space, [0, 6, 12, 5, 11, 17])
     settings = refine.RefineSettings(rounds=1, moves=2, phases=2, gradient_phases=1,
                                      samples=400, settings=SETTINGS)
-    result = refine.refine_layout(space, start, 1000.0, settings, checkpoint=path,
-                                  progress=False)
+    result = refine.refine_layout(space, start, 1000.0, settings, guards=(900.0,),
+                                  checkpoint=path, progress=False)
     return start, settings, path, result
 
 
@@ -82,13 +82,21 @@ def test_refinement_keeps_area_channels_and_a_better_score(space, refined):
     assert set(channel[result.binary]) == set(channel[start])
     (entry,) = result.history
     assert entry["lambda"] == result.lam == 1000.0 and np.isfinite(entry["log_energy"])
-    if entry["swap"] is None:  # no better swap: the layout stays
+    for swap, guard in entry["vetoed"]:  # better at 1000, but failing at the guard λ
+        assert guard == 900.0
+        (off,), (on,) = swap
+        vetoed = start.copy()
+        vetoed[off], vetoed[on] = False, True
+        assert not refine.layout_margin(space, vetoed[None], 900.0, 2, SETTINGS).suppressed[0]
+    if entry["swap"] is None:  # no better swap that passes the guard: the layout stays
         assert np.array_equal(result.binary, start)
-        assert entry["best_swap_score"] >= entry["score"]
+        assert entry["best_swap_score"] >= entry["score"] or entry["vetoed"]
     else:
         (off,), (on,) = entry["swap"]
         assert start[off] and not start[on] and result.binary[on] and not result.binary[off]
-        assert entry["best_swap_score"] < entry["score"]
+        assert entry["best_swap_score"] <= result.score < entry["score"]
+        assert refine.layout_margin(space, result.binary[None], 900.0, 2,
+                                    SETTINGS).suppressed[0]
     # The scores are the λ_max test's: the batched test of both layouts against a direct
     # `suppression_run` of the start, and the search's own record of both.
     margin = refine.layout_margin(space, np.stack([start, result.binary]), 1000.0, 2, SETTINGS)
@@ -104,14 +112,15 @@ def test_refinement_keeps_area_channels_and_a_better_score(space, refined):
 
 def test_refinement_resumes_from_its_checkpoint(space, refined):
     start, settings, path, result = refined
-    again = refine.refine_layout(space, start, 1000.0, settings, checkpoint=path,
-                                 progress=False)  # nothing left to do: the same result
+    again = refine.refine_layout(space, start, 1000.0, settings, guards=(900.0,),
+                                 checkpoint=path, progress=False)  # nothing left: the same
     assert np.array_equal(again.binary, result.binary) and again.history == result.history
     assert (again.lam, again.score) == (result.lam, result.score)
     other = path.with_name("other.json")
     other.write_text(json.dumps({"key": "another run"}))
     with pytest.raises(ValueError, match="checkpoint"):
-        refine.refine_layout(space, start, 1000.0, settings, checkpoint=other, progress=False)
+        refine.refine_layout(space, start, 1000.0, settings, guards=(900.0,), checkpoint=other,
+                             progress=False)
 
 
 @pytest.mark.parametrize("kwargs, field", [({"rounds": 0}, "rounds"), ({"moves": 0}, "moves"),
