@@ -468,7 +468,7 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
                                                  switch_on_phases=ROBUST_PHASES)}
         binary, refined = result.binary, None
         if swap_rounds:
-            refined = _refine(space, {"descent": result.binary, "gain_norm": act},
+            refined = _refine(case, space, {"descent": result.binary, "gain_norm": act},
                               robust["gain_norm"]["lambda_max"], gain_norm["lambda_cr"],
                               swap_rounds, symmetric,
                               None if checkpoint is None else f"{checkpoint}.refine.json",
@@ -520,14 +520,19 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
         return report
 
 
-def _refine(space, starts: dict, lambda_max_robust: float, lambda_cr: float, rounds: int,
-            symmetric: bool, checkpoint, progress: bool) -> dict:
+def _refine(case: Case, space, starts: dict, lambda_max_robust: float, lambda_cr: float,
+            rounds: int, symmetric: bool, checkpoint, progress: bool) -> dict:
     """`optimize_report`'s swap refinement (`jaxflutter.refine`) from the better-scoring of
     the `starts` layouts at `lambda_growth` × `lambda_max_robust`, guarded at λ_max's
     bracketing points below it (from `lambda_cr`: a layout failing at one of them has its λ_max
-    there, whatever it does higher up); a plain-data record."""
+    there, whatever it does higher up), each layout judged on its own basis (the case's, as
+    `lambda_max_report` evaluates it); a plain-data record."""
     from .control import BRACKET_GROWTH, BRACKET_START
     from .refine import RefineSettings, layout_margin, refine_layout
+    from .rom import modal_basis
+
+    def basis_of(model):
+        return modal_basis(model, case.basis, float(case.yaw))
 
     settings = RefineSettings(rounds=rounds)
     lam = settings.lambda_growth * lambda_max_robust
@@ -535,10 +540,10 @@ def _refine(space, starts: dict, lambda_max_robust: float, lambda_cr: float, rou
     guards = guards[guards < lam].tolist()
     names = list(starts)
     scores = layout_margin(space, np.stack([starts[k] for k in names]).astype(float), lam,
-                           settings.phases, settings.settings).score
+                           settings.phases, settings.settings, basis_of).score
     start = names[int(np.argmin(scores))]
     r = refine_layout(space, starts[start], lam, settings, symmetric=symmetric, guards=guards,
-                      checkpoint=checkpoint, progress=progress)
+                      basis_of=basis_of, checkpoint=checkpoint, progress=progress)
     return {"binary": r.binary.tolist(), "start": start, "lambda_test": lam, "guards": guards,
             "start_scores": {k: _finite_or_none(v) for k, v in zip(names, scores)},
             "lambda": r.lam, "score": _finite_or_none(r.score), "history": r.history,

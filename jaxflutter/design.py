@@ -142,10 +142,8 @@ def actuator_layout(space: DesignSpace, density) -> PatchLayout:
                        space.n_actuators, 0, space.sensors.embedded_depth)
 
 
-def design_reduced_model(space: DesignSpace, density, actuation_ramp=None) -> ReducedModel:
-    """The patched panel at `density` (actuators) plus the fixed sensors, projected on the
-    fixed basis, with its actuation and sensing. Differentiable in `density`. `actuation_ramp`
-    overrides `space.actuation_ramp` (it may be traced: a continuation schedule)."""
+def design_panel_model(space: DesignSpace, density):
+    """The FE model of the panel with the actuators at `density` and the fixed sensors."""
     actuators = actuator_layout(space, density)
     sensed = jnp.where(jnp.asarray(space.sensors.covered), space.sensors.density, 0.0)
     total = PatchLayout(space.material, space.fibre_angle,
@@ -153,7 +151,15 @@ def design_reduced_model(space: DesignSpace, density, actuation_ramp=None) -> Re
                         space.actuator_channel, space.sensors.sensor_channel,
                         space.sensors.mesh, space.n_actuators, space.sensors.n_sensors,
                         space.sensors.embedded_depth)
-    model = assemble_with_patches(space.panel, total)
+    return assemble_with_patches(space.panel, total)
+
+
+def design_reduced_model(space: DesignSpace, density, actuation_ramp=None) -> ReducedModel:
+    """The patched panel at `density` (actuators) plus the fixed sensors, projected on the
+    fixed basis, with its actuation and sensing. Differentiable in `density`. `actuation_ramp`
+    overrides `space.actuation_ramp` (it may be traced: a continuation schedule)."""
+    actuators = actuator_layout(space, density)
+    model = design_panel_model(space, density)
     q = space.actuation_ramp if actuation_ramp is None else actuation_ramp
     authority = eqx.tree_at(lambda a: a.density, actuators,
                             actuators.density / (1.0 + q * (1.0 - actuators.density)))

@@ -68,6 +68,7 @@ from .design import (
     _checkpoint_key,
     _mirror,
     closed_loop_objectives,
+    design_panel_model,
     design_reduced_model,
 )
 from .simulate import LCOSettings
@@ -128,10 +129,10 @@ class LayoutMargin(eqx.Module):
                         np.inf)
 
 
-def _margin_function(space: DesignSpace, phases: int, settings: LCOSettings):
-    """`layout_margin` compiled for `space` (closed over: its layout data stay concrete)."""
-    def one(rho, lam):
-        rom = design_reduced_model(space, rho)
+def _margin_function(space: DesignSpace, phases: int, settings: LCOSettings, basis_of=None):
+    """`layout_margin` for `space` (closed over: its layout data stay concrete)."""
+    @eqx.filter_jit
+    def one(rom, lam):
         gain = controller_gain(rom, lam, space.yaws[0], space.ca, space.reference)
         r = suppression_run(rom, gain, lam, space.yaws[0], space.ca, v_max=space.v_max,
                             weights=space.reference, open_loop=settings,
@@ -139,27 +140,38 @@ def _margin_function(space: DesignSpace, phases: int, settings: LCOSettings):
         return LayoutMargin(r.suppressed, r.success, r.w_max_over_h_controlled,
                             r.v_peak_demanded)
 
-    one = jax.jit(one)
+    fixed = jax.jit(lambda rho: design_reduced_model(space, rho))
+
+    def rom_of(rho):
+        if basis_of is None:
+            return fixed(rho)
+        basis = basis_of(design_panel_model(space, rho))
+        # The basis' static fields (its condition number) would recompile the test per layout.
+        basis = dataclasses.replace(basis, kind=space.basis.kind,
+                                    condition=space.basis.condition)
+        return design_reduced_model(eqx.tree_at(lambda s: s.basis, space, basis), rho)
 
     def batch(densities, lam):
-        # One compiled layout at a time: vmapping the whole λ_max test over layouts hung in
-        # XLA:CPU here (idle, blocked on the executable; jax 0.10.2, 2 cores), and on two cores a
+        # One layout at a time: vmapping the whole λ_max test over layouts hung in XLA:CPU
+        # here (idle, blocked on the executable; jax 0.10.2, 2 cores), and on two cores a
         # batch buys little.
-        runs = [one(rho, lam) for rho in densities]
+        runs = [one(rom_of(rho), lam) for rho in densities]
         return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *runs)
 
     return batch
 
 
 def layout_margin(space: DesignSpace, densities, lam: float, phases: int = ROBUST_PHASES,
-                  settings: LCOSettings = LCOSettings()) -> LayoutMargin:
+                  settings: LCOSettings = LCOSettings(), basis_of=None) -> LayoutMargin:
     """The phase-robust λ_max test (`jaxflutter.control.suppression_run`) of each layout of
-    `densities` (B, nelem) at `lam`, on the space's fixed basis at its first yaw, with the
-    space's reference weights and V_max (hard clip)."""
+    `densities` (B, nelem) at `lam`, at the space's first yaw, with the space's reference
+    weights and V_max (hard clip); on the space's fixed basis, or with `basis_of` (FE model →
+    `ModalBasis`) on each layout's own (as λ_max is evaluated: the basis can change the
+    model's open loop qualitatively — module docstring)."""
     check_positive("lam", lam)
     check_positive_integer("phases", phases)
     rho = jnp.atleast_2d(jnp.asarray(densities, dtype=float))
-    return _margin_function(space, phases, settings)(rho, jnp.asarray(float(lam)))
+    return _margin_function(space, phases, settings, basis_of)(rho, jnp.asarray(float(lam)))
 
 
 def _gradient_function(space: DesignSpace, weights: DesignWeights, duration: float,
@@ -225,12 +237,14 @@ def _take(margin: LayoutMargin, k) -> LayoutMargin:
 
 def refine_layout(space: DesignSpace, binary, lam: float,
                   settings: RefineSettings = RefineSettings(), *, symmetric: bool = False,
-                  guards=(), weights: DesignWeights | None = None, checkpoint=None,
-                  progress: bool = True) -> RefineResult:
+                  guards=(), basis_of=None, weights: DesignWeights | None = None,
+                  checkpoint=None, progress: bool = True) -> RefineResult:
     """Refine the 0/1 actuator layout `binary` (nelem,) by swap moves at the test λ `lam`
     (module docstring). Mirror-symmetric moves when `symmetric`. `guards`: λ below `lam` at
     which a swap is kept only if the swapped layout also passes the λ_max test (each test λ
-    the layout has passed joins them). `checkpoint`: a JSON file
+    the layout has passed joins them). `basis_of` (FE model → `ModalBasis`): judge each layout
+    on its own basis, as λ_max is evaluated (default: the space's fixed basis; the ranking
+    gradient always uses it). `checkpoint`: a JSON file
     written after every round; a rerun with the same inputs resumes from it."""
     check_positive("lam", lam)
     current = np.asarray(binary, dtype=bool).copy()
@@ -248,6 +262,7 @@ def refine_layout(space: DesignSpace, binary, lam: float,
         check_positive("guards", g)
     key = _checkpoint_key(space, settings, {"kind": "refine", "lam": float(lam),
                                             "symmetric": symmetric, "guards": guards,
+                                            "own_basis": basis_of is not None,
                                             "binary": current.astype(int).tolist()})
     # The horizon is fixed once (the starting layout's LCO period at the first test λ): a
     # new duration would recompile the gradient.
@@ -267,7 +282,7 @@ def refine_layout(space: DesignSpace, binary, lam: float,
     duration, window = (SETTLE_PERIODS + WINDOW_PERIODS) * period, WINDOW_PERIODS * period
     gradient = _gradient_function(space, weights, duration, window, settings.samples,
                                   settings.settings)
-    margin_of = _margin_function(space, settings.phases, settings.settings)
+    margin_of = _margin_function(space, settings.phases, settings.settings, basis_of)
     stopped, ranking, offset, failures, judged_at = None, None, 0, 0, None
     value = float("nan")
     with tqdm(total=settings.rounds, initial=start, desc="refine layout", unit="round",

@@ -71,8 +71,12 @@ def refined(space, tmp_path_factory):
     settings = refine.RefineSettings(rounds=1, moves=2, phases=2, gradient_phases=1,
                                      samples=400, settings=SETTINGS)
     result = refine.refine_layout(space, start, 1000.0, settings, guards=(900.0,),
-                                  checkpoint=path, progress=False)
+                                  basis_of=_own_basis, checkpoint=path, progress=False)
     return start, settings, path, result
+
+
+def _own_basis(model):
+    return jf.aeroelastic_modes(model, 2, 0.0)
 
 
 def test_refinement_keeps_area_channels_and_a_better_score(space, refined):
@@ -87,7 +91,8 @@ def test_refinement_keeps_area_channels_and_a_better_score(space, refined):
         (off,), (on,) = swap
         vetoed = start.copy()
         vetoed[off], vetoed[on] = False, True
-        assert not refine.layout_margin(space, vetoed[None], 900.0, 2, SETTINGS).suppressed[0]
+        assert not refine.layout_margin(space, vetoed[None], 900.0, 2, SETTINGS,
+                                        _own_basis).suppressed[0]
     if entry["swap"] is None:  # no better swap that passes the guard: the layout stays
         assert np.array_equal(result.binary, start)
         assert entry["best_swap_score"] >= entry["score"] or entry["vetoed"]
@@ -95,13 +100,20 @@ def test_refinement_keeps_area_channels_and_a_better_score(space, refined):
         (off,), (on,) = entry["swap"]
         assert start[off] and not start[on] and result.binary[on] and not result.binary[off]
         assert entry["best_swap_score"] <= result.score < entry["score"]
-        assert refine.layout_margin(space, result.binary[None], 900.0, 2,
-                                    SETTINGS).suppressed[0]
-    # The scores are the λ_max test's: the batched test of both layouts against a direct
-    # `suppression_run` of the start, and the search's own record of both.
-    margin = refine.layout_margin(space, np.stack([start, result.binary]), 1000.0, 2, SETTINGS)
+        assert refine.layout_margin(space, result.binary[None], 900.0, 2, SETTINGS,
+                                    _own_basis).suppressed[0]
+    # The scores are the λ_max test's on each layout's own basis: the batched test of both
+    # layouts, the search's own record of both, and a direct `suppression_run` of the start
+    # built as `lambda-max` builds it (patch layout → patched panel → its AEMs → ROM).
+    margin = refine.layout_margin(space, np.stack([start, result.binary]), 1000.0, 2, SETTINGS,
+                                  _own_basis)
     np.testing.assert_allclose(margin.score, [entry["score"], result.score], rtol=1e-8)
-    rom = design.design_reduced_model(space, start.astype(float))
+    layout = patch_layout(MESH, jf.pzt5a(), [[(0, 0), (0, 1), (0, 2)], [(5, 0), (5, 1), (5, 2)]],
+                          [[(4, 2), (4, 3)]])
+    model = jf.assemble_with_patches(space.panel, layout)
+    rom = jf.reduced_model(model, _own_basis(model),
+                           actuator_coupling=jf.actuator_coupling(model, layout),
+                           sensor_coupling=jf.sensor_coupling(model, layout))
     gain = jf.controller_gain(rom, 1000.0, 0.0, space.ca, space.reference)
     r = control.suppression_run(rom, gain, 1000.0, 0.0, space.ca, v_max=space.v_max,
                                 weights=space.reference, open_loop=SETTINGS, switch_on_phases=2)
