@@ -125,7 +125,8 @@ def test_refinement_keeps_area_channels_and_a_better_score(space, refined):
 def test_refinement_resumes_from_its_checkpoint(space, refined):
     start, settings, path, result = refined
     again = refine.refine_layout(space, start, 1000.0, settings, guards=(900.0,),
-                                 checkpoint=path, progress=False)  # nothing left: the same
+                                 basis_of=_own_basis, checkpoint=path,
+                                 progress=False)  # nothing left to do: the same result
     assert np.array_equal(again.binary, result.binary) and again.history == result.history
     assert (again.lam, again.score) == (result.lam, result.score)
     other = path.with_name("other.json")
