@@ -32,12 +32,17 @@ rounding). Each round, at the test λ:
    When the current layout suppresses at the test λ, the test λ grows by `lambda_growth`.
 
 **Why guards.** λ_max is the first failure going up, and suppression is not monotone in λ:
-unguarded, one mirror-pair swap took the isotropic gain-norm layout from W/h 0.59 to 0.013
-at λ = 2291 while its λ_max fell from 2224.6 to 1282.1 (it fails near λ_max's bracketing
-point 1287).
+judged only at the test λ (and on the fixed basis, below), one mirror-pair swap took the
+isotropic gain-norm layout from W/h 0.59 to 0.013 at λ = 2291 while its λ_max fell from 2224.6
+to 1282.1, where its bisection starts from the bracketing point 1287 (which of the two causes
+it was was not separated).
 
-The reduced basis stays the design space's (fixed); the final layout's λ_max with its own
-basis is the caller's evaluation (`jaxflutter.cli.optimize_report`).
+**Which basis.** The ranking gradient uses the design space's fixed (Ritz) basis; the λ_max
+test judges each layout on its own basis when given `basis_of` (as `lambda-max` evaluates a
+layout: the case's basis recomputed on the patched panel). Judged on the fixed basis, an
+unguarded refinement of the composite gain-norm layout reached suppression at λ = 1035 there,
+while on its own 6-AEM basis the same layout's open loop diverges already at 870 (no bounded
+LCO to switch on from): its λ_max fell from 929.7 to 858.5.
 """
 
 from __future__ import annotations
