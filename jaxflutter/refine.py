@@ -107,8 +107,9 @@ class RefineSettings:
 class RefineResult:
     """`binary` (nelem,) bool the refined layout; `lam` the last test λ it was judged at;
     `score` its worst-phase W_max/h there; `history` one entry per round (test λ, the current
-    score, the best swap's, the swap kept as [off elements, on elements] or None, the mean log
-    energy of the ranking gradient); `stopped` why the search ended before `rounds`, or None."""
+    score, the best swap's, the swap kept as [off elements, on elements] or None, the better
+    swaps vetoed as [swap, the guard λ they failed at], the mean log energy of the ranking
+    gradient); `stopped` why the search ended before `rounds`, or None."""
 
     binary: np.ndarray
     lam: float
@@ -249,8 +250,8 @@ def refine_layout(space: DesignSpace, binary, lam: float,
     which a swap is kept only if the swapped layout also passes the λ_max test (each test λ
     the layout has passed joins them). `basis_of` (FE model → `ModalBasis`): judge each layout
     on its own basis, as λ_max is evaluated (default: the space's fixed basis; the ranking
-    gradient always uses it). `checkpoint`: a JSON file
-    written after every round; a rerun with the same inputs resumes from it."""
+    gradient always uses it). `checkpoint`: a JSON file written after every round; a rerun
+    with the same inputs resumes from it."""
     check_positive("lam", lam)
     current = np.asarray(binary, dtype=bool).copy()
     if current.shape != space.candidates.shape:
