@@ -81,8 +81,8 @@ from .simulate import LCOSettings
 
 @dataclasses.dataclass(frozen=True)
 class RefineSettings:
-    """`refine_layout`'s search (module docstring): `rounds` the most rounds (one gradient and
-    one batch each); `moves` swaps judged per batch; `patience` batches without a better swap
+    """`refine_layout`'s search (module docstring): `rounds` the most rounds (each one step of
+    the test λ where the layout already suppresses, else one gradient and one batch); `moves` swaps judged per batch; `patience` batches without a better swap
     before the search ends; `phases` switch-on phases of the λ_max test; `gradient_phases` those
     the ranking gradient averages over; `lambda_growth` > 1 the test λ's factor once the layout
     suppresses there; `samples` of the gradient's closed-loop runs; `settings` the solver's."""
@@ -237,6 +237,15 @@ def _swapped(binary, off, on):
     return out
 
 
+def _save(path, key, current, lam, judged, score, guards, history) -> None:
+    if path is not None:
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps({"key": key, "binary": current.astype(int).tolist(),
+                                   "lam": lam, "judged": judged, "score": score,
+                                   "guards": guards, "history": history}))
+        os.replace(tmp, path)
+
+
 def _take(margin: LayoutMargin, k) -> LayoutMargin:
     return jax.tree_util.tree_map(lambda a: a[k], margin)
 
@@ -294,6 +303,19 @@ def refine_layout(space: DesignSpace, binary, lam: float,
     with tqdm(total=settings.rounds, initial=start, desc="refine layout", unit="round",
               disable=not progress) as bar:
         for step in range(start, settings.rounds):
+            if judged_at is None:  # judge the current layout at this λ first
+                judged_at = _take(margin_of(jnp.asarray(current[None], dtype=float),
+                                            jnp.asarray(lam)), 0)
+            if bool(judged_at.suppressed):  # already suppressed here: no swap, the next λ up
+                history.append({"round": step, "lambda": lam, "score": float(judged_at.score),
+                                "best_swap_score": None, "swap": None, "vetoed": [],
+                                "log_energy": None})
+                judged, score = lam, float(judged_at.score)
+                guards = sorted({*guards, lam})
+                lam, ranking, failures, judged_at = lam * settings.lambda_growth, None, 0, None
+                bar.update(1)
+                _save(path, key, current, lam, judged, score, guards, history)
+                continue
             if ranking is None:
                 rom = design_reduced_model(space, current)
                 _, _, x_on = switch_on_points(rom, lam, space.yaws[0], space.ca,
@@ -306,19 +328,14 @@ def refine_layout(space: DesignSpace, binary, lam: float,
                     break
                 ranking, offset = ranked_swaps(g, current, channel, orbits), 0
             batch = ranking[offset:offset + settings.moves]
-            layouts = [_swapped(current, a, b) for a, b in batch]
-            if judged_at is None:  # the current layout is not yet judged at this λ
-                layouts.insert(0, current)
-            if not layouts:
+            if not batch:
                 stopped = f"no swap left to try at lambda {lam:.1f}"
                 break
-            margin = margin_of(jnp.asarray(np.stack(layouts), dtype=float), jnp.asarray(lam))
-            if judged_at is None:
-                judged_at, margin = _take(margin, 0), _take(margin, slice(1, None))
+            swapped = [_swapped(current, a, b) for a, b in batch]
+            margin = margin_of(jnp.asarray(np.stack(swapped), dtype=float), jnp.asarray(lam))
             scores = margin.score
             before = float(judged_at.score)
             kept, vetoed = None, []
-            swapped = layouts[-len(batch):] if batch else []
             for k in np.argsort(scores):  # better swaps first, kept if they pass the guards
                 if not scores[k] < before:
                     break
@@ -333,20 +350,12 @@ def refine_layout(space: DesignSpace, binary, lam: float,
             if kept is None:
                 offset, failures = offset + settings.moves, failures + 1
             history.append({"round": step, "lambda": lam, "score": before,
-                            "best_swap_score": float(np.min(scores)) if batch else None,
+                            "best_swap_score": float(np.min(scores)),
                             "swap": None if kept is None else [list(kept[0]), list(kept[1])],
                             "vetoed": vetoed, "log_energy": float(value)})
             judged, score = lam, float(judged_at.score)
-            if bool(judged_at.suppressed):  # suppressed here: judge the next λ up
-                guards = sorted({*guards, lam})
-                lam, ranking, failures, judged_at = lam * settings.lambda_growth, None, 0, None
             bar.update(1)
-            if path is not None:
-                tmp = path.with_name(path.name + ".tmp")
-                tmp.write_text(json.dumps({"key": key, "binary": current.astype(int).tolist(),
-                                           "lam": lam, "judged": judged, "score": score,
-                                           "guards": guards, "history": history}))
-                os.replace(tmp, path)
+            _save(path, key, current, lam, judged, score, guards, history)
             if failures >= settings.patience:
                 stopped = (f"no swap among the {offset} best ranked improves the score at lambda "
                            f"{lam:.1f}")

@@ -85,7 +85,12 @@ def test_refinement_keeps_area_channels_and_a_better_score(space, refined):
     channel = np.asarray(space.actuator_channel)
     assert set(channel[result.binary]) == set(channel[start])
     (entry,) = result.history
-    assert entry["lambda"] == result.lam == 1000.0 and np.isfinite(entry["log_energy"])
+    assert entry["lambda"] == result.lam == 1000.0
+    if entry["best_swap_score"] is None:  # suppressed at 1000 already: no swap, λ steps up
+        assert np.array_equal(result.binary, start) and result.score < 0.01
+        assert json.loads(path.read_text())["lam"] == pytest.approx(1030.0)
+    else:
+        assert np.isfinite(entry["log_energy"])
     for swap, guard in entry["vetoed"]:  # better at 1000, but failing at the guard λ
         assert guard == 900.0
         (off,), (on,) = swap
