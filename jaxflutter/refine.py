@@ -82,10 +82,11 @@ from .simulate import LCOSettings
 @dataclasses.dataclass(frozen=True)
 class RefineSettings:
     """`refine_layout`'s search (module docstring): `rounds` the most rounds (each one step of
-    the test λ where the layout already suppresses, else one gradient and one batch); `moves` swaps judged per batch; `patience` batches without a better swap
-    before the search ends; `phases` switch-on phases of the λ_max test; `gradient_phases` those
-    the ranking gradient averages over; `lambda_growth` > 1 the test λ's factor once the layout
-    suppresses there; `samples` of the gradient's closed-loop runs; `settings` the solver's."""
+    the test λ where the layout already suppresses, else one gradient and one batch); `moves`
+    swaps judged per batch; `patience` batches without a better swap before the search ends;
+    `phases` switch-on phases of the λ_max test; `gradient_phases` those the ranking gradient
+    averages over; `lambda_growth` > 1 the test λ's factor once the layout suppresses there;
+    `samples` of the gradient's closed-loop runs; `settings` the solver's."""
 
     rounds: int = 12
     moves: int = 8
