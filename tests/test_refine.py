@@ -15,6 +15,8 @@ from jaxflutter.piezo import patch_layout
 
 MESH = (6, 6)
 SETTINGS = jf.LCOSettings(duration=20.0, window=2.0, samples=256)
+# The refinement's test λ and guard: the start layout fails at LAM (W/h 1.9), passes at GUARD.
+LAM, GUARD = 3000.0, 2000.0
 
 
 @pytest.fixture(scope="module")
@@ -70,7 +72,7 @@ def refined(space, tmp_path_factory):
     start = _layout(space, [0, 6, 12, 5, 11, 17])
     settings = refine.RefineSettings(rounds=1, moves=2, phases=2, gradient_phases=1,
                                      samples=400, settings=SETTINGS)
-    result = refine.refine_layout(space, start, 1000.0, settings, guards=(900.0,),
+    result = refine.refine_layout(space, start, LAM, settings, guards=(GUARD,),
                                   basis_of=_own_basis, checkpoint=path, progress=False)
     return start, settings, path, result
 
@@ -85,18 +87,14 @@ def test_refinement_keeps_area_channels_and_a_better_score(space, refined):
     channel = np.asarray(space.actuator_channel)
     assert set(channel[result.binary]) == set(channel[start])
     (entry,) = result.history
-    assert entry["lambda"] == result.lam == 1000.0
-    if entry["best_swap_score"] is None:  # suppressed at 1000 already: no swap, λ steps up
-        assert np.array_equal(result.binary, start) and result.score < 0.01
-        assert json.loads(path.read_text())["lam"] == pytest.approx(1030.0)
-    else:
-        assert np.isfinite(entry["log_energy"])
-    for swap, guard in entry["vetoed"]:  # better at 1000, but failing at the guard λ
-        assert guard == 900.0
+    assert entry["lambda"] == result.lam == LAM
+    assert entry["score"] > 0.01 and np.isfinite(entry["log_energy"])  # a gradient, a batch
+    for swap, guard in entry["vetoed"]:  # better at LAM, but failing at the guard
+        assert guard == GUARD
         (off,), (on,) = swap
         vetoed = start.copy()
         vetoed[off], vetoed[on] = False, True
-        assert not refine.layout_margin(space, vetoed[None], 900.0, 2, SETTINGS,
+        assert not refine.layout_margin(space, vetoed[None], GUARD, 2, SETTINGS,
                                         _own_basis).suppressed[0]
     if entry["swap"] is None:  # no better swap that passes the guard: the layout stays
         assert np.array_equal(result.binary, start)
@@ -105,12 +103,12 @@ def test_refinement_keeps_area_channels_and_a_better_score(space, refined):
         (off,), (on,) = entry["swap"]
         assert start[off] and not start[on] and result.binary[on] and not result.binary[off]
         assert entry["best_swap_score"] <= result.score < entry["score"]
-        assert refine.layout_margin(space, result.binary[None], 900.0, 2, SETTINGS,
+        assert refine.layout_margin(space, result.binary[None], GUARD, 2, SETTINGS,
                                     _own_basis).suppressed[0]
     # The scores are the λ_max test's on each layout's own basis: the batched test of both
     # layouts, the search's own record of both, and a direct `suppression_run` of the start
     # built as `lambda-max` builds it (patch layout → patched panel → its AEMs → ROM).
-    margin = refine.layout_margin(space, np.stack([start, result.binary]), 1000.0, 2, SETTINGS,
+    margin = refine.layout_margin(space, np.stack([start, result.binary]), LAM, 2, SETTINGS,
                                   _own_basis)
     np.testing.assert_allclose(margin.score, [entry["score"], result.score], rtol=1e-8)
     layout = patch_layout(MESH, jf.pzt5a(), [[(0, 0), (0, 1), (0, 2)], [(5, 0), (5, 1), (5, 2)]],
@@ -119,17 +117,17 @@ def test_refinement_keeps_area_channels_and_a_better_score(space, refined):
     rom = jf.reduced_model(model, _own_basis(model),
                            actuator_coupling=jf.actuator_coupling(model, layout),
                            sensor_coupling=jf.sensor_coupling(model, layout))
-    gain = jf.controller_gain(rom, 1000.0, 0.0, space.ca, space.reference)
-    r = control.suppression_run(rom, gain, 1000.0, 0.0, space.ca, v_max=space.v_max,
+    gain = jf.controller_gain(rom, LAM, 0.0, space.ca, space.reference)
+    r = control.suppression_run(rom, gain, LAM, 0.0, space.ca, v_max=space.v_max,
                                 weights=space.reference, open_loop=SETTINGS, switch_on_phases=2)
-    np.testing.assert_allclose(float(margin.w_max_over_h_controlled[0]),
-                               float(r.w_max_over_h_controlled), rtol=1e-8)
+    np.testing.assert_allclose(float(margin.w_max_over_h_controlled[0]),  # two assemblies
+                               float(r.w_max_over_h_controlled), rtol=1e-6)
     assert bool(margin.suppressed[0]) == bool(r.suppressed)
 
 
 def test_refinement_resumes_from_its_checkpoint(space, refined):
     start, settings, path, result = refined
-    again = refine.refine_layout(space, start, 1000.0, settings, guards=(900.0,),
+    again = refine.refine_layout(space, start, LAM, settings, guards=(GUARD,),
                                  basis_of=_own_basis, checkpoint=path,
                                  progress=False)  # nothing left to do: the same result
     assert np.array_equal(again.binary, result.binary) and again.history == result.history
@@ -137,7 +135,7 @@ def test_refinement_resumes_from_its_checkpoint(space, refined):
     other = path.with_name("other.json")
     other.write_text(json.dumps({"key": "another run"}))
     with pytest.raises(ValueError, match="checkpoint"):
-        refine.refine_layout(space, start, 1000.0, settings, guards=(900.0,), checkpoint=other,
+        refine.refine_layout(space, start, LAM, settings, guards=(GUARD,), checkpoint=other,
                              progress=False)
 
 
@@ -151,6 +149,6 @@ def test_bad_refine_settings(kwargs, field):
 
 def test_bad_start_layout(space):
     with pytest.raises(ValueError, match="binary"):
-        refine.refine_layout(space, np.ones(36, dtype=bool), 1000.0, progress=False)
+        refine.refine_layout(space, np.ones(36, dtype=bool), LAM, progress=False)
     with pytest.raises(ValueError, match="binary"):
-        refine.refine_layout(space, np.ones(35, dtype=bool), 1000.0, progress=False)
+        refine.refine_layout(space, np.ones(35, dtype=bool), LAM, progress=False)
