@@ -1,4 +1,5 @@
 import jax
+import numpy as np
 import pytest
 
 import jaxflutter as jf
@@ -59,3 +60,21 @@ def controlled_rom(patched):
     basis = jf.aeroelastic_modes(model, 2, 0.0)
     return jf.reduced_model(model, basis, actuator_coupling=actuator_coupling(model, layout),
                             sensor_coupling=sensor_coupling(model, layout))
+
+
+@pytest.fixture(scope="session")
+def design_space_6():
+    """A design space on the 6 × 6 isotropic panel (2 AEMs of the bare panel): PZT5A actuator
+    candidates on two channels (columns 0–2, 3–5), one sensor pair at (4, 2), (4, 3), one
+    condition λ = 1000, short open-loop settings."""
+    from jaxflutter import design
+    from jaxflutter.piezo import patch_layout
+
+    mesh = (6, 6)
+    panel = load_case("isotropic-ss").panel.with_mesh(mesh)
+    sensors = patch_layout(mesh, jf.pzt5a(), [], [[(4, 2), (4, 3)]])
+    channel = np.where(np.arange(36) % 6 < 3, 0, 1)
+    channel[sensors.covered] = -1
+    basis = jf.aeroelastic_modes(jf.assemble(panel), 2, 0.0)
+    return design.design_space(panel, basis, jf.pzt5a(), channel, sensors, [1000.0], 0.0, 0.01,
+                               settings=jf.LCOSettings(duration=20.0, window=2.0, samples=256))

@@ -13,23 +13,11 @@ import scipy.optimize
 
 import jaxflutter as jf
 from jaxflutter import design
-from jaxflutter.cases import load_case
-from jaxflutter.piezo import patch_layout
-
-MESH = (6, 6)
 
 
 @pytest.fixture(scope="module")
-def space():
-    panel = load_case("isotropic-ss").panel.with_mesh(MESH)
-    sensors = patch_layout(MESH, jf.pzt5a(), [], [[(4, 2), (4, 3)]])
-    i = np.arange(36) % 6
-    channel = np.where(i < 3, 0, 1)
-    channel[sensors.covered] = -1
-    model = jf.assemble(panel)
-    basis = jf.aeroelastic_modes(model, 2, 0.0)
-    return design.design_space(panel, basis, jf.pzt5a(), channel, sensors, [1000.0], 0.0, 0.01,
-                               settings=jf.LCOSettings(duration=20.0, window=2.0, samples=256))
+def space(design_space_6):
+    return design_space_6
 
 
 def test_gradients_match_central_differences(space):

@@ -10,7 +10,6 @@ import pytest
 
 import jaxflutter as jf
 from jaxflutter import control, design, refine
-from jaxflutter.cases import load_case
 from jaxflutter.piezo import patch_layout
 
 MESH = (6, 6)
@@ -20,15 +19,8 @@ LAM, GUARD = 3000.0, 2000.0
 
 
 @pytest.fixture(scope="module")
-def space():
-    panel = load_case("isotropic-ss").panel.with_mesh(MESH)
-    sensors = patch_layout(MESH, jf.pzt5a(), [], [[(4, 2), (4, 3)]])
-    i = np.arange(36) % 6
-    channel = np.where(i < 3, 0, 1)
-    channel[sensors.covered] = -1
-    basis = jf.aeroelastic_modes(jf.assemble(panel), 2, 0.0)
-    return design.design_space(panel, basis, jf.pzt5a(), channel, sensors, [1000.0], 0.0, 0.01,
-                               settings=SETTINGS)
+def space(design_space_6):
+    return design_space_6
 
 
 def _layout(space, elements):
@@ -89,13 +81,13 @@ def test_refinement_keeps_area_channels_and_a_better_score(space, refined):
     (entry,) = result.history
     assert entry["lambda"] == result.lam == LAM
     assert entry["score"] > 0.01 and np.isfinite(entry["log_energy"])  # a gradient, a batch
+    at_guard = []  # layouts to test at the guard: the vetoed (must fail), the kept (must pass)
     for swap, guard in entry["vetoed"]:  # better at LAM, but failing at the guard
         assert guard == GUARD
         (off,), (on,) = swap
         vetoed = start.copy()
         vetoed[off], vetoed[on] = False, True
-        assert not refine.layout_margin(space, vetoed[None], GUARD, 2, SETTINGS,
-                                        _own_basis).suppressed[0]
+        at_guard.append((vetoed, False))
     if entry["swap"] is None:  # no better swap that passes the guard: the layout stays
         assert np.array_equal(result.binary, start)
         assert entry["best_swap_score"] >= entry["score"] or entry["vetoed"]
@@ -103,8 +95,11 @@ def test_refinement_keeps_area_channels_and_a_better_score(space, refined):
         (off,), (on,) = entry["swap"]
         assert start[off] and not start[on] and result.binary[on] and not result.binary[off]
         assert entry["best_swap_score"] <= result.score < entry["score"]
-        assert refine.layout_margin(space, result.binary[None], GUARD, 2, SETTINGS,
-                                    _own_basis).suppressed[0]
+        at_guard.append((result.binary, True))
+    if at_guard:
+        layouts, passes = zip(*at_guard)
+        guarded = refine.layout_margin(space, np.stack(layouts), GUARD, 2, SETTINGS, _own_basis)
+        assert list(np.asarray(guarded.suppressed)) == list(passes)
     # The scores are the λ_max test's on each layout's own basis: the batched test of both
     # layouts, the search's own record of both, and a direct `suppression_run` of the start
     # built as `lambda-max` builds it (patch layout → patched panel → its AEMs → ROM).
