@@ -148,8 +148,15 @@ def _margin_function(space: DesignSpace, phases: int, settings: LCOSettings, bas
                             r.v_peak_demanded)
 
     fixed = jax.jit(lambda rho: design_reduced_model(space, rho))
+    roms = {}  # a layout's ROM, built once: a candidate is judged at several guard λ
 
     def rom_of(rho):
+        key = np.asarray(rho).tobytes()
+        if key not in roms:
+            roms[key] = build(rho)
+        return roms[key]
+
+    def build(rho):
         if basis_of is None:
             return fixed(rho)
         basis = basis_of(design_panel_model(space, rho))
