@@ -19,6 +19,7 @@ Everything is written to `summary.md`, `summary.json` and PNG figures in the out
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -517,10 +518,15 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
         if old.get("key") == key:
             data[tag] = old["result"]
             continue
+        descent = out / f"{_design_tag(name, actuator, yaw, ramp)}_checkpoint.npz"
+        checkpoint = out / f"{tag}_checkpoint.npz"
+        if swaps and descent.exists() and not checkpoint.exists():
+            # The descent is the swap-free variant's: resume it from that row's checkpoint.
+            shutil.copyfile(descent, checkpoint)
         try:
             result = optimize_report(case, actuator, area, DESIGN_STEPS,
                                      out=str(out / f"{tag}_layout.toml"),
-                                     checkpoint=str(out / f"{tag}_checkpoint.npz"),
+                                     checkpoint=str(checkpoint),
                                      plot=str(out / f"{tag}.png"),
                                      settings=OptimizeSettings(steps=DESIGN_STEPS),
                                      actuation_ramp=ramp, swap_rounds=swaps)

@@ -1,6 +1,7 @@
 """The main job writes its summary (quick mode)."""
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -42,6 +43,14 @@ def test_design_table_from_stubbed_runs(tmp_path, monkeypatch):
     def fake(case, actuator, area, steps, **kwargs):
         calls.append((case.name, float(case.yaw), kwargs["actuation_ramp"],
                       kwargs["swap_rounds"]))
+        checkpoint = Path(kwargs["checkpoint"])
+        # A swap variant resumes the descent of its swap-free variant (same RAMP q).
+        descent = (case.name, float(case.yaw), kwargs["actuation_ramp"])
+        if kwargs["swap_rounds"]:
+            assert checkpoint.read_text() == repr(descent)
+        else:
+            assert not checkpoint.exists()
+            checkpoint.write_text(repr(descent))
         if case.name == "composite-clamped-yaw" and kwargs["actuation_ramp"]:
             raise ValueError("the initial design's closed loop fails")
         side = {"w_max_over_h_controlled": 1e-5, "v_peak": 800.0, "v_peak_demanded": 900.0}
