@@ -136,16 +136,21 @@ class LayoutMargin(eqx.Module):
                         np.inf)
 
 
+@eqx.filter_jit
+def _margin_run(rom, lam, yaw, ca, reference, v_max, phases, settings) -> LayoutMargin:
+    """One layout's λ_max test; module-level so every `layout_margin` and refinement of the
+    same model structure shares one compiled executable (the arrays traced, the rest static)."""
+    gain = controller_gain(rom, lam, yaw, ca, reference)
+    r = suppression_run(rom, gain, lam, yaw, ca, v_max=v_max, weights=reference,
+                        open_loop=settings, switch_on_phases=phases)
+    return LayoutMargin(r.suppressed, r.success, r.w_max_over_h_controlled, r.v_peak_demanded)
+
+
 def _margin_function(space: DesignSpace, phases: int, settings: LCOSettings, basis_of=None):
     """`layout_margin` for `space` (closed over: its layout data stay concrete)."""
-    @eqx.filter_jit
     def one(rom, lam):
-        gain = controller_gain(rom, lam, space.yaws[0], space.ca, space.reference)
-        r = suppression_run(rom, gain, lam, space.yaws[0], space.ca, v_max=space.v_max,
-                            weights=space.reference, open_loop=settings,
-                            switch_on_phases=phases)
-        return LayoutMargin(r.suppressed, r.success, r.w_max_over_h_controlled,
-                            r.v_peak_demanded)
+        return _margin_run(rom, lam, space.yaws[0], space.ca, space.reference, space.v_max,
+                           phases, settings)
 
     fixed = jax.jit(lambda rho: design_reduced_model(space, rho))
     roms = {}  # a layout's ROM, built once: a candidate is judged at several guard λ
@@ -201,6 +206,16 @@ def _gradient_function(space: DesignSpace, weights: DesignWeights, duration: flo
         return jnp.mean(o.log_energy), jnp.all(o.success)
 
     return jax.jit(jax.value_and_grad(mean_log_energy, has_aux=True))
+
+
+def _ranking_gradient(space, weights, binary, lam, settings: RefineSettings):
+    """`refine_layout`'s gradient, its horizon fixed once from the starting layout's LCO period
+    at the first test λ (a new duration would recompile it)."""
+    _, period, _ = switch_on_points(design_reduced_model(space, binary), lam,
+                                    space.yaws[0], space.ca, settings.settings)
+    period = float(period)
+    return _gradient_function(space, weights, (SETTLE_PERIODS + WINDOW_PERIODS) * period,
+                              WINDOW_PERIODS * period, settings.samples, settings.settings)
 
 
 def _orbits(space: DesignSpace, symmetric: bool) -> list[tuple[int, ...]]:
@@ -287,12 +302,8 @@ def refine_layout(space: DesignSpace, binary, lam: float,
                                             "symmetric": symmetric, "guards": guards,
                                             "own_basis": basis_of is not None,
                                             "binary": current.astype(int).tolist()})
-    # The horizon is fixed once (the starting layout's LCO period at the first test λ): a
-    # new duration would recompile the gradient.
-    _, period, _ = switch_on_points(design_reduced_model(space, current), lam, space.yaws[0],
-                                    space.ca, settings.settings)
-    period = float(period)
     lam = float(lam)
+    first = (current.copy(), lam)
     history, start = [], 0
     path = None if checkpoint is None else Path(checkpoint)
     if path is not None and path.exists():
@@ -302,9 +313,7 @@ def refine_layout(space: DesignSpace, binary, lam: float,
                              "choose another file")
         current, lam, history = np.asarray(old["binary"], dtype=bool), old["lam"], old["history"]
         judged, score, guards, start = old["judged"], old["score"], old["guards"], len(history)
-    duration, window = (SETTLE_PERIODS + WINDOW_PERIODS) * period, WINDOW_PERIODS * period
-    gradient = _gradient_function(space, weights, duration, window, settings.samples,
-                                  settings.settings)
+    gradient = None  # built at its first use: a finished checkpoint needs none
     margin_of = _margin_function(space, settings.phases, settings.settings, basis_of)
     stopped, ranking, offset, failures, judged_at = None, None, 0, 0, None
     value = float("nan")
@@ -325,6 +334,8 @@ def refine_layout(space: DesignSpace, binary, lam: float,
                 _save(path, key, current, lam, judged, score, guards, history)
                 continue
             if ranking is None:
+                if gradient is None:
+                    gradient = _ranking_gradient(space, weights, *first, settings)
                 rom = design_reduced_model(space, current)
                 _, _, x_on = switch_on_points(rom, lam, space.yaws[0], space.ca,
                                               settings.settings, settings.gradient_phases)

@@ -1,3 +1,7 @@
+import os
+import shutil
+import tempfile
+
 import jax
 import numpy as np
 import pytest
@@ -6,6 +10,19 @@ import jaxflutter as jf
 from jaxflutter.cases import load_case
 
 jax.config.update("jax_numpy_rank_promotion", "raise")
+
+# A compilation cache for this session only (cold, as on a user's first run): a function
+# re-jitted with the same computation — a new closure, an example, a CLI run, a subprocess
+# (which inherits the environment) — compiles once per session, not once per test.
+JIT_CACHE = tempfile.mkdtemp(prefix="jaxflutter-test-jit-cache-")
+os.environ["JAX_COMPILATION_CACHE_DIR"] = JIT_CACHE
+os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.3"
+jax.config.update("jax_compilation_cache_dir", JIT_CACHE)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.3)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    shutil.rmtree(JIT_CACHE, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")
