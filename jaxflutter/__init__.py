@@ -112,6 +112,7 @@ from .rom import (  # noqa: E402
     aeroelastic_modes as aeroelastic_modes,
     combine_bases as combine_bases,
     critical_pressure as critical_pressure,
+    flutters as flutters,
     modal_basis as modal_basis,
     natural_mode_basis as natural_mode_basis,
     parse_basis as parse_basis,

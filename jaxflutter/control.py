@@ -48,7 +48,7 @@ from jaxtyping import Array, Float
 
 from ._checks import check_nonnegative, check_positive, check_positive_integer
 from .riccati import lqr_gain
-from .rom import ReducedModel
+from .rom import ReducedModel, flutters
 from .simulate import DIVERGED, LCOSettings, Trajectory, lco_response
 
 #: Flatness threshold of a suppressed response (W_max/h over the final window; DESIGN.md).
@@ -464,7 +464,9 @@ def lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float, yaw_deg: fl
     `start` × λ_cr upward by ×1.25, then bisection to `rtol`; with `check_points` > 0 the
     boundary is checked by a vectorised sweep (`suppression_sweep`) at that many λ evenly from
     `start` × λ_cr to 1.2 × the first failing λ.
-    `run_options` go to `suppression_run` (settle_periods, window_periods, samples, …)."""
+    `run_options` go to `suppression_run` (settle_periods, window_periods, samples, …).
+    A ValueError if nothing is suppressed at the first point, or if the reduced model's open
+    loop does not flutter at the λ_max found (its basis misses the FE model's flutter mode)."""
     runs = []
     fixed = None if design_lam is None else _gain_jit(rom, jnp.asarray(float(design_lam)),
                                                        yaw_deg, ca, weights)
@@ -482,6 +484,12 @@ def lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float, yaw_deg: fl
     lo, hi, _ = suppression_boundary(suppressed, start * lambda_cr, rtol=rtol)
     if lo is None:
         raise ValueError(f"not suppressed even at {start:g} x lambda_cr = {start * lambda_cr:g}")
+    if not bool(flutters(rom, lo, yaw_deg, ca)):
+        # Nothing fluttered to be suppressed: a basis that misses the flutter mode (the FE
+        # model flutters from lambda_cr), never a suppression boundary.
+        raise ValueError(f"the reduced model does not flutter at lambda_max = {lo:g} (the FE "
+                         f"model's lambda_cr = {lambda_cr:g}): its basis misses the flutter "
+                         "mode; choose a larger basis")
     check, consistent, conservative = (), None, None
     if check_points > 0:
         lams = np.linspace(start * lambda_cr, 1.2 * hi, int(check_points))

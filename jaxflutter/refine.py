@@ -35,14 +35,19 @@ rounding). Each round, at the test λ:
 judged only at the test λ (and on the fixed basis, below), one mirror-pair swap took the
 isotropic gain-norm layout from W/h 0.59 to 0.013 at λ = 2291 while its λ_max fell from 2224.6
 to 1282.1, where its bisection starts from the bracketing point 1287 (which of the two causes
-it was was not separated).
+it was not separated).
 
 **Which basis.** The ranking gradient uses the design space's fixed (Ritz) basis; the λ_max
 test judges each layout on its own basis when given `basis_of` (as `lambda-max` evaluates a
 layout: the case's basis recomputed on the patched panel). Judged on the fixed basis, an
 unguarded refinement of the composite gain-norm layout reached suppression at λ = 1035 there,
 while on its own 6-AEM basis the same layout's open loop diverges already at 870 (no bounded
-LCO to switch on from): its λ_max fell from 929.7 to 858.5.
+LCO to switch on from): its λ_max fell from 929.7 to 858.5. The other way round, a layout's
+own basis can miss the flutter mode: at Λ = 60° one isotropic mirror-pair swap gave a 2-AEM
+model stable up to λ = 1e5 (the FE model flutters from 630), "suppressed" at every λ with
+nothing to suppress (λ_max 15271). A layout whose reduced model does not flutter at the λ
+judged therefore fails the test (`LayoutMargin.flutters`), and `lambda_max` refuses such a
+boundary.
 """
 
 from __future__ import annotations
@@ -76,6 +81,7 @@ from .design import (
     design_panel_model,
     design_reduced_model,
 )
+from .rom import flutters
 from .simulate import LCOSettings
 
 
@@ -121,11 +127,14 @@ class RefineResult:
 
 class LayoutMargin(eqx.Module):
     """The λ_max test of a batch of layouts at one λ (arrays over the batch): `suppressed`,
-    `success`, `w_max_over_h_controlled` the worst switch-on phase's W_max/h over the judged
-    window, `v_peak_demanded` the largest demanded voltage."""
+    `success`, `flutters` whether the layout's reduced model flutters there (linear open loop
+    unstable; if not, the test is void: it counts as neither a success nor suppressed),
+    `w_max_over_h_controlled` the worst switch-on phase's W_max/h over the judged window,
+    `v_peak_demanded` the largest demanded voltage."""
 
     suppressed: jax.Array
     success: jax.Array
+    flutters: jax.Array
     w_max_over_h_controlled: jax.Array
     v_peak_demanded: jax.Array
 
@@ -143,7 +152,9 @@ def _margin_run(rom, lam, yaw, ca, reference, v_max, phases, settings) -> Layout
     gain = controller_gain(rom, lam, yaw, ca, reference)
     r = suppression_run(rom, gain, lam, yaw, ca, v_max=v_max, weights=reference,
                         open_loop=settings, switch_on_phases=phases)
-    return LayoutMargin(r.suppressed, r.success, r.w_max_over_h_controlled, r.v_peak_demanded)
+    unstable = flutters(rom, lam, yaw, ca)
+    return LayoutMargin(r.suppressed & unstable, r.success & unstable, unstable,
+                        r.w_max_over_h_controlled, r.v_peak_demanded)
 
 
 def _margin_function(space: DesignSpace, phases: int, settings: LCOSettings, basis_of=None):
@@ -186,7 +197,9 @@ def layout_margin(space: DesignSpace, densities, lam: float, phases: int = ROBUS
     `densities` (B, nelem) at `lam`, at the space's first yaw, with the space's reference
     weights and V_max (hard clip); on the space's fixed basis, or with `basis_of` (FE model →
     `ModalBasis`) on each layout's own (as λ_max is evaluated: the basis can change the
-    model's open loop qualitatively — module docstring)."""
+    model's open loop qualitatively — module docstring). Meant above the flutter boundary: a
+    layout whose reduced model does not flutter at `lam` fails (its basis misses the flutter
+    mode, or `lam` is below its boundary), as it would make λ_max void."""
     check_positive("lam", lam)
     check_positive_integer("phases", phases)
     rho = jnp.atleast_2d(jnp.asarray(densities, dtype=float))

@@ -47,7 +47,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
-from jaxtyping import Array, Float
+from jaxtyping import Array, Bool, Float
 
 from . import flutter
 from ._checks import check_finite, check_nonnegative, check_positive
@@ -535,17 +535,24 @@ def reduced_model(model: FEModel, basis: ModalBasis, output_points=None,
         omega0=model.omega0, h=model.h, basis=basis)
 
 
+def flutters(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0) -> Bool[Array, ""]:
+    """Whether the reduced model's linear open loop is unstable at λ: an eigenvalue of its
+    linear state matrix with a positive real part (relative to its modulus, > 1e-9).
+    Jittable (not differentiable)."""
+    s = jnp.linalg.eigvals(rom.linear_state_matrix(lam, yaw_deg, ca))
+    return jnp.max(s.real / jnp.maximum(jnp.abs(s), 1e-300)) > 1e-9
+
+
 def critical_pressure(rom: ReducedModel, yaw_deg: float = 0.0, ca: float = 0.0,
                       lam_max: float = 1e5) -> float:
     """λ_cr of the reduced model: the first λ at which an eigenvalue of the linear state matrix
     has a positive real part (relative to its modulus, > 1e-9), bracketed on a scan of
     [0, `lam_max`] and bisected to 1e-10 relative. With `ca = 0` this is the coalescence."""
     check_nonnegative("ca", ca)
-    mats = jax.jit(jax.vmap(rom.linear_state_matrix, in_axes=(0, None, None)))
+    batch = jax.jit(jax.vmap(lambda lam: flutters(rom, lam, yaw_deg, ca)))
 
     def unstable(lams):
-        s = np.linalg.eigvals(np.asarray(mats(jnp.asarray(lams, dtype=float), yaw_deg, ca)))
-        return np.max(s.real / np.maximum(np.abs(s), 1e-300), axis=-1) > 1e-9
+        return np.asarray(batch(jnp.asarray(lams, dtype=float)))
 
     lams = np.linspace(0.0, lam_max, 4001)
     hits = np.flatnonzero(unstable(lams))

@@ -142,7 +142,7 @@ def test_switch_on_phases_judge_the_worst_run(controlled_rom):
         control.suppression_run(rom, gain, lam, 0.0, CA, v_max=820.0, switch_on_phases=0)
 
 
-def test_lambda_max_brackets_the_suppression_boundary(controlled_rom):
+def test_lambda_max_brackets_the_suppression_boundary(controlled_rom, monkeypatch):
     """λ_max of the default layout: suppressed at λ_max, not at the failing bracket point, and
     the ratio is λ_max / λ_cr (coarse bisection; the options reuse the compiled single run)."""
     rom = controlled_rom
@@ -155,6 +155,11 @@ def test_lambda_max_brackets_the_suppression_boundary(controlled_rom):
     assert runs[result.lambda_max] and not runs[result.lambda_fail]
     with pytest.raises(ValueError, match="not suppressed"):
         control.lambda_max(rom, lam_cr, v_max=820.0, ca=CA, start=8.0, samples=1500)
+    # A boundary where the reduced model does not flutter (below its λ_cr) is refused.
+    monkeypatch.setattr(control, "suppression_boundary",
+                        lambda *a, **k: (0.5 * lam_cr, 0.6 * lam_cr, []))
+    with pytest.raises(ValueError, match="does not flutter"):
+        control.lambda_max(rom, lam_cr, v_max=820.0, ca=CA, samples=1500)
 
 
 def test_control_needs_actuators_and_sensors(aem2_8):

@@ -134,6 +134,20 @@ def test_refinement_resumes_from_its_checkpoint(space, refined):
                              progress=False)
 
 
+def test_a_layout_whose_model_does_not_flutter_fails(space):
+    """Modes (1, 1) and (1, 2) share one x half-wave, so the flow barely couples them: that
+    model is stable at LAM and 'suppresses' trivially; the test counts it as failed."""
+    def no_flutter_basis(model):
+        return jf.natural_mode_basis(model, 1, families=(1, 2))
+
+    start = _layout(space, [0, 6, 12, 5, 11, 17])
+    m = refine.layout_margin(space, start[None], LAM, 2, SETTINGS, no_flutter_basis)
+    assert float(m.w_max_over_h_controlled[0]) < 1e-10  # nothing fluttered to suppress
+    assert not m.flutters[0] and not m.suppressed[0] and m.score[0] == np.inf
+    own = refine.layout_margin(space, start[None], LAM, 2, SETTINGS, _own_basis)
+    assert own.flutters[0]
+
+
 @pytest.mark.parametrize("kwargs, field", [({"rounds": 0}, "rounds"), ({"moves": 0}, "moves"),
                                            ({"lambda_growth": 1.0}, "lambda_growth"),
                                            ({"phases": 1.5}, "phases")])
