@@ -484,9 +484,11 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
         optimized = lambda_max_report(case, actuator, optimized_file)
         robust["optimized"] = lambda_max_report(case, actuator, optimized_file,
                                                 switch_on_phases=ROBUST_PHASES)
-        at_design = {name: {k: control_report(case, lam, actuator, f)[k] for k in
-                            ("w_max_over_h_controlled", "v_peak", "v_peak_demanded", "status")}
-                     for name, f in (("gain_norm", gain_norm_file), ("optimized", optimized_file))}
+        at_design = {}
+        for name, f in (("gain_norm", gain_norm_file), ("optimized", optimized_file)):
+            run = control_report(case, lam, actuator, f)  # one closed-loop run per layout
+            at_design[name] = {k: run[k] for k in ("w_max_over_h_controlled", "v_peak",
+                                                   "v_peak_demanded", "status")}
         report = {
             "case": case.name, "actuator": actuator, "area": area, "steps": steps,
             "lambda_max_optimized": optimized["lambda_max"],
