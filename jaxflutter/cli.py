@@ -466,19 +466,33 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
                                  symmetric=symmetric, checkpoint=checkpoint, progress=progress)
         robust = {"gain_norm": lambda_max_report(case, actuator, gain_norm_file,
                                                  switch_on_phases=ROBUST_PHASES)}
+        def layout_data(binary):
+            chosen = np.flatnonzero(binary)
+            groups = [[[int(e % nx), int(e // nx)] for e in chosen if channel[e] == c]
+                      for c in range(int(channel.max()) + 1)]
+            return {"material": actuator, "fibre_angle": 0.0,
+                    "actuators": [g for g in groups if g],
+                    "sensors": placed["layout"]["sensors"]}
+
+        def robust_lambda_max(binary):
+            """The phase-robust λ_max of a 0/1 layout as reported below (−∞ if it has none)."""
+            f = str(work / "candidate_layout.toml")
+            _write_layout(f, layout_data(binary))
+            try:
+                return lambda_max_report(case, actuator, f,
+                                         switch_on_phases=ROBUST_PHASES)["lambda_max"]
+            except ValueError:  # not suppressed at the first point, or nothing flutters
+                return -np.inf
+
         binary, refined = result.binary, None
         if swap_rounds:
             refined = _refine(case, space, {"descent": result.binary, "gain_norm": act},
                               robust["gain_norm"]["lambda_max"], gain_norm["lambda_cr"],
                               swap_rounds, symmetric,
                               None if checkpoint is None else f"{checkpoint}.refine.json",
-                              progress)
+                              progress, robust_lambda_max)
             binary = np.asarray(refined.pop("binary"))
-        chosen = np.flatnonzero(binary)
-        groups = [[[int(e % nx), int(e // nx)] for e in chosen if channel[e] == c]
-                  for c in range(int(channel.max()) + 1)]
-        data = {"material": actuator, "fibre_angle": 0.0,
-                "actuators": [g for g in groups if g], "sensors": placed["layout"]["sensors"]}
+        data = layout_data(binary)
         optimized_file = out or str(work / "optimized_layout.toml")
         _write_layout(optimized_file, data)
         optimized = lambda_max_report(case, actuator, optimized_file)
@@ -523,12 +537,14 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
 
 
 def _refine(case: Case, space, starts: dict, lambda_max_robust: float, lambda_cr: float,
-            rounds: int, symmetric: bool, checkpoint, progress: bool) -> dict:
+            rounds: int, symmetric: bool, checkpoint, progress: bool,
+            lambda_max_of=None) -> dict:
     """`optimize_report`'s swap refinement (`jaxflutter.refine`) from the better-scoring of
     the `starts` layouts at `lambda_growth` × `lambda_max_robust`, guarded at λ_max's
     bracketing points below it (from `lambda_cr`: a layout failing at one of them has its λ_max
     there, whatever it does higher up), each layout judged on its own basis (the case's, as
-    `lambda_max_report` evaluates it); a plain-data record."""
+    `lambda_max_report` evaluates it), a swap kept only if `lambda_max_of` (0/1 layout → its
+    phase-robust λ_max) does not fall; a plain-data record."""
     from .control import BRACKET_GROWTH, BRACKET_START
     from .refine import RefineSettings, layout_margin, refine_layout
     from .rom import modal_basis
@@ -545,11 +561,12 @@ def _refine(case: Case, space, starts: dict, lambda_max_robust: float, lambda_cr
                            settings.phases, settings.settings, basis_of).score
     start = names[int(np.argmin(scores))]
     r = refine_layout(space, starts[start], lam, settings, symmetric=symmetric, guards=guards,
-                      basis_of=basis_of, checkpoint=checkpoint, progress=progress)
+                      basis_of=basis_of, lambda_max_of=lambda_max_of, checkpoint=checkpoint,
+                      progress=progress)
     return {"binary": r.binary.tolist(), "start": start, "lambda_test": lam, "guards": guards,
             "start_scores": {k: _finite_or_none(v) for k, v in zip(names, scores)},
             "lambda": r.lam, "score": _finite_or_none(r.score), "history": r.history,
-            "stopped": r.stopped, "settings": repr(settings),
+            "stopped": r.stopped, "settings": repr(settings), "lambda_max": r.lambda_max,
             "changed_elements": int(np.sum(r.binary != starts[start]))}
 
 

@@ -115,14 +115,17 @@ class RefineResult:
     """`binary` (nelem,) bool the refined layout; `lam` the last test λ it was judged at;
     `score` its worst-phase W_max/h there; `history` one entry per round (test λ, the current
     score, the best swap's, the swap kept as [off elements, on elements] or None, the better
-    swaps vetoed as [swap, the guard λ they failed at], the mean log energy of the ranking
-    gradient); `stopped` why the search ended before `rounds`, or None."""
+    swaps vetoed as [swap, the guard λ they failed at or the λ_max that was too low], the mean
+    log energy of the ranking gradient, the current λ_max if `lambda_max_of` was given);
+    `stopped` why the search ended before `rounds`, or None; `lambda_max` the refined layout's
+    (`lambda_max_of` given) or None."""
 
     binary: np.ndarray
     lam: float
     score: float
     history: list
     stopped: str | None
+    lambda_max: float | None = None
 
 
 class LayoutMargin(eqx.Module):
@@ -273,12 +276,13 @@ def _swapped(binary, off, on):
     return out
 
 
-def _save(path, key, current, lam, judged, score, guards, history) -> None:
+def _save(path, key, current, lam, judged, score, guards, history, lambda_max) -> None:
     if path is not None:
         tmp = path.with_name(path.name + ".tmp")
         tmp.write_text(json.dumps({"key": key, "binary": current.astype(int).tolist(),
                                    "lam": lam, "judged": judged, "score": score,
-                                   "guards": guards, "history": history}))
+                                   "guards": guards, "history": history,
+                                   "lambda_max": lambda_max}))
         os.replace(tmp, path)
 
 
@@ -288,14 +292,18 @@ def _take(margin: LayoutMargin, k) -> LayoutMargin:
 
 def refine_layout(space: DesignSpace, binary, lam: float,
                   settings: RefineSettings = RefineSettings(), *, symmetric: bool = False,
-                  guards=(), basis_of=None, weights: DesignWeights | None = None,
-                  checkpoint=None, progress: bool = True) -> RefineResult:
+                  guards=(), basis_of=None, lambda_max_of=None,
+                  weights: DesignWeights | None = None, checkpoint=None,
+                  progress: bool = True) -> RefineResult:
     """Refine the 0/1 actuator layout `binary` (nelem,) by swap moves at the test λ `lam`
     (module docstring). Mirror-symmetric moves when `symmetric`. `guards`: λ below `lam` at
     which a swap is kept only if the swapped layout also passes the λ_max test (each test λ
     the layout has passed joins them). `basis_of` (FE model → `ModalBasis`): judge each layout
     on its own basis, as λ_max is evaluated (default: the space's fixed basis; the ranking
-    gradient always uses it). `checkpoint`: a JSON file written after every round; a rerun
+    gradient always uses it). `lambda_max_of` (0/1 layout → its λ_max): a swap that passes the
+    guards is kept only if its λ_max is no lower than the current layout's (suppression is not
+    monotone in λ, and λ_max's bisection probes points no guard covers; one λ_max per swap
+    that passes the guards). `checkpoint`: a JSON file written after every round; a rerun
     with the same inputs resumes from it."""
     check_positive("lam", lam)
     current = np.asarray(binary, dtype=bool).copy()
@@ -314,9 +322,11 @@ def refine_layout(space: DesignSpace, binary, lam: float,
     key = _checkpoint_key(space, settings, {"kind": "refine", "lam": float(lam),
                                             "symmetric": symmetric, "guards": guards,
                                             "own_basis": basis_of is not None,
+                                            "lambda_max_test": lambda_max_of is not None,
                                             "binary": current.astype(int).tolist()})
     lam = float(lam)
     first = (current.copy(), lam)
+    current_max = None
     history, start = [], 0
     path = None if checkpoint is None else Path(checkpoint)
     if path is not None and path.exists():
@@ -326,6 +336,9 @@ def refine_layout(space: DesignSpace, binary, lam: float,
                              "choose another file")
         current, lam, history = np.asarray(old["binary"], dtype=bool), old["lam"], old["history"]
         judged, score, guards, start = old["judged"], old["score"], old["guards"], len(history)
+        current_max = old.get("lambda_max")
+    elif lambda_max_of is not None:
+        current_max = float(lambda_max_of(current))
     gradient = None  # built at its first use: a finished checkpoint needs none
     margin_of = _margin_function(space, settings.phases, settings.settings, basis_of)
     stopped, ranking, offset, failures, judged_at = None, None, 0, 0, None
@@ -344,7 +357,7 @@ def refine_layout(space: DesignSpace, binary, lam: float,
                 guards = sorted({*guards, lam})
                 lam, ranking, failures, judged_at = lam * settings.lambda_growth, None, 0, None
                 bar.update(1)
-                _save(path, key, current, lam, judged, score, guards, history)
+                _save(path, key, current, lam, judged, score, guards, history, current_max)
                 continue
             if ranking is None:
                 if gradient is None:
@@ -374,9 +387,15 @@ def refine_layout(space: DesignSpace, binary, lam: float,
                 failed = next((g for g in guards if not bool(
                     margin_of(jnp.asarray(swapped[k][None], dtype=float),
                               jnp.asarray(g)).suppressed[0])), None)
+                if failed is None and lambda_max_of is not None:
+                    swap_max = float(lambda_max_of(swapped[k]))
+                    if not swap_max >= current_max:
+                        failed = f"lambda_max {swap_max:.1f} < {current_max:.1f}"
                 if failed is None:
                     current, judged_at, kept = swapped[k], _take(margin, int(k)), batch[k]
                     ranking, failures = None, 0
+                    if lambda_max_of is not None:
+                        current_max = swap_max
                     break
                 vetoed.append([[list(batch[k][0]), list(batch[k][1])], failed])
             if kept is None:
@@ -384,10 +403,11 @@ def refine_layout(space: DesignSpace, binary, lam: float,
             history.append({"round": step, "lambda": lam, "score": before,
                             "best_swap_score": float(np.min(scores)),
                             "swap": None if kept is None else [list(kept[0]), list(kept[1])],
-                            "vetoed": vetoed, "log_energy": float(value)})
+                            "vetoed": vetoed, "log_energy": float(value),
+                            "lambda_max": current_max})
             judged, score = lam, float(judged_at.score)
             bar.update(1)
-            _save(path, key, current, lam, judged, score, guards, history)
+            _save(path, key, current, lam, judged, score, guards, history, current_max)
             if failures >= settings.patience:
                 stopped = (f"no swap among the {offset} best ranked improves the score at lambda "
                            f"{lam:.1f}")
@@ -396,4 +416,4 @@ def refine_layout(space: DesignSpace, binary, lam: float,
         judged = lam
         score = float(margin_of(jnp.asarray(current[None], dtype=float),
                                 jnp.asarray(lam)).score[0])
-    return RefineResult(current, judged, score, history, stopped)
+    return RefineResult(current, judged, score, history, stopped, current_max)

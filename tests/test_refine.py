@@ -65,12 +65,19 @@ def refined(space, tmp_path_factory):
     settings = refine.RefineSettings(rounds=1, moves=2, phases=2, gradient_phases=1,
                                      samples=400, settings=SETTINGS)
     result = refine.refine_layout(space, start, LAM, settings, guards=(GUARD,),
-                                  basis_of=_own_basis, checkpoint=path, progress=False)
+                                  basis_of=_own_basis, lambda_max_of=_stand_in_lambda_max,
+                                  checkpoint=path, progress=False)
     return start, settings, path, result
 
 
 def _own_basis(model):
     return jf.aeroelastic_modes(model, 2, 0.0)
+
+
+def _stand_in_lambda_max(binary):
+    """A stand-in for λ_max (the sum of the element numbers), so the swaps it lets through
+    are known without a λ_max run per swap."""
+    return float(np.flatnonzero(binary).sum())
 
 
 def test_refinement_keeps_area_channels_and_a_better_score(space, refined):
@@ -82,12 +89,17 @@ def test_refinement_keeps_area_channels_and_a_better_score(space, refined):
     assert entry["lambda"] == result.lam == LAM
     assert entry["score"] > 0.01 and np.isfinite(entry["log_energy"])  # a gradient, a batch
     at_guard = []  # layouts to test at the guard: the vetoed (must fail), the kept (must pass)
-    for swap, guard in entry["vetoed"]:  # better at LAM, but failing at the guard
-        assert guard == GUARD
+    for swap, why in entry["vetoed"]:  # better at LAM, but failing at the guard or in λ_max
         (off,), (on,) = swap
         vetoed = start.copy()
         vetoed[off], vetoed[on] = False, True
-        at_guard.append((vetoed, False))
+        if why == GUARD:
+            at_guard.append((vetoed, False))
+        else:
+            assert why.startswith("lambda_max")
+            assert _stand_in_lambda_max(vetoed) < _stand_in_lambda_max(start)
+    assert entry["lambda_max"] == result.lambda_max == _stand_in_lambda_max(result.binary)
+    assert result.lambda_max >= _stand_in_lambda_max(start)
     if entry["swap"] is None:  # no better swap that passes the guard: the layout stays
         assert np.array_equal(result.binary, start)
         assert entry["best_swap_score"] >= entry["score"] or entry["vetoed"]
@@ -123,10 +135,12 @@ def test_refinement_keeps_area_channels_and_a_better_score(space, refined):
 def test_refinement_resumes_from_its_checkpoint(space, refined):
     start, settings, path, result = refined
     again = refine.refine_layout(space, start, LAM, settings, guards=(GUARD,),
-                                 basis_of=_own_basis, checkpoint=path,
+                                 basis_of=_own_basis, lambda_max_of=_stand_in_lambda_max,
+                                 checkpoint=path,
                                  progress=False)  # nothing left to do: the same result
     assert np.array_equal(again.binary, result.binary) and again.history == result.history
-    assert (again.lam, again.score) == (result.lam, result.score)
+    assert (again.lam, again.score, again.lambda_max) == (result.lam, result.score,
+                                                          result.lambda_max)
     other = path.with_name("other.json")
     other.write_text(json.dumps({"key": "another run"}))
     with pytest.raises(ValueError, match="checkpoint"):
