@@ -27,7 +27,8 @@ rounding). Each round, at the test λ:
    W_max/h over the judged window, a failed run scoring +∞);
 4. the best swap is kept if it lowers the score and the swapped layout also passes the λ_max
    test at every guard λ (the caller's, e.g. λ_max's bracketing points, and each test λ the
-   layout has passed) — else the next better one; if none is kept, the next `moves` of the
+   layout has passed) and, given `lambda_max_of`, its λ_max is no lower than the current
+   layout's — else the next better one; if none is kept, the next `moves` of the
    same ranking are tried, and the search ends after `patience` batches without one kept.
    When the current layout suppresses at the test λ, the test λ grows by `lambda_growth`.
 
@@ -35,7 +36,10 @@ rounding). Each round, at the test λ:
 judged only at the test λ (and on the fixed basis, below), one mirror-pair swap took the
 isotropic gain-norm layout from W/h 0.59 to 0.013 at λ = 2291 while its λ_max fell from 2224.6
 to 1282.1, where its bisection starts from the bracketing point 1287 (which of the two causes
-it was not separated).
+it was not separated). Guards are not enough: on the composite panel a kept swap passed at
+919.7 and 947.3 but failed at 930.8 and 879.1, where its λ_max bisection probed (its
+bracketing points had moved with its λ_cr), and λ_max fell 892.9 → 875.9: hence
+`lambda_max_of`.
 
 **Which basis.** The ranking gradient uses the design space's fixed (Ritz) basis; the λ_max
 test judges each layout on its own basis when given `basis_of` (as `lambda-max` evaluates a
