@@ -466,6 +466,7 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
                                  symmetric=symmetric, checkpoint=checkpoint, progress=progress)
         robust = {"gain_norm": lambda_max_report(case, actuator, gain_norm_file,
                                                  switch_on_phases=ROBUST_PHASES)}
+
         def layout_data(binary):
             chosen = np.flatnonzero(binary)
             groups = [[[int(e % nx), int(e // nx)] for e in chosen if channel[e] == c]
