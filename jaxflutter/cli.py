@@ -477,6 +477,8 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
 
         def robust_lambda_max(binary):
             """The phase-robust λ_max of a 0/1 layout as reported below (−∞ if it has none)."""
+            if np.array_equal(binary, act):  # the gain-norm layout's: known
+                return robust["gain_norm"]["lambda_max"]
             f = str(work / "candidate_layout.toml")
             _write_layout(f, layout_data(binary))
             try:

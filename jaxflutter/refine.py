@@ -356,7 +356,7 @@ def refine_layout(space: DesignSpace, binary, lam: float,
             if bool(judged_at.suppressed):  # already suppressed here: no swap, the next λ up
                 history.append({"round": step, "lambda": lam, "score": float(judged_at.score),
                                 "best_swap_score": None, "swap": None, "vetoed": [],
-                                "log_energy": None})
+                                "log_energy": None, "lambda_max": current_max})
                 judged, score = lam, float(judged_at.score)
                 guards = sorted({*guards, lam})
                 lam, ranking, failures, judged_at = lam * settings.lambda_growth, None, 0, None
