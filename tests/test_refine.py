@@ -75,9 +75,10 @@ def _own_basis(model):
 
 
 def _stand_in_lambda_max(binary):
-    """A stand-in for λ_max (the sum of the element numbers), so the swaps it lets through
-    are known without a λ_max run per swap."""
-    return float(np.flatnonzero(binary).sum())
+    """A stand-in for λ_max (minus the sum of the element numbers), so the swaps it lets
+    through are known without a λ_max run per swap: of the two best swaps, both passing the
+    guard, it vetoes the first (17 → 19) and lets the second (17 → 13) through."""
+    return -float(np.flatnonzero(binary).sum())
 
 
 def test_refinement_keeps_area_channels_and_a_better_score(space, refined):
@@ -98,6 +99,7 @@ def test_refinement_keeps_area_channels_and_a_better_score(space, refined):
         else:
             assert why.startswith("lambda_max")
             assert _stand_in_lambda_max(vetoed) < _stand_in_lambda_max(start)
+    assert any(str(why).startswith("lambda_max") for _, why in entry["vetoed"])
     assert entry["lambda_max"] == result.lambda_max == _stand_in_lambda_max(result.binary)
     assert result.lambda_max >= _stand_in_lambda_max(start)
     if entry["swap"] is None:  # no better swap that passes the guard: the layout stays
