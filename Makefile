@@ -17,11 +17,15 @@ $(STAMP): $(BIN)/python pyproject.toml
 demo: $(STAMP)
 	$(BIN)/jaxflutter reproduce --out reproduce-out
 
+# One xdist worker per usable core, whole files per worker (module fixtures built once);
+# each worker pins itself to its share of the cores (tests/conftest.py).
+PYTEST := $(BIN)/python -m pytest -q -n $(shell nproc) --dist loadfile
+
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(PYTEST)
 
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(PYTEST) -m "not slow"
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py

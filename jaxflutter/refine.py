@@ -391,15 +391,14 @@ def refine_layout(space: DesignSpace, binary, lam: float,
                 failed = next((g for g in guards if not bool(
                     margin_of(jnp.asarray(swapped[k][None], dtype=float),
                               jnp.asarray(g)).suppressed[0])), None)
+                swap_max = current_max
                 if failed is None and lambda_max_of is not None:
                     swap_max = float(lambda_max_of(swapped[k]))
                     if not swap_max >= current_max:
                         failed = f"lambda_max {swap_max:.1f} < {current_max:.1f}"
                 if failed is None:
                     current, judged_at, kept = swapped[k], _take(margin, int(k)), batch[k]
-                    ranking, failures = None, 0
-                    if lambda_max_of is not None:
-                        current_max = swap_max
+                    ranking, failures, current_max = None, 0, swap_max
                     break
                 vetoed.append([[list(batch[k][0]), list(batch[k][1])], failed])
             if kept is None:

@@ -2,7 +2,16 @@ import os
 import shutil
 import tempfile
 
-import jax
+# Each xdist worker on its own share of the cores, set before JAX starts its thread pools:
+# two workers' pools on the same cores fight over them (the suite ran 1.3x slower per test).
+if "PYTEST_XDIST_WORKER" in os.environ and hasattr(os, "sched_setaffinity"):
+    _cores = sorted(os.sched_getaffinity(0))
+    _n = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    _share = _cores[int(os.environ["PYTEST_XDIST_WORKER"].removeprefix("gw")) % _n::_n]
+    if _n <= len(_cores) and _share:
+        os.sched_setaffinity(0, _share)
+
+import jax  # noqa: E402
 import numpy as np
 import pytest
 
@@ -13,8 +22,12 @@ jax.config.update("jax_numpy_rank_promotion", "raise")
 
 # A compilation cache for this session only (cold, as on a user's first run): a function
 # re-jitted with the same computation — a new closure, an example, a CLI run, a subprocess
-# (which inherits the environment) — compiles once per session, not once per test.
-JIT_CACHE = tempfile.mkdtemp(prefix="jaxflutter-test-jit-cache-")
+# or an xdist worker (which inherit the environment) — compiles once per session, not once
+# per test. The process that made it removes it.
+OWN_CACHE = "JAXFLUTTER_TEST_JIT_CACHE" not in os.environ
+if OWN_CACHE:
+    os.environ["JAXFLUTTER_TEST_JIT_CACHE"] = tempfile.mkdtemp(prefix="jaxflutter-test-jit-")
+JIT_CACHE = os.environ["JAXFLUTTER_TEST_JIT_CACHE"]
 os.environ["JAX_COMPILATION_CACHE_DIR"] = JIT_CACHE
 os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.3"
 jax.config.update("jax_compilation_cache_dir", JIT_CACHE)
@@ -22,7 +35,8 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.3)
 
 
 def pytest_sessionfinish(session, exitstatus):
-    shutil.rmtree(JIT_CACHE, ignore_errors=True)
+    if OWN_CACHE:
+        shutil.rmtree(JIT_CACHE, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")
