@@ -304,6 +304,7 @@ def control_report(case: Case, lam: float, actuator: str, layout_file: str | Non
         "w_max_over_h_controlled": _finite_or_none(r.w_max_over_h_controlled) if ok else None,
         "v_peak": _finite_or_none(r.v_peak) if ok else None,
         "v_peak_demanded": _finite_or_none(r.v_peak_demanded) if ok else None,
+        "control_energy": _finite_or_none(r.control_energy(rom.omega0)) if ok else None,
         "v_max": v_max, "estimation_error": _finite_or_none(r.estimation_error) if ok else None,
         "status": status, "area_fraction": layout.area_fraction,
         "actuator_channels": layout.n_actuators, "sensor_channels": layout.n_sensors,
@@ -341,7 +342,8 @@ def _cmd_control(args) -> int:
                  else f"{report['w_max_over_h_controlled']:.2e}"))
         if report["v_peak"] is not None:
             print(f"peak voltage applied {report['v_peak']:.1f} V (clip {report['v_max']:g} V), "
-                  f"demanded {report['v_peak_demanded']:.1f} V")
+                  f"demanded {report['v_peak_demanded']:.1f} V; control energy "
+                  f"{report['control_energy']:.4g} V^2 s")
     return 0
 
 
@@ -505,7 +507,8 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
         for name, f in (("gain_norm", gain_norm_file), ("optimized", optimized_file)):
             run = control_report(case, lam, actuator, f)  # one closed-loop run per layout
             at_design[name] = {k: run[k] for k in ("w_max_over_h_controlled", "v_peak",
-                                                   "v_peak_demanded", "status")}
+                                                   "v_peak_demanded", "control_energy",
+                                                   "status")}
         report = {
             "case": case.name, "actuator": actuator, "area": area, "steps": steps,
             "lambda_max_optimized": optimized["lambda_max"],

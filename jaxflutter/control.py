@@ -172,6 +172,13 @@ class ClosedLoopResponse(eqx.Module):
     suppressed: Array
     success: Array
 
+    def control_energy(self, omega0) -> Float[Array, ""]:
+        """The actuation effort ∫ Σ_k V_k² dt over the run (V² s): the applied voltages'
+        squares summed over the channels, trapezoid on the samples `ts` (τ = ω0 t, so
+        dt = dτ / `omega0`, rad/s)."""
+        power = jnp.sum(self.voltage_applied**2, axis=-1)
+        return jnp.sum(0.5 * (power[1:] + power[:-1]) * jnp.diff(self.ts)) / omega0
+
 
 def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0, ca=0.0, *,
                 v_max, weights: ControlWeights = ControlWeights(), duration: float = 10.0,

@@ -541,16 +541,17 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
              "that λ_max, from the stored switch-on LCO, objective the LQR-type cost over "
              "τ = 2 plus the residual RMS w/h (smooth saturation, fixed-step Dopri8, reverse "
              "mode); rounded to 0/1 and evaluated with the hard clip exactly as the gain-norm "
-             "layout (λ_max redesigned at each λ). At the design λ: W/h after control and the "
-             "peak applied (demanded) voltage of both. Swap rounds N > 0: the 0/1 layout then "
-             "refined by up to N rounds of swap moves ranked by the log-energy gradient and "
-             "judged by the phase-robust λ_max test just above the gain-norm layout's "
+             "layout (λ_max redesigned at each λ). At the design λ: W/h after control, the "
+             "peak applied (demanded) voltage and the control energy of both (over 10 τ after "
+             "switch-on). Swap rounds N > 0: the 0/1 layout then refined by up to N rounds "
+             "of swap moves ranked by the log-energy gradient and judged by the phase-robust "
+             "λ_max test just above the gain-norm layout's "
              "(`jaxflutter.refine`), from the better of the rounded and the gain-norm layout.",
              "",
              "| case | actuator | yaw | RAMP q | swap rounds | area | λ_max gain-norm | "
              f"λ_max optimised | change | phase-robust ({ROBUST_PHASES} switch-on phases) "
              "gain-norm → optimised (change) | λ_cr gain-norm / optimised | at design λ: W/h, "
-             "V peak (demanded) gain-norm | optimised |",
+             "V peak (demanded), control energy ∫ΣV² dt: gain-norm | optimised |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for name, actuator, yaw, ramp, swaps in rows:
         r = data[_design_tag(name, actuator, yaw, ramp, swaps)]
@@ -564,7 +565,8 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
 
         def cell(d):
             return (f"{_fmt(d['w_max_over_h_controlled'], '.1e')}, "
-                    f"{_fmt(d['v_peak'], '.0f')} ({_fmt(d['v_peak_demanded'], '.0f')}) V")
+                    f"{_fmt(d['v_peak'], '.0f')} ({_fmt(d['v_peak_demanded'], '.0f')}) V, "
+                    f"{_fmt(d.get('control_energy'), '.3g')} V² s")
 
         lines.append(f"| {name} | {actuator} | {r['inputs']['yaw']:g} | {ramp:g} | {swaps} | "
                      f"{r['area']:.3f} | "

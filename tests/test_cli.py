@@ -163,10 +163,11 @@ def test_control_json_with_a_layout_file(tmp_path, capsys):
                      "--duration", "30"]) == 0
     out = json.loads(capsys.readouterr().out)
     for key in ("w_max_over_h_open_loop", "w_max_over_h_controlled", "v_peak",
-                "v_peak_demanded", "status"):
+                "v_peak_demanded", "control_energy", "status"):
         assert key in out
     assert out["status"] == "suppressed" and out["w_max_over_h_controlled"] < 0.01
     assert out["v_peak"] == pytest.approx(820.0) and out["v_peak_demanded"] > 820.0
+    assert out["control_energy"] > 0
     assert out["area_fraction"] == pytest.approx(22 / 144)  # the default layout, as a file
     assert (tmp_path / "c.png").stat().st_size > 0
 

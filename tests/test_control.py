@@ -4,6 +4,7 @@ suppressing the LCO of `isotropic-ss` at λ = 1400 (paper Fig. 5)."""
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from scipy.integrate import trapezoid
 
 import jaxflutter as jf
 from jaxflutter import control
@@ -36,6 +37,12 @@ def test_lco_at_1400_is_suppressed_with_clipped_voltage(controlled_rom):
     assert float(r.w_max_over_h_open_loop) > 1.5
     np.testing.assert_allclose(float(r.v_peak), 820.0)  # the clip is active …
     assert float(r.v_peak_demanded) > 820.0  # … the controller asked for more
+    # The control energy ∫ Σ V² dt (V² s) against SciPy's trapezoid, below the clip's bound.
+    u, ts, omega0 = np.asarray(r.voltage_applied), np.asarray(r.ts), float(rom.omega0)
+    energy = float(r.control_energy(rom.omega0))
+    np.testing.assert_allclose(energy, trapezoid(np.sum(u**2, axis=1), ts) / omega0,
+                               rtol=1e-12)
+    assert 0 < energy < u.shape[1] * 820.0**2 * ts[-1] / omega0
     period = 2 * np.pi * float(rom.omega0) / 311.0  # τ per LCO cycle at λ = 1400
     after = np.asarray(r.ts) > 20 * period
     assert np.max(np.abs(np.asarray(r.w)[after])) < 0.01  # flat within 20 cycles

@@ -53,7 +53,8 @@ def test_design_table_from_stubbed_runs(tmp_path, monkeypatch):
             checkpoint.write_text(repr(descent))
         if case.name == "composite-clamped-yaw" and kwargs["actuation_ramp"]:
             raise ValueError("the initial design's closed loop fails")
-        side = {"w_max_over_h_controlled": 1e-5, "v_peak": 800.0, "v_peak_demanded": 900.0}
+        side = {"w_max_over_h_controlled": 1e-5, "v_peak": 800.0, "v_peak_demanded": 900.0,
+                "control_energy": 123.0}
         return {"area": area, "lambda_max_gain_norm": 1000.0, "lambda_max_optimized": 1100.0,
                 "lambda_max_gain_norm_robust": 900.0, "lambda_max_optimized_robust": 1035.0,
                 "lambda_cr_gain_norm": 400.0, "lambda_cr_optimized": 410.0,
@@ -67,6 +68,7 @@ def test_design_table_from_stubbed_runs(tmp_path, monkeypatch):
     assert len(set(calls)) == len(calls)  # every variant its own run
     assert sum("failed: the initial design's closed loop fails" in r for r in rows) == 1
     assert sum("+10.0% | 900.0 → 1035.0 (+15.0%)" in r for r in rows) == len(rows) - 1
+    assert sum(r.count("800 (900) V, 123 V² s") == 2 for r in rows) == len(rows) - 1
     assert all(r.count("|") == rows[0].count("|") for r in rows)
     again, _ = reproduce._design_study(tmp_path)  # cached: no new runs
     assert len(calls) == len(rows) and again == data
