@@ -477,17 +477,21 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
                     "actuators": [g for g in groups if g],
                     "sensors": placed["layout"]["sensors"]}
 
+        known = {np.asarray(act, dtype=bool).tobytes(): robust["gain_norm"]["lambda_max"]}
+
         def robust_lambda_max(binary):
-            """The phase-robust λ_max of a 0/1 layout as reported below (−∞ if it has none)."""
-            if np.array_equal(binary, act):  # the gain-norm layout's: known
-                return robust["gain_norm"]["lambda_max"]
-            f = str(work / "candidate_layout.toml")
-            _write_layout(f, layout_data(binary))
-            try:
-                return lambda_max_report(case, actuator, f,
-                                         switch_on_phases=ROBUST_PHASES)["lambda_max"]
-            except ValueError:  # not suppressed at the first point, or nothing flutters
-                return -np.inf
+            """The phase-robust λ_max of a 0/1 layout as reported below (−∞ if it has none),
+            each layout's computed once."""
+            key = np.asarray(binary, dtype=bool).tobytes()
+            if key not in known:
+                f = str(work / "candidate_layout.toml")
+                _write_layout(f, layout_data(binary))
+                try:
+                    known[key] = lambda_max_report(case, actuator, f,
+                                                   switch_on_phases=ROBUST_PHASES)["lambda_max"]
+                except ValueError:  # not suppressed at the first point, or nothing flutters
+                    known[key] = -np.inf
+            return known[key]
 
         binary, refined = result.binary, None
         if swap_rounds:
@@ -546,7 +550,8 @@ def _refine(case: Case, space, starts: dict, lambda_max_robust: float, lambda_cr
             rounds: int, symmetric: bool, checkpoint, progress: bool,
             lambda_max_of=None) -> dict:
     """`optimize_report`'s swap refinement (`jaxflutter.refine`) from the better-scoring of
-    the `starts` layouts at `lambda_growth` × `lambda_max_robust`, guarded at λ_max's
+    the `starts` layouts at `lambda_growth` × `lambda_max_robust` among those whose
+    `lambda_max_of` reaches `lambda_max_robust` (`_refine_start`), guarded at λ_max's
     bracketing points below it (from `lambda_cr`: a layout failing at one of them has its λ_max
     there, whatever it does higher up), each layout judged on its own basis (the case's, as
     `lambda_max_report` evaluates it), a swap kept only if `lambda_max_of` (0/1 layout → its
@@ -565,15 +570,32 @@ def _refine(case: Case, space, starts: dict, lambda_max_robust: float, lambda_cr
     names = list(starts)
     scores = layout_margin(space, np.stack([starts[k] for k in names]).astype(float), lam,
                            settings.phases, settings.settings, basis_of).score
-    start = names[int(np.argmin(scores))]
+    maxima = (None if lambda_max_of is None
+              else [float(lambda_max_of(starts[k])) for k in names])
+    start = names[_refine_start(scores, maxima, lambda_max_robust)]
     r = refine_layout(space, starts[start], lam, settings, symmetric=symmetric, guards=guards,
                       basis_of=basis_of, lambda_max_of=lambda_max_of, checkpoint=checkpoint,
                       progress=progress)
     return {"binary": r.binary.tolist(), "start": start, "lambda_test": lam, "guards": guards,
             "start_scores": {k: _finite_or_none(v) for k, v in zip(names, scores)},
+            "start_lambda_max": None if maxima is None else dict(zip(names, maxima)),
             "lambda": r.lam, "score": _finite_or_none(r.score), "history": r.history,
             "stopped": r.stopped, "settings": repr(settings), "lambda_max": r.lambda_max,
             "changed_elements": int(np.sum(r.binary != starts[start]))}
+
+
+def _refine_start(scores, maxima, reference: float) -> int:
+    """Which start layout the refinement takes: the best (lowest) score at the test λ among
+    those whose phase-robust λ_max (`maxima`, if given) is at least `reference` (the gain-norm
+    layout's, so the refined layout is never below it); ties to the later one (the gain-norm
+    layout comes last), so a start scoring no better than it is not taken."""
+    scores = np.asarray(scores, dtype=float)
+    eligible = np.ones(len(scores), dtype=bool) if maxima is None else (
+        np.asarray(maxima, dtype=float) >= reference)
+    if not eligible.any():
+        raise ValueError("refinement: no start layout reaches the reference lambda_max")
+    best = np.min(scores[eligible])
+    return int(np.flatnonzero(eligible & (scores == best))[-1])
 
 
 def placement_report(case: Case, actuator: str, area: float, lam: float | None = None,

@@ -240,3 +240,18 @@ def test_bad_optimize_arguments(capsys, extra, field):
 def test_bad_optimize_objective_is_refused_before_any_work():
     with pytest.raises(ValueError, match="--objective"):  # argparse checks the CLI's choices
         cli.optimize_report(load_case("isotropic-ss"), "pzt5a", 0.2, 3, objective="speed")
+
+
+def test_refinement_start_never_below_the_gain_norm_lambda_max():
+    """`optimize --swap-rounds` starts from the better-scoring of (descent, gain-norm) layouts
+    only among those whose phase-robust λ_max reaches the gain-norm one's; ties go to the
+    gain-norm layout (last). Found: at Λ = 60° on the composite both scored inf, the descent
+    layout (λ_max 484.8 < 502.4) was taken and the refinement kept it."""
+    inf = float("inf")
+    assert cli._refine_start([0.1, 0.5], [900.0, 892.9], 892.9) == 0
+    assert cli._refine_start([0.1, 0.5], [880.0, 892.9], 892.9) == 1
+    assert cli._refine_start([inf, inf], [484.8, 502.4], 502.4) == 1
+    assert cli._refine_start([inf, inf], None, 502.4) == 1
+    assert cli._refine_start([0.1, 0.1], [950.0, 892.9], 892.9) == 1
+    with pytest.raises(ValueError, match="reference lambda_max"):
+        cli._refine_start([0.1], [1.0], 2.0)
