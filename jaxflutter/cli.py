@@ -589,7 +589,7 @@ def _refine_start(scores, maxima, reference: float) -> int:
     those whose phase-robust λ_max (`maxima`, if given) is at least `reference` (the gain-norm
     layout's, so the refined layout is never below it); ties to the later one (the gain-norm
     layout comes last), so a start scoring no better than it is not taken."""
-    scores = np.asarray(scores, dtype=float)
+    scores = np.nan_to_num(np.asarray(scores, dtype=float), nan=np.inf)
     eligible = np.ones(len(scores), dtype=bool) if maxima is None else (
         np.asarray(maxima, dtype=float) >= reference)
     if not eligible.any():

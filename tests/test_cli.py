@@ -252,6 +252,7 @@ def test_refinement_start_never_below_the_gain_norm_lambda_max():
     assert cli._refine_start([0.1, 0.5], [880.0, 892.9], 892.9) == 1
     assert cli._refine_start([inf, inf], [484.8, 502.4], 502.4) == 1
     assert cli._refine_start([inf, inf], None, 502.4) == 1
+    assert cli._refine_start([0.2, float("nan")], None, 502.4) == 0
     assert cli._refine_start([0.1, 0.1], [950.0, 892.9], 892.9) == 1
     with pytest.raises(ValueError, match="reference lambda_max"):
         cli._refine_start([0.1], [1.0], 2.0)
