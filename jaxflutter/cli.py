@@ -477,21 +477,22 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
                     "actuators": [g for g in groups if g],
                     "sensors": placed["layout"]["sensors"]}
 
-        known = {np.asarray(act, dtype=bool).tobytes(): robust["gain_norm"]["lambda_max"]}
+        # Phase-robust λ_max reports by layout (None: it has none), each computed once: the
+        # refinement asks for its starts and swaps, the final evaluation for the layout kept.
+        known = {np.asarray(act, dtype=bool).tobytes(): robust["gain_norm"]}
 
         def robust_lambda_max(binary):
-            """The phase-robust λ_max of a 0/1 layout as reported below (−∞ if it has none),
-            each layout's computed once."""
+            """The phase-robust λ_max of a 0/1 layout as reported below (−∞ if it has none)."""
             key = np.asarray(binary, dtype=bool).tobytes()
             if key not in known:
                 f = str(work / "candidate_layout.toml")
                 _write_layout(f, layout_data(binary))
                 try:
                     known[key] = lambda_max_report(case, actuator, f,
-                                                   switch_on_phases=ROBUST_PHASES)["lambda_max"]
+                                                   switch_on_phases=ROBUST_PHASES)
                 except ValueError:  # not suppressed at the first point, or nothing flutters
-                    known[key] = -np.inf
-            return known[key]
+                    known[key] = None
+            return -np.inf if known[key] is None else known[key]["lambda_max"]
 
         binary, refined = result.binary, None
         if swap_rounds:
@@ -505,8 +506,9 @@ def optimize_report(case: Case, actuator: str, area: float, steps: int, *,
         optimized_file = out or str(work / "optimized_layout.toml")
         _write_layout(optimized_file, data)
         optimized = lambda_max_report(case, actuator, optimized_file)
-        robust["optimized"] = lambda_max_report(case, actuator, optimized_file,
-                                                switch_on_phases=ROBUST_PHASES)
+        robust["optimized"] = (known.get(np.asarray(binary, dtype=bool).tobytes())
+                               or lambda_max_report(case, actuator, optimized_file,
+                                                    switch_on_phases=ROBUST_PHASES))
         at_design = {}
         for name, f in (("gain_norm", gain_norm_file), ("optimized", optimized_file)):
             run = control_report(case, lam, actuator, f)  # one closed-loop run per layout
