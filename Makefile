@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast bench clean
+.PHONY: demo lint test test-fast bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -21,10 +21,13 @@ demo: $(STAMP)
 # each worker pins itself to its share of the cores (tests/conftest.py).
 PYTEST := $(BIN)/python -m pytest -q -n $(shell nproc) --dist loadfile
 
-test: $(STAMP)
+lint: $(STAMP)
+	$(BIN)/ruff check .
+
+test: lint
 	$(PYTEST)
 
-test-fast: $(STAMP)
+test-fast: lint
 	$(PYTEST) -m "not slow"
 
 bench: $(STAMP)

@@ -69,6 +69,18 @@ class Panel(eqx.Module):
     def with_mesh(self, mesh) -> Panel:
         return Panel(self.a, self.b, self.laminate, self.boundary, mesh)
 
+    @property
+    def mirror_symmetric(self) -> bool:
+        """Whether the bare panel is unchanged by the reflection y → b − y: its laminate has no
+        shear–extension or shear–bending coupling (A, B, D terms 16 and 26 vanish, relative to
+        the diagonal), as the boundary condition and the uniform mesh always are."""
+        for m in self.laminate.abd():
+            m = np.asarray(m)
+            scale = max(float(np.max(np.abs(np.diag(m)))), 1e-300)
+            if np.max(np.abs(m[[0, 1, 2, 2], [2, 2, 0, 1]])) > 1e-10 * scale:
+                return False
+        return True
+
 
 def node_number(i, j, nx):
     return j * (nx + 1) + i

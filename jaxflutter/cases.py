@@ -99,6 +99,13 @@ class Case(eqx.Module):
                     self.ca if ca is None else ca, self.basis if basis is None else basis,
                     patches)
 
+    @property
+    def mirror_symmetric(self) -> bool:
+        """Whether panel and flow are unchanged by the reflection y → b − y: a mirror-symmetric
+        panel (`Panel.mirror_symmetric`) in flow along ±x (sin Λ = 0). Placement and design
+        then choose layouts symmetric about y = b/2."""
+        return self.panel.mirror_symmetric and abs(math.sin(math.radians(float(self.yaw)))) < 1e-12
+
     def inputs(self) -> dict:
         """The case as plain data (what a result records as its inputs)."""
         p = self.panel

@@ -28,6 +28,7 @@ from tqdm import tqdm
 from .assembly import assemble
 from .cases import CASES, MULTI_YAW_BASIS, load_case
 from .control import ROBUST_PHASES
+from .io import atomic_write_text, read_layout, write_layout
 from .rom import (
     aeroelastic_modes,
     critical_pressure,
@@ -36,6 +37,14 @@ from .rom import (
     reduced_model,
 )
 from .simulate import STATUS_NAMES, LCOSettings, limit_cycle, simulate
+from .studies import (
+    compare_layouts,
+    control_study,
+    flutter_study,
+    lambda_max_study,
+    patched_reduced_model,
+    placement_study,
+)
 from .sweep import lco_sweep
 
 #: The paper's bare-panel figures (λ_cr of the bare isotropic panel; the composite λ_cr values
@@ -300,7 +309,7 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
     `yaw`, `basis` override the case's. The result is written to `<tag>.json` and reused by a
     rerun with the same inputs (nothing computed is lost when a long `--all` run is
     interrupted)."""
-    from .cli import control_report, lambda_max_report, placement_report
+    from .plotting import plot_control, plot_placement
 
     case = load_case(name)
     if yaw is not None:
@@ -317,26 +326,35 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
         old = json.loads(saved.read_text())
         if old.get("key") == json.loads(json.dumps(key)):
             return old["result"]
-    layout_file = out / f"{tag}_layout.toml"
-    # Mirror symmetry about y = b/2 only where the panel has it (not the ±40° laminate).
-    placed = placement_report(case, actuator, area, symmetric=name == "isotropic-ss",
-                              out=str(layout_file), plot=str(out / f"{tag}_placement.png"))
-    redesigned = lambda_max_report(case, actuator, str(layout_file), check_points=CHECK_POINTS)
-    robust = lambda_max_report(case, actuator, str(layout_file), switch_on_phases=ROBUST_PHASES)
+    # Mirror symmetry about y = b/2 where the case has it (`Case.mirror_symmetric`).
+    placed = placement_study(case, actuator, area)
+    write_layout(out / f"{tag}_layout.toml", placed.layout)
+    plot_placement(case.panel.mesh, placed.nfcg, placed.nkfeg, placed.layout,
+                   out / f"{tag}_placement.png",
+                   f"{case.name}, {actuator}, design λ = {placed.design_lam:.0f}")
+    patched = patched_reduced_model(case, placed.layout)
+    lambda_cr = patched.lambda_cr(case)
+    redesigned = lambda_max_study(case, patched=patched, lambda_cr=lambda_cr,
+                                  check_points=CHECK_POINTS)
+    robust = lambda_max_study(case, patched=patched, lambda_cr=lambda_cr,
+                              switch_on_phases=ROBUST_PHASES)
     try:
-        fixed = lambda_max_report(case, actuator, str(layout_file),
-                                  design_lam=redesigned["lambda_max"])
+        fixed = lambda_max_study(case, patched=patched, lambda_cr=lambda_cr,
+                                 design_lam=redesigned.lambda_max).to_dict()
     except ValueError as err:  # the fixed gain fails already at the bracket start
         fixed = {"error": str(err)}
-    history = control_report(case, redesigned["lambda_max"], actuator, str(layout_file),
-                             plot=str(out / f"{tag}_suppression.png"))
-    result = {"placement": {k: placed[k] for k in ("design_lam", "area_fraction", "elements",
-                                                   "symmetric", "layout")},
-              "redesigned": redesigned, "robust": robust, "fixed": fixed,
+    run = control_study(case, redesigned.lambda_max, patched=patched)
+    history = run.to_dict()
+    plot_control(run.response, run.v_max, out / f"{tag}_suppression.png",
+                 f"{case.name}, {actuator}, λ = {run.lam:g}: {run.outcome}")
+    placement = placed.to_dict()
+    result = {"placement": {k: placement[k] for k in ("design_lam", "area_fraction", "elements",
+                                                      "symmetric", "layout")},
+              "redesigned": redesigned.to_dict(), "robust": robust.to_dict(), "fixed": fixed,
               "history": {k: history[k] for k in ("lam", "w_max_over_h_open_loop",
                                                   "w_max_over_h_controlled", "v_peak",
                                                   "v_peak_demanded", "status")}}
-    saved.write_text(json.dumps({"key": key, "result": result}, indent=2))
+    atomic_write_text(saved, json.dumps({"key": key, "result": result}, indent=2))
     return result
 
 
@@ -361,12 +379,12 @@ def _yaw_robustness(out: Path, layout_file: Path, yaw_design: float, yaw_test: f
     reports the largest real part of the linearised closed loop's eigenvalues,
     eig(A(λ, yaw) − B K) (positive: no saturation or observer explains a failure — the gain
     itself leaves a flutter mode unstable; the EKF's poles are apart by separation)."""
-    from .cli import _patched_reduced_model
     from .control import ControlWeights, closed_loop, controller_gain
     from .plotting import plot_control
 
     case = load_case("composite-clamped-yaw").replace(yaw=yaw_design, basis=ROBUSTNESS_BASIS)
-    layout, _, rom = _patched_reduced_model(case, "mfc", str(layout_file))
+    patched = patched_reduced_model(case, read_layout(layout_file, case.panel.mesh, "mfc"))
+    layout, rom = patched.layout, patched.rom
     v_max = float(layout.material.v_max)
     by_weight = {}
     for weights in (ControlWeights(), *(ControlWeights(c_r=c) for c in ROBUSTNESS_C_R)):
@@ -494,11 +512,28 @@ def _design_tag(name, actuator, yaw, ramp, swaps=0) -> str:
             + (f"_swaps{swaps}" if swaps else ""))
 
 
+def _design_run(case, actuator: str, area: float, steps: int, *, files: Path, checkpoint: str,
+                actuation_ramp: float, swap_rounds: int) -> dict:
+    """One row of the design table: `compare_layouts` with `steps` Adam steps, its record, the
+    optimised layout written to `<files>_layout.toml` and its figure to `<files>.png`."""
+    from .design import OptimizeSettings
+    from .plotting import plot_optimized_layout
+
+    study = compare_layouts(case, actuator, area, steps, checkpoint=checkpoint,
+                            settings=OptimizeSettings(steps=steps),
+                            actuation_ramp=actuation_ramp, swap_rounds=swap_rounds)
+    result = study.to_dict()
+    result["out"] = str(write_layout(f"{files}_layout.toml", study.optimized.patched.layout))
+    gain_norm = np.asarray(study.gain_norm.patched.layout.actuator_channel) >= 0
+    result["plot"] = str(plot_optimized_layout(
+        case.panel.mesh, study.descent.density, study.binary, gain_norm,
+        study.space.sensors.covered, f"{files}.png", f"{case.name}, {actuator}"))
+    return result
+
+
 def _design_study(out: Path) -> tuple[dict, list[str]]:
     """Gradient-designed layouts against the NFCG/NKFEG ones at equal area, sensors, channels
-    and V_max (`jaxflutter.cli.optimize_report`), one cached `design_<tag>.json` per row."""
-    from .cli import optimize_report
-    from .design import OptimizeSettings
+    and V_max (`jaxflutter.studies.compare_layouts`), one cached `design_<tag>.json` per row."""
 
     data = {}
     rows = [(*row, *variant) for row in DESIGN_ROWS for variant in DESIGN_VARIANTS]
@@ -524,15 +559,12 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
             # The descent is the swap-free variant's: resume it from that row's checkpoint.
             shutil.copyfile(descent, checkpoint)
         try:
-            result = optimize_report(case, actuator, area, DESIGN_STEPS,
-                                     out=str(out / f"{tag}_layout.toml"),
-                                     checkpoint=str(checkpoint),
-                                     plot=str(out / f"{tag}.png"),
-                                     settings=OptimizeSettings(steps=DESIGN_STEPS),
-                                     actuation_ramp=ramp, swap_rounds=swaps)
+            result = _design_run(case, actuator, area, DESIGN_STEPS, files=out / tag,
+                                 checkpoint=str(checkpoint), actuation_ramp=ramp,
+                                 swap_rounds=swaps)
         except ValueError as err:  # e.g. the initial design's closed loop fails
             result = {"error": str(err), "inputs": case.inputs()}
-        saved.write_text(json.dumps({"key": key, "result": result}, indent=2))
+        atomic_write_text(saved, json.dumps({"key": key, "result": result}, indent=2))
         data[tag] = result
     lines = ["", "## Beyond the paper: gradient-designed actuator layouts", "",
              f"Per row: the NFCG/NKFEG layout at the paper's area, its λ_max; then {DESIGN_STEPS} "
@@ -582,14 +614,15 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
     return data, lines
 
 
-def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False) -> dict:
-    """Run the study and write `summary.md`, `summary.json` and figures into `out`.
+def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False,
+              docs: str | Path | None = None) -> dict:
+    """Run the study and write `summary.md`, `summary.json` and figures into `out`; with
+    `docs`, the summary also to that file (the project's `docs/results.md`, its published
+    results, is written this way and never by hand).
 
     `quick` uses 8 × 8 meshes and fewer λ; otherwise each case's own (12 × 12). The linear study
     runs for all three cases in either mode; `all_cases` adds the composite LCO study.
     """
-    from .cli import flutter_report
-
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     runs = [(name, None) for name in CASES]
@@ -601,7 +634,7 @@ def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False) -> dic
             case = case.replace(mesh=(8, 8))
         if yaw is not None:
             case = case.replace(yaw=yaw)
-        rows.append(flutter_report(case))
+        rows.append(flutter_study(case).to_dict())
     lines = [
         "# jaxflutter reproduce — summary",
         "",
@@ -647,7 +680,12 @@ def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False) -> dic
     if all_cases and not quick:
         summary["design"], more = _design_study(out)
         lines += more
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    (out / "summary.md").write_text("\n".join(lines) + "\n")
-    print(f"wrote {out / 'summary.md'}")
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+    text = "\n".join(lines) + "\n"
+    atomic_write_text(out / "summary.md", text)
+    if docs is not None:
+        command = "jaxflutter reproduce" + (" --quick" if quick else "") + (
+            " --all" if all_cases else "")
+        atomic_write_text(docs, f"<!-- written by `{command}`; do not edit by hand -->\n\n"
+                          + text)
     return summary

@@ -7,6 +7,7 @@ import pytest
 import jaxflutter as jf
 from jaxflutter import cli
 from jaxflutter.cases import case_from_dict, load_case
+from jaxflutter.studies import compare_layouts, refine_start
 
 SMALL_CASE = """
 name = "small-panel"
@@ -213,7 +214,7 @@ def test_bad_control_noise(capsys, extra, field):
 
 @pytest.mark.parametrize("extra, field", [
     (["--design-lam=-5"], "--design-lam"),
-    (["--layout", "no-such-layout.toml"], "--layout"),
+    (["--layout", "no-such-layout.toml"], "layout"),
 ])
 def test_bad_lambda_max_arguments(capsys, extra, field):
     assert cli.main(["lambda-max", "isotropic-ss", "--actuator", "pzt5a", *extra]) == 2
@@ -222,14 +223,14 @@ def test_bad_lambda_max_arguments(capsys, extra, field):
 
 
 @pytest.mark.parametrize("extra, field", [
-    (["--area", "0", "--steps", "3"], "--area"),
-    (["--area", "1.0", "--steps", "3"], "--area"),
+    (["--area", "0", "--steps", "3"], "area"),
+    (["--area", "1.0", "--steps", "3"], "area"),
     (["--area", "0.2", "--steps", "0"], "--steps"),
     (["--area", "nan", "--steps", "3"], "--area"),
-    (["--area", "0.2", "--steps", "3", "--design-fractions", "0.9,-1"], "--design-fractions"),
+    (["--area", "0.2", "--steps", "3", "--design-fractions", "0.9,-1"], "design_fractions"),
     (["--area", "0.2", "--steps", "3", "--design-fractions", "0.9,x"], "--design-fractions"),
-    (["--area", "0.2", "--steps", "3", "--ramp", "-1"], "--ramp"),
-    (["--area", "0.2", "--steps", "3", "--swap-rounds", "-1"], "--swap-rounds"),
+    (["--area", "0.2", "--steps", "3", "--ramp", "-1"], "actuation_ramp"),
+    (["--area", "0.2", "--steps", "3", "--swap-rounds", "-1"], "swap_rounds"),
 ])
 def test_bad_optimize_arguments(capsys, extra, field):
     assert cli.main(["optimize", "isotropic-ss", "--actuator", "pzt5a", *extra]) == 2
@@ -238,8 +239,8 @@ def test_bad_optimize_arguments(capsys, extra, field):
 
 
 def test_bad_optimize_objective_is_refused_before_any_work():
-    with pytest.raises(ValueError, match="--objective"):  # argparse checks the CLI's choices
-        cli.optimize_report(load_case("isotropic-ss"), "pzt5a", 0.2, 3, objective="speed")
+    with pytest.raises(ValueError, match="objective"):  # argparse checks the CLI's choices
+        compare_layouts(load_case("isotropic-ss"), "pzt5a", 0.2, 3, objective="speed")
 
 
 def test_refinement_start_never_below_the_gain_norm_lambda_max():
@@ -248,11 +249,11 @@ def test_refinement_start_never_below_the_gain_norm_lambda_max():
     gain-norm layout (last). Found: at Λ = 60° on the composite both scored inf, the descent
     layout (λ_max 484.8 < 502.4) was taken and the refinement kept it."""
     inf = float("inf")
-    assert cli._refine_start([0.1, 0.5], [900.0, 892.9], 892.9) == 0
-    assert cli._refine_start([0.1, 0.5], [880.0, 892.9], 892.9) == 1
-    assert cli._refine_start([inf, inf], [484.8, 502.4], 502.4) == 1
-    assert cli._refine_start([inf, inf], None, 502.4) == 1
-    assert cli._refine_start([0.2, float("nan")], None, 502.4) == 0
-    assert cli._refine_start([0.1, 0.1], [950.0, 892.9], 892.9) == 1
+    assert refine_start([0.1, 0.5], [900.0, 892.9], 892.9) == 0
+    assert refine_start([0.1, 0.5], [880.0, 892.9], 892.9) == 1
+    assert refine_start([inf, inf], [484.8, 502.4], 502.4) == 1
+    assert refine_start([inf, inf], None, 502.4) == 1
+    assert refine_start([0.2, float("nan")], None, 502.4) == 0
+    assert refine_start([0.1, 0.1], [950.0, 892.9], 892.9) == 1
     with pytest.raises(ValueError, match="reference lambda_max"):
-        cli._refine_start([0.1], [1.0], 2.0)
+        refine_start([0.1], [1.0], 2.0)

@@ -61,7 +61,7 @@ def test_design_table_from_stubbed_runs(tmp_path, monkeypatch):
                 "at_design_lambda": {"gain_norm": side, "optimized": side},
                 "inputs": case.inputs()}
 
-    monkeypatch.setattr(cli, "optimize_report", fake)
+    monkeypatch.setattr(reproduce, "_design_run", fake)
     data, lines = reproduce._design_study(tmp_path)
     rows = [line for line in lines if line.startswith("| ") and "---" not in line][1:]
     assert len(rows) == len(reproduce.DESIGN_ROWS) * len(reproduce.DESIGN_VARIANTS) == len(calls)

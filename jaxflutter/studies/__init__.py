@@ -1,0 +1,31 @@
+"""The workflows users run, above the physics modules: each takes objects (a `Case`, a
+`PatchLayout`, weights, settings), returns a frozen result with `to_dict()`, prints nothing
+and writes files only where a checkpoint path is given.
+
+- `flutter_study`: both linear flutter boundaries and the in-vacuo frequencies of a case.
+- `lco_study`: one limit-cycle run of a case's reduced model.
+- `placement_study`: NFCG/NKFEG maps and the layout they select.
+- `patched_reduced_model`: a case with a layout on — FE model and reduced model.
+- `control_study`: one LQR + EKF suppression run at one λ.
+- `lambda_max_study`: the maximum flutter-free dynamic pressure with control.
+- `compare_layouts`: gradient-designed actuator layouts against the gain-norm layout.
+"""
+
+from ._compare import OBJECTIVES as OBJECTIVES
+from ._compare import LayoutComparison as LayoutComparison
+from ._compare import compare_layouts as compare_layouts
+from ._compare import design_settings as design_settings
+from ._compare import refine_start as refine_start
+from ._control import ControlStudy as ControlStudy
+from ._control import control_study as control_study
+from ._flutter import FlutterStudy as FlutterStudy
+from ._flutter import flutter_study as flutter_study
+from ._lambda_max import LambdaMaxStudy as LambdaMaxStudy
+from ._lambda_max import lambda_max_study as lambda_max_study
+from ._lco import LCOStudy as LCOStudy
+from ._lco import lco_study as lco_study
+from ._patched import ACTUATORS as ACTUATORS
+from ._patched import PatchedModel as PatchedModel
+from ._patched import patched_reduced_model as patched_reduced_model
+from ._placement import PlacementStudy as PlacementStudy
+from ._placement import placement_study as placement_study

@@ -1,0 +1,83 @@
+"""The λ_max study: the maximum flutter-free dynamic pressure of a patched case with control."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from .._checks import check_positive_integer
+from ..cases import Case
+from ..control import ControlWeights, LambdaMax, lambda_max
+from ..piezo import PatchLayout
+from ._patched import PatchedModel, patched_reduced_model
+
+#: Relative width of λ_max's bisection (`jaxflutter.control.lambda_max`).
+BISECTION_RTOL = 5e-3
+
+
+@dataclasses.dataclass(frozen=True)
+class LambdaMaxStudy:
+    """λ_max of the case named `case` with the patches of `patched`: `record` (the bracket,
+    bisection and check runs, each with its outcome, `jaxflutter.control.LambdaMax`), `lambda_cr`
+    (FE, patches on), `switch_on_phases`, `weights` and the case's `inputs`."""
+
+    case: str
+    patched: PatchedModel
+    record: LambdaMax
+    lambda_cr: float
+    switch_on_phases: int
+    weights: ControlWeights
+    inputs: dict
+
+    @property
+    def lambda_max(self) -> float:
+        return self.record.lambda_max
+
+    @property
+    def ratio(self) -> float:
+        return self.record.ratio
+
+    def to_dict(self) -> dict:
+        r, layout = self.record, self.patched.layout
+        design = r.design_lam
+        return {"case": self.case, "actuator": layout.material.name, "lambda_cr": self.lambda_cr,
+                "lambda_max": r.lambda_max, "ratio": r.ratio, "lambda_fail": r.lambda_fail,
+                "check": [run._asdict() for run in r.check], "consistent": r.consistent,
+                "lambda_max_conservative": r.lambda_max_conservative,
+                "choices": {"basis": self.inputs["basis"],
+                            "controller": "redesigned at each lambda" if design is None
+                            else f"fixed, designed at lambda {design:g}",
+                            "v_max": float(layout.material.v_max),
+                            "suppressed_if": "W_max/h < 0.01 over the last 2 of 22 periods of "
+                                             "the developed LCO after switch-on",
+                            "switch_on_phases": self.switch_on_phases,
+                            "area_fraction": layout.area_fraction,
+                            "weights": dataclasses.asdict(self.weights),
+                            "bisection_rtol": BISECTION_RTOL},
+                "runs": [run._asdict() for run in r.runs], "inputs": self.inputs}
+
+
+def lambda_max_study(case: Case, layout: PatchLayout | None = None, *, actuator: str = "pzt5a",
+                     weights: ControlWeights = ControlWeights(), design_lam: float | None = None,
+                     check_points: int = 0, switch_on_phases: int = 1,
+                     patched: PatchedModel | None = None,
+                     lambda_cr: float | None = None) -> LambdaMaxStudy:
+    """λ_cr with the patches of `layout` on (default: the case's, `patched_reduced_model`),
+    λ_max and their ratio (`jaxflutter.control.lambda_max`): the controller redesigned at each
+    λ, or fixed at `design_lam`; suppressed at a λ only if at every one of `switch_on_phases`
+    switch-on phases of the developed LCO; checked by a vectorised sweep of `check_points` λ
+    if > 0. `patched` and `lambda_cr` reuse what a caller already computed for this layout."""
+    if design_lam is not None and not design_lam > 0:
+        raise ValueError(f"design_lam must be positive, got {design_lam!r}")
+    if isinstance(check_points, bool) or not isinstance(check_points, int) or check_points < 0:
+        raise ValueError(f"check_points must be a non-negative integer, got {check_points!r}")
+    check_positive_integer("switch_on_phases", switch_on_phases)
+    if patched is None:
+        patched = patched_reduced_model(case, layout, actuator)
+    if lambda_cr is None:
+        lambda_cr = patched.lambda_cr(case)
+    record = lambda_max(patched.rom, lambda_cr, v_max=float(patched.layout.material.v_max),
+                        yaw_deg=float(case.yaw), ca=float(case.ca), weights=weights,
+                        design_lam=design_lam, rtol=BISECTION_RTOL, check_points=check_points,
+                        switch_on_phases=switch_on_phases)
+    return LambdaMaxStudy(case.name, patched, record, float(lambda_cr), int(switch_on_phases),
+                          weights, case.inputs())

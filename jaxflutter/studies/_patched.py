@@ -1,0 +1,56 @@
+"""The patched panel of a study: a layout on a case, its FE model and its reduced model."""
+
+from __future__ import annotations
+
+import equinox as eqx
+
+from ..assembly import FEModel
+from ..cases import Case, case_layout
+from ..flutter import flutter_boundary
+from ..piezo import (
+    PatchLayout,
+    actuator_coupling,
+    assemble_with_patches,
+    sensor_coupling,
+)
+from ..rom import ReducedModel, modal_basis, reduced_model
+
+ACTUATORS = ("pzt5a", "mfc")
+
+
+def check_actuator(actuator: str) -> str:
+    """`actuator` if it names a piezoelectric material of the patches, else a ValueError."""
+    if actuator not in ACTUATORS:
+        raise ValueError(f"actuator must be one of {', '.join(ACTUATORS)}, got {actuator!r}")
+    return actuator
+
+
+class PatchedModel(eqx.Module):
+    """A case with patches on: the `layout`, the patched panel's `model` (FE) and `rom`, the
+    case's basis computed on the patched panel at the case's yaw, with the layout's actuator
+    and sensor couplings."""
+
+    layout: PatchLayout
+    model: FEModel
+    rom: ReducedModel
+
+    def lambda_cr(self, case: Case) -> float:
+        """λ_cr of the patched panel at the case's yaw and C_a (FE, `flutter_boundary`)."""
+        return flutter_boundary(self.model, float(case.yaw), float(case.ca)).lambda_cr
+
+
+def patched_reduced_model(case: Case, layout: PatchLayout | None = None,
+                          actuator: str = "pzt5a") -> PatchedModel:
+    """`case` with `layout` on (default: the case's own `[patches]`, else the preset's layout
+    in `actuator` material, `jaxflutter.cases.case_layout`): FE model and reduced model in
+    the case's basis of the patched panel."""
+    if layout is None:
+        layout = case_layout(case, check_actuator(actuator))
+    if tuple(layout.mesh) != tuple(case.panel.mesh):
+        raise ValueError(f"layout: defined on a {layout.mesh} mesh, the case has "
+                         f"{case.panel.mesh}")
+    model = assemble_with_patches(case.panel, layout)
+    basis = modal_basis(model, case.basis, float(case.yaw))
+    rom = reduced_model(model, basis, actuator_coupling=actuator_coupling(model, layout),
+                        sensor_coupling=sensor_coupling(model, layout))
+    return PatchedModel(layout, model, rom)

@@ -1,0 +1,111 @@
+"""The study layer: objects in, frozen results out; mirror symmetry derived from the panel;
+atomic files and layout TOML."""
+
+import dataclasses
+import json
+import os
+
+import numpy as np
+import pytest
+
+import jaxflutter as jf
+from jaxflutter import io, studies
+from jaxflutter.cases import load_case
+from jaxflutter.laminate import Laminate, Ply
+from jaxflutter.piezo import patch_layout
+
+
+def test_mirror_symmetry_is_derived_from_laminate_and_yaw():
+    iso, comp = load_case("isotropic-ss"), load_case("composite-clamped")
+    assert iso.mirror_symmetric and iso.replace(yaw=180.0).mirror_symmetric
+    assert not iso.replace(yaw=60.0).mirror_symmetric and not iso.replace(yaw=-15.0).mirror_symmetric
+    assert not comp.mirror_symmetric  # the ±40° plies couple shear with bending (D16, D26)
+    ge = jf.material("graphite_epoxy")
+    cross_ply = Laminate([Ply(ge, 0.016, 0.0), Ply(ge, 0.016, 90.0), Ply(ge, 0.016, 0.0)])
+    assert jf.Panel(30.0, 24.0, cross_ply, "clamped", (4, 4)).mirror_symmetric
+    angle_ply = Laminate([Ply(ge, 0.016, 45.0)])
+    assert not jf.Panel(30.0, 24.0, angle_ply, "clamped", (4, 4)).mirror_symmetric
+
+
+def test_atomic_write_keeps_the_old_file_when_the_write_fails(tmp_path, monkeypatch):
+    path = tmp_path / "result.json"
+    io.atomic_write_text(path, "old")
+
+    def fail(src, dst):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(os, "replace", fail)
+    with pytest.raises(OSError, match="disk full"):
+        io.atomic_write_text(path, "new")
+    assert path.read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["result.json"]  # no temporary left
+
+
+def test_fingerprint_is_canonical():
+    a = io.fingerprint({"case": {"a": 1.0, "mesh": [8, 8]}, "area": 0.153})
+    assert a == io.fingerprint({"area": 0.153, "case": {"mesh": [8, 8], "a": 1.0}})
+    assert a != io.fingerprint({"area": 0.154, "case": {"mesh": [8, 8], "a": 1.0}})
+
+
+def test_layout_toml_round_trip(tmp_path):
+    layout = patch_layout((6, 4), jf.material("mfc"), [[(0, 1), (0, 2)], [(5, 1)]],
+                          [[(3, 1), (3, 2)]], fibre_angle=30.0)
+    path = io.write_layout(tmp_path / "layout.toml", layout)
+    text = path.read_text()
+    assert 'material = "mfc"' in text and "actuators" in text  # real TOML, not JSON lines
+    back = io.read_layout(path, (6, 4))
+    for field in ("density", "actuator_channel", "sensor_channel"):
+        np.testing.assert_array_equal(getattr(back, field), getattr(layout, field))
+    assert float(back.fibre_angle) == 30.0 and back.material.name == "mfc"
+
+
+def test_read_layout_names_the_file(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("actuators = [[[0, 0]]")
+    with pytest.raises(ValueError, match="layout: cannot read .*bad.toml"):
+        io.read_layout(bad, (4, 4), "pzt5a")
+
+
+def test_flutter_study_is_the_flutter_boundary_with_its_inputs():
+    case = load_case("isotropic-ss").replace(mesh=(4, 4))
+    study = studies.flutter_study(case)
+    direct = jf.flutter_boundary(jf.assemble(case.panel), 0.0, float(case.ca))
+    assert study.boundary == direct
+    record = json.loads(json.dumps(study.to_dict()))
+    assert record["lambda_cr"] == direct.lambda_cr and record["inputs"]["mesh"] == [4, 4]
+    assert len(record["frequencies_rad_s"]) == 6
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        study.case = "other"
+
+
+def test_placement_study_is_symmetric_where_the_case_is():
+    case = load_case("isotropic-ss").replace(mesh=(6, 6))
+    study = studies.placement_study(case, "pzt5a", 0.3)
+    assert study.symmetric
+    covered = study.layout.covered.reshape(6, 6)  # (ny, nx): rows are y
+    np.testing.assert_array_equal(covered, covered[::-1])
+    assert study.to_dict()["elements"] == round(0.3 * 36)
+    with pytest.raises(ValueError, match="area"):
+        studies.placement_study(case, "pzt5a", 0.0)
+    with pytest.raises(ValueError, match="actuator"):
+        studies.placement_study(case, "quartz", 0.3)
+
+
+@pytest.mark.slow
+def test_lambda_max_record_names_an_outcome_for_every_run():
+    """A λ_max record says why each of its runs failed (or that it was suppressed)."""
+    case = load_case("isotropic-ss").replace(mesh=(8, 8))
+    layout = patch_layout((8, 8), jf.pzt5a(), [[(0, 3), (0, 4), (1, 3), (1, 4)],
+                                              [(5, 3), (5, 4), (6, 3), (6, 4)]],
+                          [[(2, 3), (2, 4)], [(7, 3), (7, 4)]])
+    study = studies.lambda_max_study(case, layout)
+    record = json.loads(json.dumps(study.to_dict()))
+    names = set(jf.Outcome._name_to_item) if hasattr(jf.Outcome, "_name_to_item") else None
+    assert record["runs"] and record["lambda_max"] > record["lambda_cr"]
+    for run in record["runs"]:
+        assert run["outcome"] in ("suppressed", "not_suppressed", "diverged", "solver_failed",
+                                  "max_steps_reached", "open_loop_diverged")
+        assert (run["outcome"] == "suppressed") == run["suppressed"]
+        if names is not None:
+            assert run["outcome"] in names
+    assert any(not run["suppressed"] for run in record["runs"])  # the bracket's failing end
