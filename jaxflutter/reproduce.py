@@ -29,6 +29,7 @@ from .assembly import assemble
 from .cases import CASES, MULTI_YAW_BASIS, load_case
 from .control import ROBUST_PHASES
 from .io import atomic_write_text, read_layout, write_layout
+from .outcome import Outcome, outcome_name
 from .rom import (
     aeroelastic_modes,
     critical_pressure,
@@ -36,7 +37,7 @@ from .rom import (
     natural_mode_basis,
     reduced_model,
 )
-from .simulate import STATUS_NAMES, LCOSettings, limit_cycle, simulate
+from .simulate import LCOSettings, limit_cycle, simulate
 from .studies import (
     compare_layouts,
     control_study,
@@ -65,7 +66,7 @@ PAPER_TABLE1 = {
 }
 #: The converged NM reference of the isotropic study (see the module docstring).
 ISOTROPIC_REFERENCE = "nm:8x1,3"
-#: The NM reference of the composite study (issue 3 asks for ≥ 25 modes).
+#: The NM reference of the composite study (at least 25 modes: the converged comparison).
 COMPOSITE_REFERENCE = "nm:25"
 
 
@@ -80,7 +81,7 @@ def _lam_for_amplitude(rom, sweep, target, yaw, ca, settings, tol=1e-3):
     the root of λ(W²) interpolated (quadratic) through the three runs nearest the target —
     the sweep's first, then the new single runs — kept inside the sweep's bracket.
     """
-    ok = sweep.status == STATUS_NAMES.index("lco")
+    ok = np.asarray(sweep.outcome == Outcome.lco)
     lam, amp = list(sweep.lam[ok]), list(sweep.w_max_over_h[ok])
     above = np.flatnonzero(np.asarray(amp) >= target)
     if above.size == 0 or above[0] == 0:
@@ -176,8 +177,8 @@ def _isotropic_lco_study(out: Path, quick: bool, lam_c: float) -> tuple[dict, li
         for label in labels:
             sw = sweeps[label]
             hit = np.flatnonzero(np.isclose(sw.lam, lam))
-            cells.append(_fmt(sw.w_max_over_h[hit[0]]) +
-                         ("" if sw.status[hit[0]] == 1 else f" ({STATUS_NAMES[sw.status[hit[0]]]})")
+            name = outcome_name(sw.outcome)[hit[0]] if hit.size else ""
+            cells.append(_fmt(sw.w_max_over_h[hit[0]]) + ("" if name == "lco" else f" ({name})")
                          if hit.size else "")
         lines.append(f"| {lam:.1f} | " + " | ".join(cells) + " |")
     lines += ["", "## isotropic-ss: modal participation, % (paper Table 1)", "",
@@ -365,7 +366,7 @@ ROBUSTNESS_BASIS = MULTI_YAW_BASIS.replace("aem:", "span:", 1)
 
 #: c_R of the Fig. 13 check besides the default (`ControlWeights`): the paper gives no weight
 #: constants, and whether a gain designed at one yaw stabilises the flutter mode of another
-#: depends on them (README).
+#: depends on them.
 ROBUSTNESS_C_R = (1e-3, 1e-2)
 
 
@@ -399,8 +400,7 @@ def _yaw_robustness(out: Path, layout_file: Path, yaw_design: float, yaw_test: f
                             weights=weights)
             linear = np.linalg.eigvals(np.asarray(rom.linear_state_matrix(lam, run_yaw, case.ca)
                                                   - rom.input_matrix() @ gain))
-            status = ("diverged" if not bool(r.success)
-                      else "suppressed" if bool(r.suppressed) else "not_suppressed")
+            status = r.outcome_name
             runs[key] = {"gain_yaw": gain_yaw, "yaw": run_yaw, "status": status,
                          "w_max_over_h_open_loop": float(r.w_max_over_h_open_loop),
                          "w_max_over_h_controlled": float(r.w_max_over_h_controlled),
@@ -473,7 +473,7 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
                       f"Λ = {yaw_test:g}°, λ = {y['lam']:g}, basis {y['basis']} "
                       f"({y['basis_size']} modes on the patched panel: one basis for both "
                       "yaws, as the paper's; less accurate at Λ = 60° than the 7 AEMs at the "
-                      "flight yaw of the λ_max table — see README), W_max/h open loop → "
+                      "flight yaw of the λ_max table), W_max/h open loop → "
                       "closed loop:"]
             labels = {"unchanged": f"Λ = {yaw_design:g}° controller, unchanged, at "
                                    f"Λ = {yaw_test:g}° (the paper's check)",

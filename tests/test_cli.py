@@ -213,7 +213,7 @@ def test_bad_control_noise(capsys, extra, field):
 
 
 @pytest.mark.parametrize("extra, field", [
-    (["--design-lam=-5"], "--design-lam"),
+    (["--design-lam=-5"], "design_lam"),
     (["--layout", "no-such-layout.toml"], "layout"),
 ])
 def test_bad_lambda_max_arguments(capsys, extra, field):

@@ -36,12 +36,12 @@ SCRIPT = textwrap.dedent("""
                        0.01, s)
     print(json.dumps({
         "devices": len(out["w_max_over_h"].sharding.device_set),
-        "status": [plain.status.tolist(), sharded.status.tolist(), on_mesh.status.tolist()],
+        "status": [jf.outcome_name(x.outcome) for x in (plain, sharded, on_mesh)],
         "w": [plain.w_max_over_h.tolist(), sharded.w_max_over_h.tolist(),
               on_mesh.w_max_over_h.tolist()],
         "participation": [plain.participation.tolist(), sharded.participation.tolist()],
         "own": [by_two.w_max_over_h.tolist(), own.w_max_over_h.tolist(),
-                by_two.status.tolist(), own.status.tolist()],
+                jf.outcome_name(by_two.outcome), jf.outcome_name(own.outcome)],
     }))
 """)
 
@@ -56,7 +56,7 @@ def test_sharded_sweep_equals_unsharded():
     assert out["devices"] == 4
     plain, sharded, on_mesh = out["w"]
     assert out["status"][0] == out["status"][1] == out["status"][2]
-    assert 1 in out["status"][0] and 0 in out["status"][0]  # flat (λ_cr = 343, 2 NMs) and LCOs
+    assert "lco" in out["status"][0] and "flat" in out["status"][0]  # λ_cr = 343 (2 NMs)
     for other in (sharded, on_mesh):
         for a, b in zip(plain, other):
             assert (a is None and b is None) or abs(a - b) <= 1e-12 * max(1.0, abs(a))

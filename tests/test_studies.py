@@ -18,7 +18,8 @@ from jaxflutter.piezo import patch_layout
 def test_mirror_symmetry_is_derived_from_laminate_and_yaw():
     iso, comp = load_case("isotropic-ss"), load_case("composite-clamped")
     assert iso.mirror_symmetric and iso.replace(yaw=180.0).mirror_symmetric
-    assert not iso.replace(yaw=60.0).mirror_symmetric and not iso.replace(yaw=-15.0).mirror_symmetric
+    assert not iso.replace(yaw=60.0).mirror_symmetric
+    assert not iso.replace(yaw=-15.0).mirror_symmetric
     assert not comp.mirror_symmetric  # the ±40° plies couple shear with bending (D16, D26)
     ge = jf.material("graphite_epoxy")
     cross_ply = Laminate([Ply(ge, 0.016, 0.0), Ply(ge, 0.016, 90.0), Ply(ge, 0.016, 0.0)])
@@ -80,15 +81,15 @@ def test_flutter_study_is_the_flutter_boundary_with_its_inputs():
 
 def test_placement_study_is_symmetric_where_the_case_is():
     case = load_case("isotropic-ss").replace(mesh=(6, 6))
-    study = studies.placement_study(case, "pzt5a", 0.3)
+    study = studies.placement_study(case, "pzt5a", 12 / 36)
     assert study.symmetric
     covered = study.layout.covered.reshape(6, 6)  # (ny, nx): rows are y
     np.testing.assert_array_equal(covered, covered[::-1])
-    assert study.to_dict()["elements"] == round(0.3 * 36)
+    assert study.to_dict()["elements"] == 12
     with pytest.raises(ValueError, match="area"):
         studies.placement_study(case, "pzt5a", 0.0)
     with pytest.raises(ValueError, match="actuator"):
-        studies.placement_study(case, "quartz", 0.3)
+        studies.placement_study(case, "quartz", 12 / 36)
 
 
 @pytest.mark.slow
@@ -100,12 +101,9 @@ def test_lambda_max_record_names_an_outcome_for_every_run():
                           [[(2, 3), (2, 4)], [(7, 3), (7, 4)]])
     study = studies.lambda_max_study(case, layout)
     record = json.loads(json.dumps(study.to_dict()))
-    names = set(jf.Outcome._name_to_item) if hasattr(jf.Outcome, "_name_to_item") else None
     assert record["runs"] and record["lambda_max"] > record["lambda_cr"]
     for run in record["runs"]:
         assert run["outcome"] in ("suppressed", "not_suppressed", "diverged", "solver_failed",
                                   "max_steps_reached", "open_loop_diverged")
         assert (run["outcome"] == "suppressed") == run["suppressed"]
-        if names is not None:
-            assert run["outcome"] in names
     assert any(not run["suppressed"] for run in record["runs"])  # the bracket's failing end
