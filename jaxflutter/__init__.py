@@ -28,6 +28,8 @@ from .control import (  # noqa: E402
     ClosedLoopResponse as ClosedLoopResponse,
     ControlWeights as ControlWeights,
     LambdaMax as LambdaMax,
+    LambdaMaxCheck as LambdaMaxCheck,
+    LambdaMaxRun as LambdaMaxRun,
     SuppressionSweep as SuppressionSweep,
     closed_loop as closed_loop,
     controller_gain as controller_gain,
@@ -94,6 +96,12 @@ from .modes import (  # noqa: E402
     natural_modes as natural_modes,
 )
 
+from .outcome import (  # noqa: E402
+    Outcome as Outcome,
+    is_failure as is_failure,
+    outcome_from_diffrax as outcome_from_diffrax,
+    outcome_name as outcome_name,
+)
 from .piezo import (  # noqa: E402
     PatchLayout as PatchLayout,
     actuator_coupling as actuator_coupling,
@@ -120,7 +128,6 @@ from .rom import (  # noqa: E402
     span_basis as span_basis,
 )
 from .simulate import (  # noqa: E402
-    STATUS_NAMES as STATUS_NAMES,
     LCOResponse as LCOResponse,
     LCOSettings as LCOSettings,
     Trajectory as Trajectory,

@@ -36,6 +36,7 @@ apply unchanged.
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import diffrax
 import equinox as eqx
@@ -47,9 +48,16 @@ import optimistix as optx
 from jaxtyping import Array, Float
 
 from ._checks import check_nonnegative, check_positive, check_positive_integer
+from .outcome import (
+    Outcome,
+    is_failure,
+    outcome_from_diffrax,
+    outcome_name,
+    raise_failures,
+)
 from .riccati import lqr_gain
 from .rom import ReducedModel, flutters
-from .simulate import DIVERGED, LCOSettings, Trajectory, lco_response
+from .simulate import LCOSettings, Trajectory, lco_response
 
 #: Flatness threshold of a suppressed response (W_max/h over the final window; DESIGN.md).
 SUPPRESSED_TOLERANCE = 0.01
@@ -153,9 +161,12 @@ class ClosedLoopResponse(eqx.Module):
     `w_max_over_h_open_loop` (the developed LCO before switch-on), `w_max_over_h_controlled`
     (max |w|/h over the final `settle_window`),
     `v_peak` (applied), `v_peak_demanded`, `estimation_error` (relative state error at the end),
-    `suppressed` (controlled amplitude below `SUPPRESSED_TOLERANCE`), `success` (the open loop
-    developed without diverging, the solver finished, and the plant and estimate stayed below
-    the open-loop divergence bound; a run that crosses it is stopped there)."""
+    `outcome` (an `Outcome`): `suppressed` (controlled amplitude below `SUPPRESSED_TOLERANCE`),
+    `not_suppressed`, or a failure: `open_loop_diverged` (or the open loop's `max_steps_reached`
+    / `solver_failed`: no developed LCO to switch on from), `diverged` (the plant or the
+    estimate reached the open-loop divergence bound, where the run is stopped, or became
+    non-finite), `max_steps_reached`, `solver_failed`. `suppressed` and `success` (no failure)
+    are the booleans of `outcome`."""
 
     ts: Float[Array, " T"]
     q: Float[Array, "T n"]
@@ -171,6 +182,12 @@ class ClosedLoopResponse(eqx.Module):
     estimation_error: Float[Array, ""]
     suppressed: Array
     success: Array
+    outcome: Outcome
+
+    @property
+    def outcome_name(self) -> str | list[str]:
+        """`outcome_name(self.outcome)`: a str, or a list for a batch."""
+        return outcome_name(self.outcome)
 
     def control_energy(self, omega0) -> Float[Array, ""]:
         """The actuation effort ∫ Σ_k V_k² dt over the run (V² s): the applied voltages'
@@ -206,12 +223,12 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
     if not isinstance(settle_window, jax.core.Tracer) and settle_window > duration:
         raise ValueError(f"settle_window ({settle_window:g}) exceeds duration ({duration:g})")
     n = rom.size
-    open_ok = True
+    open_outcome = None
     if x_on is None:
         developed = lco_response(rom, lam, yaw_deg, ca, open_loop)
         x_on = jnp.concatenate([developed.window.q[-1], developed.window.q_dot[-1]])
         w_open = developed.w_max_over_h
-        open_ok = developed.status != DIVERGED  # no developed state to switch on from
+        open_outcome = developed.outcome
     else:
         w_open = jnp.nan
     C = rom.output_matrix()
@@ -276,13 +293,54 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
     settle = ts >= duration - settle_window
     controlled = jnp.max(jnp.where(settle, jnp.abs(w), 0.0))
     err = jnp.linalg.norm(x[-1] - xh[-1]) / jnp.maximum(jnp.linalg.norm(x[-1]), 1e-300)
-    success = (sol.result == diffrax.RESULTS.successful) & jnp.all(jnp.isfinite(x)) & open_ok
+    finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(xh))
+    judged = Outcome.where(controlled < SUPPRESSED_TOLERANCE, Outcome.suppressed,
+                           Outcome.not_suppressed)
+    outcome = outcome_from_diffrax(sol.result, Outcome.where(finite, judged, Outcome.diverged))
+    if open_outcome is not None:
+        outcome = _after_open_loop(open_outcome, outcome)
+    suppressed, success = _flags(outcome)
     return ClosedLoopResponse(
         ts=ts, q=x[:, :n], q_dot=x[:, n:], q_estimate=xh[:, :n], voltage_demanded=demanded,
         voltage_applied=applied, w=w, w_max_over_h_open_loop=w_open,
         w_max_over_h_controlled=controlled, v_peak=jnp.max(jnp.abs(applied)),
         v_peak_demanded=jnp.max(jnp.abs(demanded)), estimation_error=err,
-        suppressed=success & (controlled < SUPPRESSED_TOLERANCE), success=success)
+        suppressed=suppressed, success=success, outcome=outcome)
+
+
+def _flags(outcome: Outcome) -> tuple[Array, Array]:
+    """(`suppressed`, `success`) of a closed-loop `outcome`: suppressed, and no failure."""
+    return outcome == Outcome.suppressed, ~is_failure(outcome)
+
+
+def _after_open_loop(open_loop: Outcome, closed: Outcome) -> Outcome:
+    """The closed loop's outcome, unless the open loop before switch-on failed (diverged:
+    `open_loop_diverged`; its solver failed: that failure)."""
+    failed = Outcome.where(open_loop == Outcome.diverged, Outcome.open_loop_diverged, open_loop)
+    return Outcome.where(is_failure(open_loop), failed, closed)
+
+
+def _severity(outcome: Outcome) -> Array:
+    """2 for a failure, 1 for `not_suppressed`, 0 for `suppressed` (any batch shape)."""
+    return jnp.where(is_failure(outcome), 2, jnp.where(outcome == Outcome.suppressed, 0, 1))
+
+
+class LambdaMaxRun(NamedTuple):
+    """One closed-loop run of `lambda_max`'s bracketing and bisection."""
+
+    lam: float
+    suppressed: bool
+    w_max_over_h_controlled: float
+    v_peak_demanded: float
+    outcome: str
+
+
+class LambdaMaxCheck(NamedTuple):
+    """One point of `lambda_max`'s vectorised check."""
+
+    lam: float
+    suppressed: bool
+    outcome: str
 
 
 @dataclasses.dataclass(frozen=True)
@@ -290,8 +348,9 @@ class LambdaMax:
     """The maximum flutter-free dynamic pressure and how it was found: `lambda_max` (the
     largest λ found suppressed; the next bracket point `lambda_fail` was not), `lambda_cr` (with
     the patches), `ratio`, `redesigned` (controller redesigned at each λ, else fixed at
-    `design_lam`), `runs` ((λ, suppressed, W/h controlled, demanded peak V), …), and the
-    vectorised check `check` ((λ, suppressed), …) with `consistent`: every checked λ ≤
+    `design_lam`), `runs` (`LambdaMaxRun`s: λ, suppressed, W/h controlled, demanded peak V,
+    outcome name — why a run was not suppressed), and the vectorised check `check`
+    (`LambdaMaxCheck`s: λ, suppressed, outcome name) with `consistent`: every checked λ ≤
     `lambda_max` suppressed and every λ ≥ `lambda_fail` not (None when no check was run), and
     `lambda_max_conservative`: the largest checked λ below the sweep's first failure (capped at
     `lambda_max`; None without a check) — the figure to quote where the boundary is ragged."""
@@ -302,13 +361,17 @@ class LambdaMax:
     ratio: float
     redesigned: bool
     design_lam: float | None
-    runs: tuple
-    check: tuple = ()
+    runs: tuple[LambdaMaxRun, ...]
+    check: tuple[LambdaMaxCheck, ...] = ()
     consistent: bool | None = None
     lambda_max_conservative: float | None = None
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        """Plain (JSON-ready) fields; `runs` and `check` as lists of dicts by field name."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        out["runs"] = [r._asdict() for r in self.runs]
+        out["check"] = [c._asdict() for c in self.check]
+        return out
 
 
 #: λ_max's bracketing (DESIGN.md): from `BRACKET_START` × λ_cr upward by × `BRACKET_GROWTH`.
@@ -342,7 +405,6 @@ def suppression_boundary(suppressed, lam_start: float, *, growth: float = BRACKE
     return lo, hi, calls
 
 
-_closed_loop_jit = eqx.filter_jit(closed_loop)
 _gain_jit = eqx.filter_jit(controller_gain)
 
 #: The λ_max suppression rule (DESIGN.md): after switch-on the loop runs SETTLE_PERIODS +
@@ -390,9 +452,10 @@ def suppression_run(rom: ReducedModel, gain, lam, yaw_deg=0.0, ca=0.0, *, v_max,
     `switch_on_phases` k > 1: switch on at k phases of the developed LCO, evenly spaced over
     its last period (the states at the window's end and j/k periods before it, nearest
     sample), all runs vmapped; suppressed only if every one is, and the response returned is
-    the worst one's (largest controlled amplitude; `v_peak_demanded` the largest of all). Near
-    λ_max whether a run is suppressed can depend on the phase at which the controller is
-    switched on."""
+    the worst one's (a failure before `not_suppressed` before `suppressed`, then the largest
+    controlled amplitude; `v_peak_demanded` the largest of all). Near λ_max whether a run is
+    suppressed can depend on the phase at which the controller is switched on. The outcome is
+    `open_loop_diverged` (or the open loop's solver failure) where the open loop failed."""
     check_positive_integer("switch_on_phases", switch_on_phases)
     developed, period, x_on = switch_on_points(rom, lam, yaw_deg, ca, open_loop,
                                                switch_on_phases)
@@ -407,26 +470,29 @@ def suppression_run(rom: ReducedModel, gain, lam, yaw_deg=0.0, ca=0.0, *, v_max,
         r = run(x_on[0])
     else:
         runs = jax.vmap(run)(x_on)
-        worst = jnp.argmax(jnp.where(runs.success, runs.w_max_over_h_controlled, jnp.inf))
+        severity = _severity(runs.outcome)
+        amplitude = jnp.where(jnp.isnan(runs.w_max_over_h_controlled), jnp.inf,
+                              runs.w_max_over_h_controlled)
+        worst = jnp.argmax(jnp.where(severity == jnp.max(severity), amplitude, -jnp.inf))
         r = jax.tree_util.tree_map(lambda a: a[worst], runs)
-        r = eqx.tree_at(lambda c: (c.v_peak_demanded, c.success, c.suppressed), r,
-                        (jnp.max(runs.v_peak_demanded), jnp.all(runs.success),
-                         jnp.all(runs.suppressed)))
-    ok = developed.status != DIVERGED  # a diverged open loop has nothing to switch on from
-    return eqx.tree_at(lambda c: (c.w_max_over_h_open_loop, c.success, c.suppressed), r,
-                       (developed.w_max_over_h, r.success & ok, r.suppressed & ok))
+        r = eqx.tree_at(lambda c: c.v_peak_demanded, r, jnp.max(runs.v_peak_demanded))
+    outcome = _after_open_loop(developed.outcome, r.outcome)
+    return eqx.tree_at(lambda c: (c.w_max_over_h_open_loop, c.suppressed, c.success, c.outcome),
+                       r, (developed.w_max_over_h, *_flags(outcome), outcome))
 
 
 _suppression_run_jit = eqx.filter_jit(suppression_run)
 
 
 class SuppressionSweep(eqx.Module):
-    """Closed-loop runs at many λ (arrays over λ): `lams`, `suppressed`, `success`,
-    `w_max_over_h_open_loop`, `w_max_over_h_controlled`, `v_peak_demanded`."""
+    """Closed-loop runs at many λ (arrays over λ): `lams`, `suppressed`, `success`, `outcome`
+    (an `Outcome` of batch shape (m,)), `w_max_over_h_open_loop`, `w_max_over_h_controlled`,
+    `v_peak_demanded`."""
 
     lams: Float[Array, " m"]
     suppressed: Array
     success: Array
+    outcome: Outcome
     w_max_over_h_open_loop: Float[Array, " m"]
     w_max_over_h_controlled: Float[Array, " m"]
     v_peak_demanded: Float[Array, " m"]
@@ -439,24 +505,29 @@ def _sweep(rom, lams, design_lam, yaw_deg, ca, weights, v_max, run_options):
                                weights)
         r = suppression_run(rom, gain, lam, yaw_deg, ca, v_max=v_max, weights=weights,
                             **dict(run_options))
-        return (r.suppressed, r.success, r.w_max_over_h_open_loop, r.w_max_over_h_controlled,
-                r.v_peak_demanded)
+        return (r.suppressed, r.success, r.outcome, r.w_max_over_h_open_loop,
+                r.w_max_over_h_controlled, r.v_peak_demanded)
 
     return jax.vmap(one)(lams)
 
 
 def suppression_sweep(rom: ReducedModel, lams, *, v_max: float, yaw_deg: float = 0.0,
                       ca: float = 0.0, weights: ControlWeights = ControlWeights(),
-                      design_lam: float | None = None, **run_options) -> SuppressionSweep:
+                      design_lam: float | None = None, throw: bool = False,
+                      **run_options) -> SuppressionSweep:
     """The `suppression_run` of `lambda_max` at every λ of `lams` at once (one vmapped solve):
-    the controller redesigned at each λ, or fixed at `design_lam`."""
+    the controller redesigned at each λ, or fixed at `design_lam`. `throw`: raise a
+    `RuntimeError` naming each λ whose run failed and its outcome (`not_suppressed` is no
+    failure); False (the default) returns every run's `outcome`."""
     lams = jnp.atleast_1d(jnp.asarray(lams, dtype=float))
     check_positive("lams", lams)
     check_positive("v_max", v_max)
     design = None if design_lam is None else jnp.asarray(float(design_lam))
-    out = _sweep(rom, lams, design, yaw_deg, ca, weights, v_max,
-                 tuple(sorted(run_options.items())))
-    return SuppressionSweep(lams, *out)
+    out = SuppressionSweep(lams, *_sweep(rom, lams, design, yaw_deg, ca, weights, v_max,
+                                         tuple(sorted(run_options.items()))))
+    if throw:
+        raise_failures(out.outcome, np.asarray(lams), "suppression_sweep")
+    return out
 
 
 def lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float, yaw_deg: float = 0.0,
@@ -484,8 +555,8 @@ def lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float, yaw_deg: fl
         r = _suppression_run_jit(rom, gain, lam_a, yaw_deg, ca, v_max=v_max, weights=weights,
                                  **run_options)
         ok = bool(r.suppressed)
-        runs.append((float(lam), ok, float(r.w_max_over_h_controlled),
-                     float(r.v_peak_demanded)))
+        runs.append(LambdaMaxRun(float(lam), ok, float(r.w_max_over_h_controlled),
+                                 float(r.v_peak_demanded), outcome_name(r.outcome)))
         return ok
 
     lo, hi, _ = suppression_boundary(suppressed, start * lambda_cr, rtol=rtol)
@@ -503,7 +574,8 @@ def lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float, yaw_deg: fl
         sweep = suppression_sweep(rom, lams, v_max=v_max, yaw_deg=yaw_deg, ca=ca,
                                   weights=weights, design_lam=design_lam, **run_options)
         ok = np.asarray(sweep.suppressed)
-        check = tuple((float(a), bool(b)) for a, b in zip(lams, ok))
+        check = tuple(LambdaMaxCheck(float(a), bool(b), name)
+                      for a, b, name in zip(lams, ok, outcome_name(sweep.outcome)))
         consistent = bool(np.all(ok[lams <= lo]) and not np.any(ok[lams >= hi]))
         first_fail = int(np.argmin(ok)) if not np.all(ok) else ok.size
         conservative = (min(lo, float(lams[first_fail - 1])) if first_fail > 0

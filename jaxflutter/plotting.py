@@ -14,8 +14,9 @@ import numpy as np  # noqa: E402
 
 from .assembly import FEModel, deflection_matrix  # noqa: E402
 from .control import ClosedLoopResponse  # noqa: E402
+from .outcome import Outcome  # noqa: E402
 from .rom import ReducedModel  # noqa: E402
-from .simulate import STATUS_NAMES, LCOResponse, Trajectory  # noqa: E402
+from .simulate import LCOResponse, Trajectory  # noqa: E402
 from .sweep import SweepResult  # noqa: E402
 
 
@@ -43,7 +44,7 @@ def plot_lco(rom: ReducedModel, history: Trajectory, response: LCOResponse, path
         if k < rom.size:
             a.plot(win.ts, np.asarray(win.q)[:, k], lw=0.8)
             a.set(xlabel="τ", ylabel=f"q̂_{k + 1}", title=f"mode {k + 1} (last window)")
-    fig.suptitle(title or f"λ = {float(response.lam):g}: {response.status_name}, "
+    fig.suptitle(title or f"λ = {float(response.lam):g}: {response.outcome_name}, "
                  f"W_max/h = {float(response.w_max_over_h):.4f}")
     return _save(fig, path)
 
@@ -54,7 +55,7 @@ def plot_sweep(curves: dict[str, SweepResult], path, title: str = "",
     hollow at their window amplitude); `reference` adds labelled (λ, W/h) point sets."""
     fig, ax = plt.subplots(figsize=(7, 5))
     for label, res in curves.items():
-        ok = res.status == STATUS_NAMES.index("lco")
+        ok = np.asarray(res.outcome == Outcome.lco)
         line, = ax.plot(res.lam[ok], res.w_max_over_h[ok], "-", label=label)
         if np.any(~ok):
             ax.plot(res.lam[~ok], res.w_max_over_h[~ok], "o", mfc="none", color=line.get_color())
@@ -98,7 +99,8 @@ def plot_control(response: ClosedLoopResponse, v_max: float, path, title: str = 
     ts = np.asarray(response.ts)
     fig, ax = plt.subplots(3, 1, figsize=(8, 9), sharex=True, layout="constrained")
     ax[0].plot(ts, np.asarray(response.w), lw=0.7)
-    ax[0].set(ylabel="w/h at output point", title=title or "closed loop")
+    ax[0].set(ylabel="w/h at output point",
+              title=title or f"closed loop: {response.outcome_name}")
     for k in range(response.voltage_applied.shape[1]):
         line, = ax[1].plot(ts, np.asarray(response.voltage_applied)[:, k], lw=0.8,
                            label=f"channel {k + 1} applied")

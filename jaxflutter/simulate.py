@@ -15,12 +15,14 @@ systems with shared steps, so every member takes as many steps as the most deman
   `w_max_over_h_panel`: max over a uniform grid on the whole panel (not half the peak-to-peak).
 - `frequency_rad_s`: from the upward zero crossings of w at the output point.
 - `participation` (eq. 23): max|q_r| / Σ_s max|q_s| over the window, a fraction.
-- `status`: `flat` (the window's amplitude is below `flat_tolerance`), `lco` (the amplitude of
-  the window's two halves agrees to `steady_rtol` and w crosses zero periodically),
-  `not_periodic` (neither: a slow transient near λ_cr, or quasi-periodic/chaotic motion — run
-  longer), `diverged` (the state left `divergence_bound` or the solver failed). Measures of a
-  `flat`, `not_periodic` or `diverged` run are not LCO results: the frequency is NaN for them, and
-  all measures are NaN for `diverged`; `status_name` and the CLI report them as such.
+- `outcome` (`jaxflutter.Outcome`): `flat` (the window's amplitude is below `flat_tolerance`),
+  `lco` (the amplitude of the window's two halves agrees to `steady_rtol` and w crosses zero
+  periodically), `not_periodic` (neither: a slow transient near λ_cr, or quasi-periodic/chaotic
+  motion — run longer), or a failure: `diverged` (the state left `divergence_bound` or became
+  non-finite), `max_steps_reached` (the solve stopped at `max_steps`: in a batch, every member
+  that had not diverged by then), `solver_failed` (any other diffrax failure). Measures of a run
+  that is not `lco` are not LCO results: the frequency is NaN for them, and all measures are NaN
+  for a failure; `outcome_name` and the CLI report them as such.
 """
 
 from __future__ import annotations
@@ -32,14 +34,11 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import optimistix as optx
-from jaxtyping import Array, Float, Int
+from jaxtyping import Array, Float
 
 from ._checks import check_finite, check_nonnegative, check_positive
+from .outcome import Outcome, failure_error_if, outcome_from_diffrax, outcome_name
 from .rom import ReducedModel
-
-#: Status codes of a run (index = code).
-STATUS_NAMES = ("flat", "lco", "not_periodic", "diverged")
-FLAT, LCO, NOT_PERIODIC, DIVERGED = range(4)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,9 +88,9 @@ class Trajectory(eqx.Module):
 class LCOResponse(eqx.Module):
     """Measures of one run (module docstring), with the measured window's trajectory.
 
-    Scalars: `lam`, `yaw`, `w_max_over_h`, `w_max_over_h_panel`, `frequency_rad_s`, `status`
-    (a code into `STATUS_NAMES`); `participation` (n,); `window` the `Trajectory` of the last
-    window, `w` (T,) w/h at the output point over it.
+    Scalars: `lam`, `yaw`, `w_max_over_h`, `w_max_over_h_panel`, `frequency_rad_s`, `outcome`
+    (an `Outcome`); `participation` (n,); `window` the `Trajectory` of the last window, `w` (T,)
+    w/h at the output point over it. Batched (`lco_batch`): a leading axis B on every field.
     """
 
     lam: Float[Array, ""]
@@ -100,13 +99,19 @@ class LCOResponse(eqx.Module):
     w_max_over_h_panel: Float[Array, ""]
     frequency_rad_s: Float[Array, ""]
     participation: Float[Array, " n"]
-    status: Int[Array, ""]
+    outcome: Outcome
     window: Trajectory
     w: Float[Array, " T"]
 
     @property
-    def status_name(self) -> str:
-        return STATUS_NAMES[int(self.status)]
+    def outcome_name(self) -> str | list[str]:
+        """`outcome_name(self.outcome)`: a str, or a list for a batch."""
+        return outcome_name(self.outcome)
+
+    @property
+    def status_name(self) -> str | list[str]:
+        """The same as `outcome_name` (the CLI's name for it)."""
+        return outcome_name(self.outcome)
 
 
 def _solve(rom: ReducedModel, x0: Float[Array, "B 2n"], ts: Float[Array, " T"], lams, yaws,
@@ -115,8 +120,8 @@ def _solve(rom: ReducedModel, x0: Float[Array, "B 2n"], ts: Float[Array, " T"], 
 
     The step-size controller uses the max norm, so every member meets the tolerances. A member
     whose max |q̂| reaches the divergence bound is frozen there (its derivative set to zero), so
-    it cannot stall the others. Returns the states at `ts` (T, B, 2n) and whether the solver
-    itself succeeded.
+    it cannot stall the others. Returns the states at `ts` (T, B, 2n) (inf after the time where
+    the solve stopped) and the solve's `diffrax.RESULTS`, shared by the members.
     """
     n = rom.size
     bound = settings.divergence_bound
@@ -133,12 +138,20 @@ def _solve(rom: ReducedModel, x0: Float[Array, "B 2n"], ts: Float[Array, " T"], 
         stepsize_controller=diffrax.PIDController(rtol=settings.rtol, atol=settings.atol,
                                                   norm=optx.max_norm),
         max_steps=settings.max_steps, throw=False)
-    return sol.ys, sol.result == diffrax.RESULTS.successful
+    return sol.ys, sol.result
 
 
-def _member_success(ys, solved, bound, n):
-    """(T, 2n) states of one member → it stayed finite and inside the bound."""
-    return solved & jnp.all(jnp.isfinite(ys)) & (jnp.max(jnp.abs(ys[:, :n])) < bound)
+def _member_failure(ys, result, bound, n) -> tuple[Array, Outcome]:
+    """(T, 2n) states of one member and the solve's `result` → (failed, which failure): it
+    failed unless it stayed finite and inside the bound in a successful solve; `diverged` where
+    it reached the bound (where it is held, finite) or became non-finite in a successful solve,
+    else the solve's own failure (`outcome_from_diffrax`)."""
+    solved = result == diffrax.RESULTS.successful
+    left = jnp.any(jnp.isfinite(ys[:, :n]) & (jnp.abs(ys[:, :n]) >= bound))
+    blew_up = solved & ~jnp.all(jnp.isfinite(ys))
+    failure = Outcome.where(left | blew_up, Outcome.diverged,
+                            outcome_from_diffrax(result, Outcome.solver_failed))
+    return left | blew_up | ~solved, failure
 
 
 def simulate(rom: ReducedModel, x0: Float[Array, " 2n"], ts: Float[Array, " T"], lam,
@@ -147,12 +160,12 @@ def simulate(rom: ReducedModel, x0: Float[Array, " 2n"], ts: Float[Array, " T"],
     states at the increasing times `ts` (τ); `success` is False if the solver failed or max |q̂|
     reached `settings.divergence_bound` (the state is then held there)."""
     n = rom.size
-    ys, solved = _solve(rom, jnp.asarray(x0, dtype=float)[None], jnp.asarray(ts, dtype=float),
+    ys, result = _solve(rom, jnp.asarray(x0, dtype=float)[None], jnp.asarray(ts, dtype=float),
                         jnp.asarray(lam, dtype=float)[None],
                         jnp.asarray(yaw_deg, dtype=float)[None], ca, settings)
     ys = ys[:, 0]
-    return Trajectory(ts, ys[:, :n], ys[:, n:],
-                      _member_success(ys, solved, settings.divergence_bound, n))
+    failed, _ = _member_failure(ys, result, settings.divergence_bound, n)
+    return Trajectory(ts, ys[:, :n], ys[:, n:], ~failed)
 
 
 def _zero_crossing_frequency(ts, w):
@@ -168,12 +181,12 @@ def _zero_crossing_frequency(ts, w):
     return jnp.where(count >= 2, 2 * jnp.pi / period, jnp.nan)
 
 
-def _measure(rom: ReducedModel, ts, ys, solved, lam, yaw, settings: LCOSettings) -> LCOResponse:
+def _measure(rom: ReducedModel, ts, ys, result, lam, yaw, settings: LCOSettings) -> LCOResponse:
     """The measures of one member's window states `ys` (T, 2n)."""
     n = rom.size
     s = settings
-    success = _member_success(ys, solved, s.divergence_bound, n)
-    ys = jnp.where(success, ys, 0.0)  # keep a diverged member's inf out of the maths
+    failed, failure = _member_failure(ys, result, s.divergence_bound, n)
+    ys = jnp.where(failed, 0.0, ys)  # keep a diverged member's inf out of the maths
     q, q_dot = ys[:, :n], ys[:, n:]
     w = q @ rom.output[0]
     half = s.samples // 2
@@ -183,36 +196,39 @@ def _measure(rom: ReducedModel, ts, ys, solved, lam, yaw, settings: LCOSettings)
     qmax = jnp.max(jnp.abs(q), axis=0)
     omega = _zero_crossing_frequency(ts, w)
     steady = jnp.abs(amp_second - amp_first) <= s.steady_rtol * amp_second
-    status = jnp.where(
-        ~success, DIVERGED,
-        jnp.where(jnp.max(jnp.abs(q)) < s.flat_tolerance, FLAT,
-                  jnp.where(steady & jnp.isfinite(omega), LCO, NOT_PERIODIC)))
+    settled = Outcome.where(
+        jnp.max(jnp.abs(q)) < s.flat_tolerance, Outcome.flat,
+        Outcome.where(steady & jnp.isfinite(omega), Outcome.lco, Outcome.not_periodic))
+    outcome = Outcome.where(failed, failure, settled)
     nan = jnp.nan
-    bad = status == DIVERGED
     return LCOResponse(
         lam=lam, yaw=yaw,
-        w_max_over_h=jnp.where(bad, nan, amplitude),
-        w_max_over_h_panel=jnp.where(bad, nan, jnp.max(panel)),
-        frequency_rad_s=jnp.where(status == LCO, omega * rom.omega0, nan),
-        participation=jnp.where(bad, nan, qmax / jnp.maximum(jnp.sum(qmax), 1e-300)),
-        status=status, window=Trajectory(ts, q, q_dot, success), w=w)
+        w_max_over_h=jnp.where(failed, nan, amplitude),
+        w_max_over_h_panel=jnp.where(failed, nan, jnp.max(panel)),
+        frequency_rad_s=jnp.where(outcome == Outcome.lco, omega * rom.omega0, nan),
+        participation=jnp.where(failed, nan, qmax / jnp.maximum(jnp.sum(qmax), 1e-300)),
+        outcome=outcome, window=Trajectory(ts, q, q_dot, ~failed), w=w)
 
 
 def lco_batch(rom: ReducedModel, lams: Float[Array, " B"], yaws: Float[Array, " B"], ca=0.0,
-              settings: LCOSettings = LCOSettings()) -> LCOResponse:
+              settings: LCOSettings = LCOSettings(), *, throw: bool = False) -> LCOResponse:
     """`lco_response` for B pairs (λ, yaw) at once: one solve of the stacked systems (a vmapped
     vector field with shared, max-norm-controlled steps — far cheaper on CPU than a vmapped
     solver, whose per-member step bookkeeping dominates for small models), then the measures
-    vmapped over the members. Every field of the result gets a leading axis B."""
+    vmapped over the members. Every field of the result gets a leading axis B.
+    `throw`: raise an `eqx.EquinoxRuntimeError` (a `RuntimeError`, also under jit) naming the
+    outcome if any member failed (diverged, max_steps_reached, solver_failed); False (the
+    default) returns every member's `outcome`."""
     n = rom.size
     s = settings
     lams = jnp.asarray(lams, dtype=float)
     yaws = jnp.broadcast_to(jnp.asarray(yaws, dtype=float), lams.shape)
     ts = jnp.linspace(s.duration - s.window, s.duration, s.samples)
     x0 = jnp.zeros((lams.shape[0], 2 * n)).at[:, 0].set(s.initial_deflection)
-    ys, solved = _solve(rom, x0, ts, lams, yaws, ca, s)
-    return jax.vmap(_measure, in_axes=(None, None, 1, None, 0, 0, None))(
-        rom, ts, ys, solved, lams, yaws, s)
+    ys, result = _solve(rom, x0, ts, lams, yaws, ca, s)
+    r = jax.vmap(_measure, in_axes=(None, None, 1, None, 0, 0, None))(
+        rom, ts, ys, result, lams, yaws, s)
+    return failure_error_if(r, r.outcome, "lco_batch") if throw else r
 
 
 def lco_response(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0,

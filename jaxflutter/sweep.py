@@ -37,16 +37,26 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
+from .outcome import (
+    Outcome,
+    outcome_from_index,
+    outcome_index,
+    outcome_name,
+    raise_failures,
+)
 from .rom import ReducedModel
-from .simulate import STATUS_NAMES, LCOSettings, check_lco_inputs, lco_batch
+from .simulate import LCOSettings, check_lco_inputs, lco_batch
 
-_FIELDS = ("w_max_over_h", "w_max_over_h_panel", "frequency_rad_s", "participation", "status")
+_FIELDS = ("w_max_over_h", "w_max_over_h_panel", "frequency_rad_s", "participation", "outcome")
+#: Every outcome's name in index order: a sweep file records them and is read only if they match.
+_OUTCOME_NAMES = outcome_name(np.arange(len(Outcome)))
 
 
 @dataclasses.dataclass(frozen=True)
 class SweepResult:
     """One row per (λ, yaw): `lam`, `yaw` (N,), `w_max_over_h`, `w_max_over_h_panel`,
-    `frequency_rad_s` (N,), `participation` (N, n), `status` (N,) codes into `STATUS_NAMES`."""
+    `frequency_rad_s` (N,), `participation` (N, n), `outcome` (an `Outcome` of batch shape
+    (N,): `outcome_name(result.outcome)` names them, `result.outcome == Outcome.lco` masks)."""
 
     lam: np.ndarray
     yaw: np.ndarray
@@ -54,13 +64,16 @@ class SweepResult:
     w_max_over_h_panel: np.ndarray
     frequency_rad_s: np.ndarray
     participation: np.ndarray
-    status: np.ndarray
+    outcome: Outcome
 
     def status_names(self) -> list[str]:
-        return [STATUS_NAMES[int(s)] for s in self.status]
+        """Each row's outcome name (`outcome_name(self.outcome)`)."""
+        return outcome_name(self.outcome)
 
     def rows(self) -> list[dict]:
-        """Plain rows (JSON-ready); measures that are not LCO results are `None`."""
+        """Plain rows (JSON-ready); measures that are not LCO results are `None`; `status` is the
+        row's outcome name."""
+        names = outcome_name(self.outcome)
         out = []
         for k in range(self.lam.size):
             def num(v):
@@ -73,14 +86,33 @@ class SweepResult:
                 "w_max_over_h_panel": num(self.w_max_over_h_panel[k]),
                 "frequency_rad_s": num(self.frequency_rad_s[k]),
                 "participation": [num(p) for p in self.participation[k]],
-                "status": STATUS_NAMES[int(self.status[k])]})
+                "status": names[k]})
         return out
+
+
+def _result(arrays: dict, stop=None) -> SweepResult:
+    """The `SweepResult` of the sweep's stored arrays (outcomes as indices), rows [:stop]."""
+    fields = {k: np.asarray(arrays[k])[:stop] for k in ("lam", "yaw", *_FIELDS)}
+    fields["outcome"] = outcome_from_index(fields["outcome"])
+    return SweepResult(**fields)
+
+
+def _check_format(path: Path, stored) -> None:
+    """Refuse a sweep file without outcome indices or with other outcome names (one written
+    before outcomes were recorded, whose `status` codes meant something else)."""
+    names = json.loads(str(stored["meta"])).get("outcome_names") if "meta" in stored else None
+    if "outcome" not in stored or names != list(_OUTCOME_NAMES):
+        raise ValueError(f"out: {path} is a sweep file of another format (no outcome indices "
+                         "with this version's outcome names, e.g. old `status` codes); remove "
+                         "it or choose another file")
 
 
 @eqx.filter_jit
 def _batch(rom, lams, yaws, ca, settings):
     r = lco_batch(rom, lams, yaws, ca, settings)
-    return {f: getattr(r, f) for f in _FIELDS}
+    fields = {f: getattr(r, f) for f in _FIELDS}
+    fields["outcome"] = outcome_index(r.outcome)
+    return fields
 
 
 def batch_mesh(devices) -> jax.sharding.Mesh:
@@ -152,7 +184,7 @@ def lco_sweep(rom: ReducedModel, lams, yaws=0.0, ca=0.0,
               settings: LCOSettings = LCOSettings(), *, chunk_size: int = 256,
               out: str | Path | None = None, progress: bool = True,
               inputs: dict | None = None, devices=None,
-              shared_steps: bool = True) -> SweepResult:
+              shared_steps: bool = True, throw: bool = False) -> SweepResult:
     """LCO measures at every λ in `lams` (yaw `yaws`, degrees: a scalar or one per λ).
 
     **Arguments:**
@@ -168,6 +200,10 @@ def lco_sweep(rom: ReducedModel, lams, yaws=0.0, ca=0.0,
     - `shared_steps`: with `devices`, True solves each chunk with one step sequence (sharded ==
       unsharded to the bit); False lets each device's shard take its own steps, with no
       communication per step (module docstring).
+    - `throw`: raise a `RuntimeError` naming each λ whose run failed (diverged,
+      max_steps_reached, solver_failed) and its outcome, at the first chunk that has one
+      (before that chunk is written to `out`); False (the default) records every outcome and
+      goes on.
 
     **Returns:** a `SweepResult`.
     """
@@ -183,14 +219,16 @@ def lco_sweep(rom: ReducedModel, lams, yaws=0.0, ca=0.0,
     arrays = {"lam": lams, "yaw": yaws,
               "w_max_over_h": np.full(total, np.nan), "w_max_over_h_panel": np.full(total, np.nan),
               "frequency_rad_s": np.full(total, np.nan),
-              "participation": np.full((total, n), np.nan), "status": np.full(total, -1)}
+              "participation": np.full((total, n), np.nan),
+              "outcome": np.full(total, -1, dtype=np.int32)}
     done = 0
     meta = {"ca": float(ca), "settings": dataclasses.asdict(settings), "inputs": inputs,
-            "status_names": STATUS_NAMES}
+            "outcome_names": list(_OUTCOME_NAMES)}
     fingerprint = _fingerprint(rom, ca, settings, inputs)
     path = None if out is None else Path(out)
     if path is not None and path.exists():
         with np.load(path, allow_pickle=False) as old:
+            _check_format(path, old)
             same = (str(old["fingerprint"]) == fingerprint and old["lam"].shape == lams.shape
                     and np.array_equal(old["lam"], lams) and np.array_equal(old["yaw"], yaws))
             if not same:
@@ -209,18 +247,20 @@ def lco_sweep(rom: ReducedModel, lams, yaws=0.0, ca=0.0,
             else:
                 res = _sharded_batch(rom, lams[done:stop], yaws[done:stop], ca, settings, mesh,
                                      shared_steps)
+            if throw:
+                raise_failures(np.asarray(res["outcome"]), lams[done:stop], "lco_sweep")
             for f in _FIELDS:
                 arrays[f][done:stop] = np.asarray(res[f])
             bar.update(stop - done)
             done = stop
             if path is not None:
                 _save(path, arrays, done, fingerprint, meta)
-    return SweepResult(**{k: arrays[k] for k in ("lam", "yaw", *_FIELDS)})
+    return _result(arrays)
 
 
 def load_sweep(path: str | Path) -> tuple[SweepResult, dict]:
-    """A sweep file's finished rows and its metadata (inputs, settings, C_a)."""
+    """A sweep file's finished rows and its metadata (inputs, settings, C_a, outcome names).
+    A `ValueError` for a file of another format (`lco_sweep`'s `out`)."""
     with np.load(Path(path), allow_pickle=False) as f:
-        done = int(f["done"])
-        result = SweepResult(**{k: np.array(f[k])[:done] for k in ("lam", "yaw", *_FIELDS)})
-        return result, json.loads(str(f["meta"]))
+        _check_format(Path(path), f)
+        return _result(f, int(f["done"])), json.loads(str(f["meta"]))

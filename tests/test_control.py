@@ -1,6 +1,10 @@
 """The EKF tracking an LCO from a wrong estimate, and the saturated LQR + EKF closed loop
 suppressing the LCO of `isotropic-ss` at λ = 1400 (paper Fig. 5)."""
 
+import dataclasses
+import json
+
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -10,6 +14,7 @@ import jaxflutter as jf
 from jaxflutter import control
 
 CA = 0.01
+closed_loop_jit = eqx.filter_jit(control.closed_loop)
 
 
 def test_ekf_tracks_the_lco_from_a_wrong_estimate(controlled_rom):
@@ -33,7 +38,7 @@ def test_lco_at_1400_is_suppressed_with_clipped_voltage(controlled_rom):
     rom = controlled_rom
     gain = control.controller_gain(rom, 1400.0, 0.0, CA)
     r = control.closed_loop(rom, gain, 1400.0, 0.0, CA, v_max=820.0)
-    assert bool(r.success) and bool(r.suppressed)
+    assert bool(r.success) and bool(r.suppressed) and r.outcome_name == "suppressed"
     assert float(r.w_max_over_h_open_loop) > 1.5
     np.testing.assert_allclose(float(r.v_peak), 820.0)  # the clip is active …
     assert float(r.v_peak_demanded) > 820.0  # … the controller asked for more
@@ -78,11 +83,11 @@ def test_closed_loop_under_noise(controlled_rom):
     rom = controlled_rom
     gain = control.controller_gain(rom, 1400.0, 0.0, CA)
     options = dict(v_max=820.0, duration=3.0, samples=1200)
-    quiet = control._closed_loop_jit(rom, gain, 1400.0, 0.0, CA, **options)
+    quiet = closed_loop_jit(rom, gain, 1400.0, 0.0, CA, **options)
 
     def run(process, measurement):
-        return control._closed_loop_jit(rom, gain, 1400.0, 0.0, CA, **options,
-                                        noise=control.ClosedLoopNoise(7, process, measurement))
+        return closed_loop_jit(rom, gain, 1400.0, 0.0, CA, **options,
+                               noise=control.ClosedLoopNoise(7, process, measurement))
 
     silent = run(0.0, 0.0)
     np.testing.assert_allclose(np.asarray(silent.w), np.asarray(quiet.w), atol=1e-6)
@@ -110,6 +115,7 @@ def test_suppression_sweep_matches_single_runs(controlled_rom):
         single = control._suppression_run_jit(rom, gain, lam, 0.0, CA, v_max=820.0, **options)
         singles.append(single)
         assert bool(sweep.suppressed[k]) == bool(single.suppressed)
+        assert jf.outcome_name(sweep.outcome)[k] == single.outcome_name
         np.testing.assert_allclose(float(sweep.w_max_over_h_controlled[k]),
                                    float(single.w_max_over_h_controlled), rtol=1e-6, atol=1e-9)
         np.testing.assert_allclose(float(sweep.v_peak_demanded[k]),
@@ -134,16 +140,16 @@ def test_switch_on_phases_judge_the_worst_run(controlled_rom):
     for t_on in (ts[-1], ts[-1] - period / 2):
         i = int(np.argmin(np.abs(ts - t_on)))
         x_on = jnp.concatenate([developed.window.q[i], developed.window.q_dot[i]])
-        singles.append(control._closed_loop_jit(rom, gain, lam, 0.0, CA, v_max=820.0,
-                                                duration=22 * period,
-                                                settle_window=2 * period, samples=1500,
-                                                x_on=x_on))
+        singles.append(closed_loop_jit(rom, gain, lam, 0.0, CA, v_max=820.0,
+                                       duration=22 * period, settle_window=2 * period,
+                                       samples=1500, x_on=x_on))
     np.testing.assert_allclose(float(two.w_max_over_h_controlled),
                                max(float(r.w_max_over_h_controlled) for r in singles),
                                rtol=1e-6)
     np.testing.assert_allclose(float(two.v_peak_demanded),
                                max(float(r.v_peak_demanded) for r in singles), rtol=1e-6)
     assert bool(two.suppressed) == all(bool(r.suppressed) for r in singles)
+    assert two.outcome_name == ("suppressed" if bool(two.suppressed) else "not_suppressed")
     assert float(singles[0].w[0]) != float(singles[1].w[0])  # two different switch-on states
     with pytest.raises(ValueError, match="switch_on_phases"):
         control.suppression_run(rom, gain, lam, 0.0, CA, v_max=820.0, switch_on_phases=0)
@@ -158,8 +164,19 @@ def test_lambda_max_brackets_the_suppression_boundary(controlled_rom, monkeypatc
     assert result.lambda_max < result.lambda_fail <= 1.05 * result.lambda_max + 1e-9
     assert result.lambda_max > 1400.0  # the Fig. 5 case is suppressed
     np.testing.assert_allclose(result.ratio, result.lambda_max / lam_cr)
-    runs = {lam: ok for lam, ok, *_ in result.runs}
-    assert runs[result.lambda_max] and not runs[result.lambda_fail]
+    runs = {run.lam: run for run in result.runs}
+    assert runs[result.lambda_max].outcome == "suppressed"
+    assert not runs[result.lambda_fail].suppressed
+    # Every run says why it was (not) suppressed, consistently with its flag.
+    for run in result.runs:
+        assert run.suppressed == (run.outcome == "suppressed")
+        assert run.outcome in ("suppressed", "not_suppressed", "diverged", "max_steps_reached",
+                               "solver_failed", "open_loop_diverged")
+    record = json.loads(json.dumps(result.to_dict()))
+    assert record["runs"][0] == result.runs[0]._asdict() and record["check"] == []
+    checked = dataclasses.replace(result, check=(jf.LambdaMaxCheck(1400.0, True, "suppressed"),))
+    assert checked.to_dict()["check"] == [{"lam": 1400.0, "suppressed": True,
+                                           "outcome": "suppressed"}]
     with pytest.raises(ValueError, match="not suppressed"):
         control.lambda_max(rom, lam_cr, v_max=820.0, ca=CA, start=8.0, samples=1500)
     # A boundary where the reduced model does not flutter (below its λ_cr) is refused.
@@ -167,6 +184,25 @@ def test_lambda_max_brackets_the_suppression_boundary(controlled_rom, monkeypatc
                         lambda *a, **k: (0.5 * lam_cr, 0.6 * lam_cr, []))
     with pytest.raises(ValueError, match="does not flutter"):
         control.lambda_max(rom, lam_cr, v_max=820.0, ca=CA, samples=1500)
+
+
+def test_closed_loop_outcomes_name_how_the_run_ended(controlled_rom):
+    """A softening plant (cubic stiffness reversed) above λ_cr with no control blows up: the
+    closed loop is stopped at the divergence bound (diverged); switched on from its open loop,
+    which diverges first, it is open_loop_diverged. Neither is a success."""
+    rom = dataclasses.replace(controlled_rom, cubic=-controlled_rom.cubic)
+    zero_gain = jnp.zeros((rom.actuation.shape[1], 2 * rom.size))
+    options = dict(v_max=820.0, duration=10.0, samples=200)
+    x_on = jnp.zeros(2 * rom.size).at[0].set(0.1)
+    blown = closed_loop_jit(rom, zero_gain, 1400.0, 0.0, CA, **options, x_on=x_on)
+    assert blown.outcome_name == "diverged"
+    assert not bool(blown.success) and not bool(blown.suppressed)
+    q = np.abs(np.asarray(blown.q[:, 0]))
+    assert not np.isfinite(q[-1]) and q[np.isfinite(q)][-1] > 10 * q[0]  # grew, then stopped
+    never = closed_loop_jit(rom, zero_gain, 1400.0, 0.0, CA, **options)
+    assert never.outcome_name == "open_loop_diverged"
+    assert not bool(never.success) and not bool(never.suppressed)
+    assert np.isnan(float(never.w_max_over_h_open_loop))
 
 
 def test_control_needs_actuators_and_sensors(aem2_8):

@@ -1,8 +1,9 @@
 """Limit cycles of the reduced model: flat below λ_cr, a supercritical Hopf bifurcation above
-it, the LCO frequency at onset, energy conservation of the conservative model, statuses, and
+it, the LCO frequency at onset, energy conservation of the conservative model, outcomes, and
 vmapped/resumable sweeps."""
 
 import dataclasses
+import json
 
 import jax.numpy as jnp
 import numpy as np
@@ -22,11 +23,11 @@ def lcr(aem2_8):
 
 def test_flat_below_and_lco_above_the_critical_pressure(aem2_8, lcr):
     below = jf.limit_cycle(aem2_8, 0.97 * lcr, 0.0, CA)
-    assert below.status_name == "flat"
+    assert bool(below.outcome == jf.Outcome.flat) and below.outcome_name == "flat"
     assert float(below.w_max_over_h) < 1e-4
     assert np.isnan(float(below.frequency_rad_s))
     above = jf.limit_cycle(aem2_8, 800.0, 0.0, CA)
-    assert above.status_name == "lco"
+    assert bool(above.outcome == jf.Outcome.lco) and above.status_name == "lco"
     assert 0.9 < float(above.w_max_over_h) < 1.3  # paper Fig. 2: about 1.1 at λ = 800
     assert float(above.w_max_over_h_panel) >= float(above.w_max_over_h) - 1e-12
     np.testing.assert_allclose(float(jnp.sum(above.participation)), 1.0, rtol=1e-12)
@@ -36,7 +37,7 @@ def test_supercritical_hopf_amplitude_grows_like_sqrt(aem2_8, lcr):
     deltas = np.array([0.005, 0.01, 0.02, 0.04])
     lams = lcr * (1 + deltas)
     res = jf.lco_sweep(aem2_8, lams, 0.0, CA, progress=False)
-    assert res.status_names() == ["lco"] * 4
+    assert jf.outcome_name(res.outcome) == res.status_names() == ["lco"] * 4
     coefficient = res.w_max_over_h**2 / (lams - lcr)  # constant for A ∝ √(λ − λ_cr)
     np.testing.assert_allclose(coefficient, coefficient[0], rtol=1e-2)
     assert np.all(np.diff(res.w_max_over_h) > 0)
@@ -58,7 +59,7 @@ def test_sweep_equals_single_runs_and_resumes(aem2_8, tmp_path, monkeypatch):
     with np.load(out) as f:
         saved = dict(f)
     saved["done"] = np.int64(2)
-    saved["status"][2:] = -1
+    saved["outcome"][2:] = -1
     np.savez(out, **saved)
     calls = []
     batch = sweep_module._batch
@@ -67,10 +68,23 @@ def test_sweep_equals_single_runs_and_resumes(aem2_8, tmp_path, monkeypatch):
     assert len(calls) == 1 and np.allclose(calls[0], lams[2:])
     np.testing.assert_array_equal(resumed.w_max_over_h, full.w_max_over_h)
     loaded, meta = jf.load_sweep(out)
-    np.testing.assert_array_equal(loaded.status, full.status)
-    assert meta["ca"] == CA
+    assert jf.outcome_name(loaded.outcome) == jf.outcome_name(full.outcome)
+    assert [row["status"] for row in loaded.rows()] == jf.outcome_name(full.outcome)
+    assert meta["ca"] == CA and "lco" in meta["outcome_names"]
     with pytest.raises(ValueError, match="out"):  # another sweep's file is never overwritten
         jf.lco_sweep(aem2_8, lams + 1.0, 0.0, CA, chunk_size=2, out=out, progress=False)
+    # A file of the old format (int `status` codes, no outcome names) is refused, never
+    # resumed from or read with other meanings.
+    old = {k: v for k, v in saved.items() if k != "outcome"}
+    old["status"] = np.ones(4, dtype=np.int64)
+    meta_old = json.loads(str(saved["meta"]))
+    meta_old.pop("outcome_names")
+    old["meta"] = np.array(json.dumps(meta_old))
+    np.savez(out, **old)
+    with pytest.raises(ValueError, match="format"):
+        jf.lco_sweep(aem2_8, lams, 0.0, CA, chunk_size=2, out=out, progress=False)
+    with pytest.raises(ValueError, match="format"):
+        jf.load_sweep(out)
 
 
 def test_conservative_model_conserves_the_fe_energy(isotropic_8):
@@ -99,14 +113,14 @@ def test_conservative_model_conserves_the_fe_energy(isotropic_8):
 def test_diverging_run_is_reported_not_returned_as_a_number(aem2_8):
     softening = dataclasses.replace(aem2_8, cubic=-aem2_8.cubic)
     r = jf.limit_cycle(softening, 800.0, 0.0, CA)
-    assert r.status_name == "diverged"
+    assert r.outcome_name == "diverged" and bool(jf.is_failure(r.outcome))
     assert np.isnan(float(r.w_max_over_h)) and np.isnan(float(r.frequency_rad_s))
 
 
 def test_not_periodic_when_the_window_has_not_settled(aem2_8):
     short = jf.LCOSettings(duration=0.6, window=0.5)
     r = jf.limit_cycle(aem2_8, 800.0, 0.0, CA, short)
-    assert r.status_name == "not_periodic"
+    assert r.outcome_name == "not_periodic" and not bool(jf.is_failure(r.outcome))
 
 
 def test_bad_simulation_inputs(aem2_8):
