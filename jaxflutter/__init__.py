@@ -137,4 +137,6 @@ from .simulate import (  # noqa: E402
 )
 from .sweep import SweepResult as SweepResult, lco_sweep as lco_sweep, load_sweep as load_sweep  # noqa: E402
 
+from . import io as io, studies as studies  # noqa: E402  (the workflows, above the physics)
+
 __version__ = importlib.metadata.version("jaxflutter")

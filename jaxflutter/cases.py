@@ -264,8 +264,8 @@ def case_layout(case: Case, actuator: str = "pzt5a"):
 
 
 def default_layout(case: Case, actuator: str = "pzt5a"):
-    """The documented default patch layout of a 12 × 12 preset until placement exists
-    (issue 4): patches at the leading edge and around the LCO's largest deflection at
+    """The documented default patch layout of a 12 × 12 preset (placement chooses others):
+    patches at the leading edge and around the LCO's largest deflection at
     (0.75 a, 0.5 b), symmetric about y = b/2.
 
     - Actuator channel 0: elements i = 0, 1 (leading edge), j = 4…7; channel 1: i = 8, 9,

@@ -46,9 +46,9 @@ def _parse_float(name: str, text: str) -> float:
     try:
         value = float(text)
     except ValueError:
-        raise ValueError(f"{name} must be a number, got {text!r}") from None
+        value = math.nan
     if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {text!r}")
+        raise ValueError(f"{name} must be a finite number, got {text!r}")
     return value
 
 
@@ -280,12 +280,10 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--layout", help="a TOML layout file (default: the case file's "
                                             "[patches], else the preset's default layout)")
 
-    command("flutter", "linear flutter boundaries of a case", _cmd_flutter, basis=False,
-            plot=False)
+    command("flutter", "linear flutter boundaries", _cmd_flutter, basis=False, plot=False)
     p = command("lco", "one limit-cycle run of the reduced model", _cmd_lco, duration=True)
     p.add_argument("--lam", required=True, help="dynamic pressure lambda")
-    p = command("sweep", "LCO amplitude over a range of lambda (vectorised)", _cmd_sweep,
-                duration=True)
+    p = command("sweep", "LCO amplitude over a range of lambda", _cmd_sweep, duration=True)
     p.add_argument("--lam", required=True, help="START:STOP:N (N points, both ends included)")
     p.add_argument("--out", help="a .npz file: written as chunks finish, resumed if present")
     p.add_argument("--devices", type=int, help="shard the sweep over this many devices")
@@ -297,8 +295,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--process-noise", default="0", help="on the modal accelerations, /sqrt(tau)")
     p.add_argument("--measurement-noise", default="0", help="on the charges, in units of R_e")
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
-    p = command("lambda-max", "maximum flutter-free dynamic pressure with control",
-                _cmd_lambda_max, plot=False)
+    p = command("lambda-max", "maximum flutter-free lambda with control", _cmd_lambda_max,
+                plot=False)
     actuator(p)
     p.add_argument("--design-lam", help="fix the controller at this lambda")
     p.add_argument("--check", type=int, default=0, help="check by a sweep of N lambda")
@@ -339,7 +337,9 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, RuntimeError) as err:
+    except (ValueError, RuntimeError, ModuleNotFoundError) as err:
+        if isinstance(err, ModuleNotFoundError) and err.name != "matplotlib":
+            raise  # only an optional extra's absence (figures: matplotlib) is the user's
         print(f"jaxflutter {args.command}: error: {err}", file=sys.stderr)
         return 2
 

@@ -6,7 +6,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+try:
+    import matplotlib
+except ModuleNotFoundError as err:  # the core library does not need it
+    raise ModuleNotFoundError("figures need matplotlib: pip install 'jaxflutter[plot]'",
+                              name="matplotlib") from err
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
