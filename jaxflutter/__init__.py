@@ -43,6 +43,7 @@ from .design import (  # noqa: E402
     OptimizeSettings as OptimizeSettings,
     closed_loop_objectives as closed_loop_objectives,
     design_space as design_space,
+    linear_continuation as linear_continuation,
     optimize_gains as optimize_gains,
     optimize_layout as optimize_layout,
 )
@@ -106,6 +107,8 @@ from .piezo import (  # noqa: E402
     PatchLayout as PatchLayout,
     actuator_coupling as actuator_coupling,
     assemble_with_patches as assemble_with_patches,
+    layout_from_dict as layout_from_dict,
+    layout_to_dict as layout_to_dict,
     patch_layout as patch_layout,
     sensor_coupling as sensor_coupling,
 )

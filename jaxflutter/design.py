@@ -27,41 +27,37 @@ the peak applied voltage (a smooth maximum, the 16-norm over samples and channel
 mean log energy ⟨ln(E(τ)/E(0) + ε)⟩ over the horizon, E = XᵀQ₀X, ε = `ENERGY_FLOOR`.
 
 **Why the log energy.** λ_max is decided by *how fast* the saturated loop suppresses the LCO,
-judged after a fixed settle time. The LQR cost is dominated by the first, saturated periods
-and the residual at a fixed time is a step function where the loop captures the LCO abruptly
-(the isotropic panel: W/h 0.47 at τ = 1.64, 0.003 at τ = 2.0, same run); the time average of
-ln E is smooth in both regimes — for an exponential decay e^{−2στ} it is linear in the decay
-rate σ, for a capture at τ_c it is linear in τ_c — and the floor ε stops it rewarding
-amplitudes far below the λ_max threshold. Measured (README): it improves in the continuum,
-but at the small Adam step it needs the rounded layouts stayed the gain-norm ones or did not
-beat them once λ_max is taken over several switch-on phases.
+judged after a fixed settle time. The LQR cost is dominated by the first, saturated periods,
+and the residual at a fixed time is a step function of the design where the loop captures the
+LCO abruptly; the time average of ln E is smooth in both regimes — for an exponential decay
+e^{−2στ} it is linear in the decay rate σ, for a capture at τ_c it is linear in τ_c — and the
+floor ε stops it rewarding amplitudes far below the λ_max threshold.
 
 **Why the switch-on state is stored.** The phase of a long open-loop transient is not a design
-variable, and differentiating through τ = 60 of a limit cycle mostly measures that phase: every
+variable, and differentiating through a long limit cycle mostly measures that phase: every
 gradient run starts from the same state (the developed LCO of the initial design at each
 condition, `switch_on_states`).
 
-**Solver and adjoint.** The high-gain LQR makes the loop stiff (poles near −3e4 in τ on the
-12 × 12 isotropic panel), so the adaptive Dopri8 steps at its stability limit, where the error
-control lets a parasitic stiff component grow from round-off to the tolerance: the solution is
-accurate, its computed derivative is not (reverse mode returned 1e7–1e20 where central
-differences give 0.36). Implicit solvers fail here instead: `Kvaerno5` with diffrax's chord
-iteration, or with a full Newton, rejected 1.1e5 steps and ran out of steps on that panel at
-λ ≥ 1200 (measured; the stiff direction is the LQR's velocity feedback, the filter's own poles
-are near −35).
-So the design runs step at a constant Δτ = 2/ρ (`closed_loop(fixed_step=True)`, ρ the spectral
-radius of the loop's Jacobian at switch-on, no derivative through Δτ): inside Dopri8's
-stability interval every component is damped and the discrete tangent is bounded. The adjoint
-is diffrax's `RecursiveCheckpointAdjoint` (discretise-then-optimise, binomial checkpointing:
-memory grows like the log of the steps). `BacksolveAdjoint` is not used: the switched-on loop
-is strongly damped, so integrating it backwards in time is unstable.
+**Solver and adjoint.** The high-gain LQR makes the loop stiff. An adaptive explicit solver
+then steps at its stability limit, where the error control lets a parasitic stiff component
+grow from round-off to the tolerance: the solution is accurate, its computed derivative is
+not. Implicit solvers (`Kvaerno5`, chord or full Newton) reject most steps on the stiff
+velocity feedback and run out of steps. So the design runs step at a constant Δτ = 2/ρ
+(`closed_loop(fixed_step=True)`, ρ the spectral radius of the loop's Jacobian at switch-on, no
+derivative through Δτ): inside Dopri8's stability interval every component is damped and the
+discrete tangent is bounded. The adjoint is diffrax's `RecursiveCheckpointAdjoint`
+(discretise-then-optimise, binomial checkpointing: memory grows like the log of the steps);
+`BacksolveAdjoint` is not used, since integrating the strongly damped loop backwards in time is
+unstable.
+
+**Optimisers.** `optimize_layout` and `optimize_gains` take any `optax.GradientTransformation`
+(default Adam at `OptimizeSettings.learning_rate`); the 0/1 penalty and the RAMP continuation
+are `optax` schedules of the step (`OptimizeSettings.schedules`).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
-import os
 from pathlib import Path
 
 import equinox as eqx
@@ -80,6 +76,7 @@ from .piezo import (
     PatchLayout,
     actuator_coupling,
     assemble_with_patches,
+    patch_layout,
     sensor_coupling,
 )
 from .riccati import lqr_gain
@@ -132,6 +129,37 @@ class DesignSpace(eqx.Module):
     def candidates(self) -> np.ndarray:
         """Boolean (nelem,): elements that may carry an actuator."""
         return np.asarray(self.actuator_channel) >= 0
+
+    def layout(self, binary) -> PatchLayout:
+        """The 0/1 actuator layout `binary` (nelem,) as a `PatchLayout`: the chosen candidates
+        with patches on their `actuator_channel`, the channels left empty dropped (the others
+        renumbered in order), and the space's fixed sensors; what
+        `jaxflutter.piezo.layout_from_dict` makes of its `layout_to_dict`."""
+        chosen = np.asarray(binary)
+        nelem = self.actuator_channel.shape[0]
+        if chosen.shape != (nelem,):
+            raise ValueError(f"binary must have shape ({nelem},), got {chosen.shape}")
+        if not np.all((chosen == 0) | (chosen == 1)):
+            raise ValueError("binary: a layout is 0/1 (or boolean) per element")
+        chosen = chosen.astype(bool)
+        if np.any(chosen & ~self.candidates):
+            raise ValueError("binary: an actuator element is not an actuator candidate: "
+                             f"{np.flatnonzero(chosen & ~self.candidates).tolist()}")
+        if not chosen.any():
+            raise ValueError("binary: the layout has no actuator")
+        nx = self.sensors.mesh[0]
+        channel = np.asarray(self.actuator_channel)
+        sensor = np.asarray(self.sensors.sensor_channel)
+
+        def groups(on, channels, count):
+            return [[(int(e % nx), int(e // nx)) for e in np.flatnonzero(on & (channels == c))]
+                    for c in range(count)]
+
+        actuators = [g for g in groups(chosen, channel, self.n_actuators) if g]
+        sensors = groups(sensor >= 0, sensor, self.sensors.n_sensors)
+        return patch_layout(self.sensors.mesh, self.material, actuators, sensors,
+                            float(self.fibre_angle),
+                            embedded_depth=self.sensors.embedded_depth)
 
 
 def actuator_layout(space: DesignSpace, density) -> PatchLayout:
@@ -307,9 +335,23 @@ def project_to_budget(theta, budget: float, mask=None, iterations: int = 60):
     return jnp.where(mask, jnp.clip(theta - 0.5 * (lo + hi), 0.0, 1.0), 0.0)
 
 
+def linear_continuation(final: float, steps: int) -> optax.Schedule:
+    """The optax schedule rising linearly from 0 at step 0 to `final` at step `steps` − 1, then
+    held: `optax.linear_schedule(0, final, steps − 1)`, written as final × step / (steps − 1)
+    so that its values are those of the descent's continuation to the last bit (optax's form
+    rounds differently)."""
+    span = max(int(steps) - 1, 1)
+
+    def schedule(count):
+        return final * (jnp.minimum(count, span) / span)
+
+    return schedule
+
+
 @dataclasses.dataclass(frozen=True)
 class OptimizeSettings:
-    """Gradient descent (optax Adam) on the closed-loop objectives.
+    """Gradient descent on the closed-loop objectives (the optimiser: `optimize_layout`'s
+    `optimizer`, by default optax Adam at `learning_rate`).
 
     `steps`, `learning_rate`; `penalty` the weight of the 0/1 penalty Σρ(1−ρ)/budget at the
     last step (continuation: it grows linearly from 0, pushing the densities toward a binary
@@ -321,6 +363,9 @@ class OptimizeSettings:
     tolerances (`LCOSettings.rtol`, `atol`, `max_steps`); `ramp_continuation`: grow the RAMP q
     of the actuation linearly from 0 at the first step to the space's `actuation_ramp` at the
     last, as the penalty (layouts: start from the physical linear model, end steering to 0/1).
+    `penalty_schedule`, `ramp_schedule`: optax schedules (step → value, e.g.
+    `optax.linear_schedule`, `optax.join_schedules`) of the penalty weight and of the RAMP q
+    that replace those continuations (`schedules`).
     """
 
     steps: int = 30
@@ -335,6 +380,8 @@ class OptimizeSettings:
     samples: int = 800
     settings: LCOSettings = LCOSettings()
     ramp_continuation: bool = False
+    penalty_schedule: optax.Schedule | None = None
+    ramp_schedule: optax.Schedule | None = None
 
     def __post_init__(self):
         check_positive_integer("steps", self.steps)
@@ -346,6 +393,39 @@ class OptimizeSettings:
             raise ValueError(f"OptimizeSettings: one of {', '.join(weights)} must be positive")
         check_positive("duration", self.duration)
         check_positive("final_window", self.final_window)
+        for name in ("penalty_schedule", "ramp_schedule"):
+            if getattr(self, name) is not None and not callable(getattr(self, name)):
+                raise ValueError(f"{name} must be an optax schedule (step -> value) or None, "
+                                 f"got {getattr(self, name)!r}")
+
+    def schedules(self, actuation_ramp: float = 0.0) -> tuple[optax.Schedule, optax.Schedule]:
+        """(penalty weight β, RAMP q) as optax schedules of the step, for a space whose
+        `actuation_ramp` is the one given: `penalty_schedule`, else `linear_continuation` from 0
+        to `penalty`; `ramp_schedule`, else `actuation_ramp` held (or, with
+        `ramp_continuation`, `linear_continuation` from 0 to it)."""
+        penalty = (linear_continuation(self.penalty, self.steps)
+                   if self.penalty_schedule is None else self.penalty_schedule)
+        if self.ramp_schedule is not None:
+            ramp = self.ramp_schedule
+        elif self.ramp_continuation:
+            ramp = linear_continuation(actuation_ramp, self.steps)
+        else:
+            ramp = optax.constant_schedule(actuation_ramp)
+        return penalty, ramp
+
+    def continuation(self, actuation_ramp: float = 0.0) -> list[tuple[float, float]]:
+        """(β, q) at each step (`schedules`); a value that is negative or not finite is a
+        `ValueError`."""
+        values = []
+        for (name, schedule) in zip(("penalty_schedule", "ramp_schedule"),
+                                    self.schedules(actuation_ramp), strict=True):
+            v = [float(schedule(step)) for step in range(self.steps)]
+            bad = [k for k, x in enumerate(v) if not (np.isfinite(x) and x >= 0.0)]
+            if bad:
+                raise ValueError(f"{name}: its value at step {bad[0]} is {v[bad[0]]!r}; the "
+                                 "penalty weight and the RAMP q must be finite and >= 0")
+            values.append(v)
+        return list(zip(*values, strict=True))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -406,36 +486,59 @@ def _checkpoint_key(space, settings, extra) -> str:
 
     static = {"actuation_ramp": space.actuation_ramp, "v_max": space.v_max,
               "reference": repr(space.reference)}  # not among the arrays fingerprinted
+    if isinstance(settings, OptimizeSettings):  # a schedule is a function: keyed by its values
+        static["continuation"] = settings.continuation(space.actuation_ramp)
+        settings = dataclasses.replace(settings, penalty_schedule=None, ramp_schedule=None)
     return _fingerprint(space, 0.0, settings.settings,
                         {"settings": repr(settings), **static, **extra})
 
 
+def _default_optimizer(settings: OptimizeSettings) -> optax.GradientTransformation:
+    return optax.adam(settings.learning_rate)
+
+
+def _optimizer_key(optimizer: optax.GradientTransformation | None, settings, params) -> str:
+    """What identifies `optimizer` (None: the default) in a checkpoint key: the first two
+    updates it makes from `params` on a fixed probe gradient (a transformation is functions,
+    with no stable repr)."""
+    optimizer = optax.with_extra_args_support(
+        _default_optimizer(settings) if optimizer is None else optimizer)
+    state = optimizer.init(params)
+    probe = jax.tree_util.tree_map(
+        lambda p: jnp.cos(1.0 + jnp.arange(jnp.size(p))).reshape(jnp.shape(p)), params)
+    seen = []
+    for _ in range(2):
+        updates, state = optimizer.update(probe, state, params, value=jnp.asarray(1.0))
+        seen += [f"{float(v):.10g}" for leaf in jax.tree_util.tree_leaves(updates)
+                 for v in np.ravel(np.asarray(leaf))]
+    return ",".join(seen)
+
+
 def _descend(value_and_grad, params, project, settings: OptimizeSettings, checkpoint, key,
-             progress: bool, desc: str, ramp_final: float = 0.0):
-    """Adam on `params` (a pytree), `project` after each step; checkpointed and resumable.
-    `value_and_grad(params, penalty_weight, actuation_ramp)`."""
-    optimizer = optax.adam(settings.learning_rate)
+             progress: bool, desc: str, ramp_final: float = 0.0,
+             optimizer: optax.GradientTransformation | None = None):
+    """`optimizer` (default: Adam at `settings.learning_rate`) on `params` (a pytree),
+    `project` after each step, the penalty weight and the RAMP q from `settings.schedules`;
+    checkpointed and resumable. `value_and_grad(params, penalty_weight, actuation_ramp)`; the
+    optimiser's `update` also gets the loss as `value` (`optax.GradientTransformationExtraArgs`,
+    e.g. `optax.contrib.reduce_on_plateau`)."""
+    from ._checkpoint import load_tree, save_tree
+
+    optimizer = optax.with_extra_args_support(
+        _default_optimizer(settings) if optimizer is None else optimizer)
+    continuation = settings.continuation(ramp_final)
     state = optimizer.init(params)
     history, start, stopped = [], 0, None
-    good = params
     path = None if checkpoint is None else Path(checkpoint)
-    if path is not None and path.exists():
-        with np.load(path, allow_pickle=False) as old:
-            if str(old["key"]) != key:
-                raise ValueError(f"checkpoint: {path} belongs to another design run; remove it "
-                                 "or choose another file")
-            leaves, treedef = jax.tree_util.tree_flatten((params, state))
-            params, state = jax.tree_util.tree_unflatten(
-                treedef, [jnp.asarray(old[f"leaf{k}"]) for k in range(len(leaves))])
-            start = int(old["step"])
-            history = json.loads(str(old["history"]))
-            good = params
+    restored = None if path is None else load_tree(path, key, (params, state), "design run")
+    if restored is not None:
+        header, (params, state) = restored
+        start, history = int(header["step"]), list(header["history"])
+    good = params
     with tqdm(total=settings.steps, initial=start, desc=desc, unit="step",
               disable=not progress) as bar:
         for step in range(start, settings.steps):
-            progress_fraction = step / max(settings.steps - 1, 1)
-            beta = settings.penalty * progress_fraction
-            ramp = ramp_final * (progress_fraction if settings.ramp_continuation else 1.0)
+            beta, ramp = continuation[step]
             (value, (cost, residual, log_energy)), grads = value_and_grad(params, beta, ramp)
             finite = bool(jnp.isfinite(value)) and all(
                 bool(jnp.all(jnp.isfinite(g))) for g in jax.tree_util.tree_leaves(grads))
@@ -447,16 +550,12 @@ def _descend(value_and_grad, params, project, settings: OptimizeSettings, checkp
             good = params
             history.append({"step": step, "loss": float(value), "cost": float(cost),
                             "residual": float(residual), "log_energy": float(log_energy)})
-            updates, state = optimizer.update(grads, state, params)
+            updates, state = optimizer.update(grads, state, params, value=value)
             params = project(optax.apply_updates(params, updates))
             bar.update(1)
             if path is not None:
-                leaves = jax.tree_util.tree_leaves((params, state))
-                tmp = path.with_name(path.name + ".tmp.npz")
-                np.savez(tmp, key=np.array(key), step=np.int64(step + 1),
-                         history=np.array(json.dumps(history)),
-                         **{f"leaf{k}": np.asarray(v) for k, v in enumerate(leaves)})
-                os.replace(tmp, path)
+                save_tree(path, {"key": key, "step": step + 1, "history": history},
+                          (params, state))
     return params, history, stopped
 
 
@@ -490,13 +589,18 @@ def binary_layout(space: DesignSpace, density, budget: int, symmetric: bool = Fa
 def optimize_layout(space: DesignSpace, area_fraction: float,
                     settings: OptimizeSettings = OptimizeSettings(), *,
                     weights: DesignWeights | None = None, initial=None, symmetric: bool = False,
-                    checkpoint=None, progress: bool = True) -> OptimizationResult:
+                    checkpoint=None, progress: bool = True,
+                    optimizer: optax.GradientTransformation | None = None
+                    ) -> OptimizationResult:
     """Actuator densities minimising the closed-loop loss (`OptimizeSettings`) at every
     condition of `space`, under the area budget round(`area_fraction` × nelem) elements
-    (projected gradient: ρ ← Π(ρ − step), Π the projection on {ρ ∈ [0, 1], Σρ = budget}),
+    (projected gradient: ρ ← Π(ρ + update), Π the projection on {ρ ∈ [0, 1], Σρ = budget}),
     with continuation toward 0/1; mirror-symmetric about y = b/2 on request. `initial`
-    (nelem,) densities (default: the budget spread evenly over the candidates). `checkpoint`: an
-    `.npz` written after every step; a rerun with the same inputs resumes from it."""
+    (nelem,) densities (default: the budget spread evenly over the candidates). `optimizer`:
+    the optax transformation making the updates (default: `optax.adam(settings.learning_rate)`).
+    `checkpoint`: a file written (atomically) after every step; a rerun with the same inputs
+    resumes from it, a file of another run is an error and a corrupt one is discarded with a
+    warning."""
     budget = _check_budget(space, area_fraction)
     if symmetric and space.sensors.mesh[1] % 2 == 0 and budget % 2:
         raise ValueError(f"area budget: a mirror-symmetric layout needs an even number of "
@@ -517,19 +621,24 @@ def optimize_layout(space: DesignSpace, area_fraction: float,
     loss = _loss_function(space, settings, rho0, weights)
     grad = jax.jit(jax.value_and_grad(lambda rho, beta, q: loss(rho, weights, beta, q),
                                       has_aux=True))
-    key = _checkpoint_key(space, settings, {"area": float(area_fraction), "symmetric": symmetric,
-                                            "kind": "layout", "initial": np.asarray(rho0).tolist()})
+    key = _checkpoint_key(space, settings, {
+        "area": float(area_fraction), "symmetric": symmetric, "kind": "layout",
+        "initial": np.asarray(rho0).tolist(),
+        "optimizer": _optimizer_key(optimizer, settings, rho0)})
     rho, history, stopped = _descend(grad, rho0, project, settings, checkpoint, key, progress,
-                                     "optimize layout", space.actuation_ramp)
+                                     "optimize layout", space.actuation_ramp, optimizer)
     return OptimizationResult(np.asarray(rho), binary_layout(space, rho, budget, symmetric),
                               weights, history, stopped, budget)
 
 
 def optimize_gains(space: DesignSpace, density, settings: OptimizeSettings = OptimizeSettings(),
                    *, weights: DesignWeights | None = None, checkpoint=None,
-                   progress: bool = True) -> OptimizationResult:
+                   progress: bool = True,
+                   optimizer: optax.GradientTransformation | None = None
+                   ) -> OptimizationResult:
     """Controller weights (log c_R, per-mode weights, log c_e) minimising the closed-loop loss
-    at a fixed layout `density` (nelem,); checkpointed as `optimize_layout`."""
+    at a fixed layout `density` (nelem,) (no penalty, the space's RAMP q); `optimizer` and
+    `checkpoint` as in `optimize_layout`."""
     n = space.basis.right.shape[1]
     weights = (DesignWeights.from_control_weights(space.reference, n) if weights is None
                else weights)
@@ -537,9 +646,11 @@ def optimize_gains(space: DesignSpace, density, settings: OptimizeSettings = Opt
     loss = _loss_function(space, settings, rho, weights)
     grad = jax.jit(jax.value_and_grad(  # the layout is fixed: no penalty, the space's ramp
         lambda w, beta, q: loss(rho, w, 0.0, space.actuation_ramp), has_aux=True))
-    key = _checkpoint_key(space, settings, {"kind": "gains", "density": np.asarray(rho).tolist()})
+    key = _checkpoint_key(space, settings, {
+        "kind": "gains", "density": np.asarray(rho).tolist(),
+        "optimizer": _optimizer_key(optimizer, settings, weights)})
     weights, history, stopped = _descend(grad, weights, lambda w: w, settings, checkpoint, key,
-                                         progress, "optimize gains")
+                                         progress, "optimize gains", optimizer=optimizer)
     binary = np.asarray(rho) > 0.5
     return OptimizationResult(np.asarray(rho), binary, weights, history, stopped,
                               int(binary.sum()))

@@ -262,3 +262,38 @@ def layout_from_dict(data: dict, mesh: tuple[int, int], material_name: str | Non
     return patch_layout(mesh, material(name), groups["actuators"], groups["sensors"],
                         float(data.get("fibre_angle", 0.0)),
                         embedded_depth=data.get("embedded_depth"))
+
+
+def layout_to_dict(layout: PatchLayout) -> dict:
+    """The plain data of a layout file (`layout_from_dict`'s input) for `layout`: `material`,
+    `fibre_angle`, `actuators` and `sensors` (one list of [i, j] pairs per channel, in element
+    order j nx + i) and, for embedded layers, `embedded_depth`. `layout_from_dict` of it
+    (with the layout's mesh) gives `layout` back. Only what a layout file can say: a preset
+    material (pzt5a, mfc), whole patches (density 1 on every covered element) and no empty
+    channel; anything else is a `ValueError`."""
+    from .materials import material
+
+    name = layout.material.name
+    if name not in ("pzt5a", "mfc") or not bool(eqx.tree_equal(layout.material, material(name))):
+        raise ValueError(f"layout.material: a layout file names a preset (pzt5a, mfc); "
+                         f"{name!r} is not one, or not as preset")
+    covered = layout.covered
+    density = np.asarray(layout.density)
+    if not np.all(density[covered] == 1.0):
+        raise ValueError("layout.density: a layout file has whole patches (density 1 on every "
+                         "covered element); round the layout first")
+    nx = layout.mesh[0]
+    data = {"material": name, "fibre_angle": float(layout.fibre_angle)}
+    for key, channel, count in (("actuators", layout.actuator_channel, layout.n_actuators),
+                                ("sensors", layout.sensor_channel, layout.n_sensors)):
+        channel = np.asarray(channel)
+        groups = [[[int(e % nx), int(e // nx)] for e in np.flatnonzero(channel == c)]
+                  for c in range(count)]
+        empty = [c for c, g in enumerate(groups) if not g]
+        if empty:
+            raise ValueError(f"layout.{key}: channel {empty[0]} has no element (a layout file "
+                             "cannot say so)")
+        data[key] = groups
+    if layout.embedded_depth is not None:
+        data["embedded_depth"] = float(layout.embedded_depth)
+    return data

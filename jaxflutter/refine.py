@@ -2,16 +2,13 @@
 judged by the phase-robust λ_max test itself.
 
 **Why.** The continuous descent of `jaxflutter.design` lowers its objective at the design λ,
-and rounding to a 0/1 layout loses much of that (measured, README): on `composite-clamped` no
-rounded design beat the NFCG/NKFEG layout once λ_max is taken over several switch-on phases.
-There λ_max is decided by how fast the saturated loop decays: near it the worst switch-on
-phase leaves W_max/h ≈ 0.01–0.02 in the judged window over a wide band of λ (0.0098 at 850,
-0.0139 at 880, 0.0175 at 920, 0.032 at 950 on the gain-norm layout), so the controlled
-amplitude at a λ just above λ_max is a continuous measure of how far a layout is from
-suppressing there.
+and rounding to a 0/1 layout can lose that gain. Near λ_max the worst switch-on phase leaves a
+controlled amplitude W_max/h of the order of the λ_max threshold over a wide band of λ, so the
+controlled amplitude at a λ just above λ_max is a continuous measure of how far a layout is
+from suppressing there; this search works on that measure and on 0/1 layouts only (nothing is
+lost to rounding).
 
-**What it does** (`refine_layout`). It works on 0/1 layouts only (nothing is lost to
-rounding). Each round, at the test λ:
+**What it does** (`refine_layout`). Each round, at the test λ:
 
 1. the gradient g = ∂L/∂ρ of the log-energy objective (`jaxflutter.design`, smooth
    saturation, fixed steps) at the current layout, from its own developed LCO at
@@ -20,7 +17,7 @@ rounding). Each round, at the test λ:
 2. swap moves (one actuator element off, one free candidate on; whole mirror pairs for a
    symmetric layout; no voltage channel may empty) ranked by the first-order change
    g_on − g_off. A swap moves densities by 1, far outside the range where the linearisation
-   holds (|Δρ| ≈ 0.1 on the composite panel), so the ranking only proposes;
+   holds, so the ranking only proposes;
 3. the current layout and the next `moves` ranked swaps judged by the
    λ_max test (`layout_margin`: the layout's own LCO at the test λ, hard clip at V_max, the
    controller redesigned at λ, `phases` switch-on phases; the score is the worst phase's
@@ -32,33 +29,24 @@ rounding). Each round, at the test λ:
    same ranking are tried, and the search ends after `patience` batches without one kept.
    When the current layout suppresses at the test λ, the test λ grows by `lambda_growth`.
 
-**Why guards.** λ_max is the first failure going up, and suppression is not monotone in λ:
-judged only at the test λ (and on the fixed basis, below), one mirror-pair swap took the
-isotropic gain-norm layout from W/h 0.59 to 0.013 at λ = 2291 while its λ_max fell from 2224.6
-to 1282.1, where its bisection starts from the bracketing point 1287 (which of the two causes
-it was not separated). Guards are not enough: on the composite panel a kept swap passed at
-919.7 and 947.3 but failed at 930.8 and 879.1, where its λ_max bisection probed (its
-bracketing points had moved with its λ_cr), and λ_max fell 892.9 → 875.9: hence
-`lambda_max_of`.
+**Why guards and `lambda_max_of`.** λ_max is the first failure going up, and suppression is
+not monotone in λ: a swap that suppresses at the test λ can fail below it, at a guard or at a
+point λ_max's bisection probes that no guard covers (its bracketing points move with the
+layout's λ_cr). Guards catch the first cheaply; only a λ_max per swap catches the second.
 
 **Which basis.** The ranking gradient uses the design space's fixed (Ritz) basis; the λ_max
 test judges each layout on its own basis when given `basis_of` (as `lambda-max` evaluates a
-layout: the case's basis recomputed on the patched panel). Judged on the fixed basis, an
-unguarded refinement of the composite gain-norm layout reached suppression at λ = 1035 there,
-while on its own 6-AEM basis the same layout's open loop diverges already at 870 (no bounded
-LCO to switch on from): its λ_max fell from 929.7 to 858.5. The other way round, a layout's
-own basis can miss the flutter mode: at Λ = 60° one isotropic mirror-pair swap gave a 2-AEM
-model stable up to λ = 1e5 (the FE model flutters from 630), "suppressed" at every λ with
-nothing to suppress (λ_max 15271). A layout whose reduced model does not flutter at the λ
-judged therefore fails the test (`LayoutMargin.flutters`), and `lambda_max` refuses such a
-boundary.
+layout: the case's basis recomputed on the patched panel), since the basis can change the
+model's open loop qualitatively: a layout judged on the fixed basis can suppress where its own
+model diverges, and a layout's own basis can miss the flutter mode, "suppressing" with nothing
+to suppress. A layout whose reduced model does not flutter at the λ judged therefore fails the
+test (`LayoutMargin.flutters`), and `lambda_max` refuses such a boundary.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import os
 from pathlib import Path
 
 import equinox as eqx
@@ -67,6 +55,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
+from ._checkpoint import load_json
 from ._checks import check_positive, check_positive_integer
 from .control import (
     ROBUST_PHASES,
@@ -85,6 +74,7 @@ from .design import (
     design_panel_model,
     design_reduced_model,
 )
+from .io import atomic_write_bytes
 from .rom import flutters
 from .simulate import LCOSettings
 
@@ -183,9 +173,6 @@ def _margin_function(space: DesignSpace, phases: int, settings: LCOSettings, bas
         if basis_of is None:
             return fixed(rho)
         basis = basis_of(design_panel_model(space, rho))
-        # The basis' static fields (its condition number) would recompile the test per layout.
-        basis = dataclasses.replace(basis, kind=space.basis.kind,
-                                    condition=space.basis.condition)
         return design_reduced_model(eqx.tree_at(lambda s: s.basis, space, basis), rho)
 
     def batch(densities, lam):
@@ -280,14 +267,15 @@ def _swapped(binary, off, on):
     return out
 
 
+_FIELDS = ("binary", "lam", "judged", "score", "guards", "history", "lambda_max")
+
+
 def _save(path, key, current, lam, judged, score, guards, history, lambda_max) -> None:
     if path is not None:
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps({"key": key, "binary": current.astype(int).tolist(),
-                                   "lam": lam, "judged": judged, "score": score,
-                                   "guards": guards, "history": history,
-                                   "lambda_max": lambda_max}))
-        os.replace(tmp, path)
+        atomic_write_bytes(path, json.dumps({
+            "key": key, "binary": current.astype(int).tolist(), "lam": lam, "judged": judged,
+            "score": score, "guards": guards, "history": history,
+            "lambda_max": lambda_max}).encode())
 
 
 def _take(margin: LayoutMargin, k) -> LayoutMargin:
@@ -307,8 +295,9 @@ def refine_layout(space: DesignSpace, binary, lam: float,
     gradient always uses it). `lambda_max_of` (0/1 layout → its λ_max): a swap that passes the
     guards is kept only if its λ_max is no lower than the current layout's (suppression is not
     monotone in λ, and λ_max's bisection probes points no guard covers; one λ_max per swap
-    that passes the guards). `checkpoint`: a JSON file written after every round; a rerun
-    with the same inputs resumes from it."""
+    that passes the guards). `checkpoint`: a JSON file written (atomically) after every round;
+    a rerun with the same inputs resumes from it, a file of another run is an error and a
+    corrupt one is discarded with a warning."""
     check_positive("lam", lam)
     current = np.asarray(binary, dtype=bool).copy()
     if current.shape != space.candidates.shape:
@@ -333,14 +322,11 @@ def refine_layout(space: DesignSpace, binary, lam: float,
     current_max = None
     history, start = [], 0
     path = None if checkpoint is None else Path(checkpoint)
-    if path is not None and path.exists():
-        old = json.loads(path.read_text())
-        if old.get("key") != key:
-            raise ValueError(f"checkpoint: {path} belongs to another refinement; remove it or "
-                             "choose another file")
+    old = None if path is None else load_json(path, key, "refinement", _FIELDS)
+    if old is not None:
         current, lam, history = np.asarray(old["binary"], dtype=bool), old["lam"], old["history"]
         judged, score, guards, start = old["judged"], old["score"], old["guards"], len(history)
-        current_max = old.get("lambda_max")
+        current_max = old["lambda_max"]
     elif lambda_max_of is not None:
         current_max = float(lambda_max_of(current))
     gradient = None  # built at its first use: a finished checkpoint needs none

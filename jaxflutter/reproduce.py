@@ -553,8 +553,8 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
         if old.get("key") == key:
             data[tag] = old["result"]
             continue
-        descent = out / f"{_design_tag(name, actuator, yaw, ramp)}_checkpoint.npz"
-        checkpoint = out / f"{tag}_checkpoint.npz"
+        descent = out / f"{_design_tag(name, actuator, yaw, ramp)}_checkpoint.ckpt"
+        checkpoint = out / f"{tag}_checkpoint.ckpt"
         if swaps and descent.exists() and not checkpoint.exists():
             # The descent is the swap-free variant's: resume it from that row's checkpoint.
             shutil.copyfile(descent, checkpoint)

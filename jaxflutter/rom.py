@@ -72,8 +72,8 @@ class ModalBasis(eqx.Module):
     Φ_Lᵀ M_b Φ_R = I. `frequencies_rad_s` (n,): ω of each mode at its λ0 (in vacuo for NMs).
     `lam0` (n,): the λ0 of each mode (0 for NMs); `yaw` (n,): the yaw angle (degrees) each mode
     was computed at. `kind` is "nm", "aem", "mixed" (`combine_bases`) or "span" (`span_basis`);
-    `condition` the condition number of the
-    biorthonormalisation.
+    `condition` () the condition number of the biorthonormalisation, an array (data, like the
+    vectors: bases of other layouts or panels share one compiled model).
     """
 
     right: Float[Array, "nb n"]
@@ -82,7 +82,7 @@ class ModalBasis(eqx.Module):
     lam0: Float[Array, " n"]
     yaw: Float[Array, " n"]
     kind: str = eqx.field(static=True)
-    condition: float = eqx.field(static=True)
+    condition: Float[Array, ""] = eqx.field(converter=jnp.asarray)
 
     @property
     def size(self) -> int:

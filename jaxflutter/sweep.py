@@ -27,8 +27,8 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
+import io
 import json
-import os
 from pathlib import Path
 
 import equinox as eqx
@@ -37,6 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
+from .io import atomic_write_bytes
 from .outcome import (
     Outcome,
     outcome_from_index,
@@ -174,10 +175,10 @@ def _fingerprint(rom: ReducedModel, ca: float, settings: LCOSettings, inputs) ->
 
 
 def _save(path: Path, arrays: dict, done: int, fingerprint: str, meta: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, **arrays, done=np.int64(done), fingerprint=np.array(fingerprint),
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays, done=np.int64(done), fingerprint=np.array(fingerprint),
              meta=np.array(json.dumps(meta)))
-    os.replace(tmp, path)
+    atomic_write_bytes(path, buffer.getvalue())
 
 
 def lco_sweep(rom: ReducedModel, lams, yaws=0.0, ca=0.0,

@@ -1,6 +1,7 @@
 """Differentiable design: reverse-mode gradients of the closed-loop objectives w.r.t. element
-densities and controller weights against central differences, the budget projection against
-SciPy, and the optimiser's checkpoint, NaN stop and input checks."""
+densities and controller weights against central differences, a 0/1 design as a patch layout,
+the budget projection against SciPy, and the optimisers (optax transformations and schedules),
+their checkpoint, NaN stop and input checks."""
 
 import dataclasses
 
@@ -8,11 +9,13 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 import scipy.optimize
 
 import jaxflutter as jf
 from jaxflutter import design
+from jaxflutter.piezo import layout_from_dict, layout_to_dict
 
 
 @pytest.fixture(scope="module")
@@ -157,6 +160,48 @@ def test_switch_on_phases_repeat_each_condition(space):
                             space.sensors, [1000.0], switch_on_phases=0)
 
 
+def _layout_data(space, binary, material):
+    """The layout file's data of a 0/1 design, written out by hand (as the CLI did)."""
+    nx = space.sensors.mesh[0]
+    channel = np.asarray(space.actuator_channel)
+    chosen = np.flatnonzero(binary)
+    groups = [[[int(e % nx), int(e // nx)] for e in chosen if channel[e] == c]
+              for c in range(int(channel.max()) + 1)]
+    return {"material": material, "fibre_angle": 0.0, "actuators": [g for g in groups if g],
+            "sensors": [[[4, 2], [4, 3]]]}
+
+
+def test_a_binary_design_is_a_patch_layout(space):
+    """`DesignSpace.layout`: a 0/1 design as the layout file would give it (an empty channel
+    dropped, the next renumbered), and the same physics: the panel, actuation and sensing the
+    design's own model has at those densities."""
+    both = np.isin(np.arange(36), [0, 7, 14, 5, 11])  # channel 0: 0, 7, 14; channel 1: 5, 11
+    second = np.isin(np.arange(36), [5, 11, 17])      # channel 1 only
+    for binary, used in ((both, [0, 1]), (second, [1])):
+        layout = space.layout(binary)
+        data = _layout_data(space, binary, "pzt5a")
+        assert bool(eqx.tree_equal(layout, layout_from_dict(data, (6, 6), "pzt5a")))
+        assert layout_to_dict(layout) == data
+        assert layout.n_actuators == len(used)
+        model = jf.assemble_with_patches(space.panel, layout)
+        designed = design.design_panel_model(space, binary.astype(float))
+        for field in ("mass", "linear_stiffness"):
+            np.testing.assert_array_equal(getattr(model, field), getattr(designed, field))
+        rom = jf.reduced_model(model, space.basis,
+                               actuator_coupling=jf.actuator_coupling(model, layout),
+                               sensor_coupling=jf.sensor_coupling(model, layout))
+        own = design.design_reduced_model(space, binary.astype(float))
+        np.testing.assert_allclose(rom.actuation, own.actuation[:, used], rtol=1e-12)
+        np.testing.assert_allclose(rom.sensing, own.sensing, rtol=1e-12)
+        np.testing.assert_allclose(own.actuation[:, [c for c in (0, 1) if c not in used]], 0.0)
+    with pytest.raises(ValueError, match="not an actuator candidate"):
+        space.layout(np.isin(np.arange(36), [0, 16]))  # 16 = (4, 2) is the sensor
+    with pytest.raises(ValueError, match="no actuator"):
+        space.layout(np.zeros(36))
+    with pytest.raises(ValueError, match="0/1"):
+        space.layout(np.where(both, 0.5, 0.0))
+
+
 def test_budget_projection_is_the_euclidean_one():
     rng = np.random.default_rng(1)
     theta = rng.normal(0.4, 0.6, 12)
@@ -216,6 +261,140 @@ def test_descent_stops_on_nan_and_keeps_the_last_good_design(tmp_path):
                                                 ramp_continuation=continuation),
                         None, "k", False, "toy", ramp_final=3.0)
         assert seen == [(0.0, ramps[0]), (0.25, ramps[1]), (0.5, ramps[2])]
+
+
+def test_default_schedules_are_the_old_continuation():
+    """β and q per step: the default schedules give β = penalty × s/(S−1) and q = q_f, or q_f ×
+    s/(S−1) with `ramp_continuation`, to the last bit; they are optax's linear schedule up to
+    rounding; a schedule given replaces them, a negative one is refused."""
+    for steps in (1, 2, 3, 7, 30, 57):
+        span = max(steps - 1, 1)
+        for penalty, ramp in ((0.5, 3.0), (0.3, 2.7), (0.123456789, 0.1)):
+            for continuation in (False, True):
+                settings = design.OptimizeSettings(steps=steps, penalty=penalty,
+                                                   ramp_continuation=continuation)
+                old = [(penalty * (s / span), ramp * (s / span if continuation else 1.0))
+                       for s in range(steps)]
+                assert settings.continuation(ramp) == old
+            linear = optax.linear_schedule(0.0, penalty, span)
+            np.testing.assert_allclose([float(design.linear_continuation(penalty, steps)(s))
+                                        for s in range(steps + 2)],
+                                       [float(linear(s)) for s in range(steps + 2)],
+                                       rtol=0, atol=1e-15 * penalty)
+    cosine = optax.cosine_decay_schedule(2.0, 4)
+    given = design.OptimizeSettings(steps=5, penalty_schedule=optax.constant_schedule(0.2),
+                                    ramp_schedule=cosine, ramp_continuation=True)
+    assert given.continuation(9.0) == [(0.2, float(cosine(s))) for s in range(5)]
+    with pytest.raises(ValueError, match="ramp_schedule.*step 1"):
+        design.OptimizeSettings(steps=3, ramp_schedule=lambda s: 1.0 - 2.0 * s).continuation()
+    with pytest.raises(ValueError, match="penalty_schedule"):
+        design.OptimizeSettings(penalty_schedule=0.5)
+
+
+def _quadratic(x, beta, ramp):
+    return (jnp.sum(x**2), (jnp.sum(x**2), 0.0, 0.0)), 2 * x
+
+
+def test_descent_takes_an_optax_optimizer_and_its_schedules():
+    """`optimizer`: plain gradient descent x ← x − η 2x on Σx² is x₀ (1 − 2η)^k; the default
+    is Adam at the learning rate, the same as passing it; β and q come from the schedules."""
+    x0 = jnp.array([1.0, -2.0])
+    settings = design.OptimizeSettings(steps=4, learning_rate=0.1)
+    sgd, _, _ = design._descend(_quadratic, x0, lambda x: x, settings, None, "k", False, "toy",
+                                optimizer=optax.sgd(0.1))
+    np.testing.assert_allclose(sgd, x0 * 0.8**4, rtol=1e-14)
+    default, h_default, _ = design._descend(_quadratic, x0, lambda x: x, settings, None, "k",
+                                            False, "toy")
+    adam, h_adam, _ = design._descend(_quadratic, x0, lambda x: x, settings, None, "k", False,
+                                      "toy", optimizer=optax.adam(0.1))
+    np.testing.assert_array_equal(default, adam)
+    assert h_default == h_adam
+    # A transformation that needs the loss (extra args) gets it: on a plateau it lowers the step.
+    plateau = optax.chain(optax.sgd(0.1), optax.contrib.reduce_on_plateau(patience=0,
+                                                                           factor=0.5))
+    flat = lambda x, beta, ramp: ((jnp.asarray(1.0), (1.0, 0.0, 0.0)), jnp.ones(2))  # noqa: E731
+    x, _, _ = design._descend(flat, x0, lambda x: x, settings, None, "k", False, "toy",
+                              optimizer=plateau)
+    assert float(x0[0] - x[0]) < 4 * 0.1  # smaller steps than plain descent's 4 × 0.1
+    seen = []
+
+    def record(x, beta, ramp):
+        seen.append((beta, ramp))
+        return _quadratic(x, beta, ramp)
+
+    falling = optax.linear_schedule(1.0, 0.0, 3)
+    design._descend(record, x0, lambda x: x, dataclasses.replace(settings,
+                                                                 penalty_schedule=falling),
+                    None, "k", False, "toy", ramp_final=2.0)
+    assert seen == [(float(falling(s)), 2.0) for s in range(4)] and seen[0][0] == 1.0
+
+
+def test_checkpoint_is_atomic_and_a_damaged_one_is_discarded(tmp_path):
+    """The checkpoint is an equinox-serialised (params, optimiser state) with a header: no
+    temporary file is left behind; a truncated or altered file is discarded with a warning (the
+    run starts afresh and overwrites it); a file that is no checkpoint is refused."""
+    x0 = jnp.array([1.0, -2.0])
+    settings = design.OptimizeSettings(steps=3, learning_rate=0.1)
+    direct, h_direct, _ = design._descend(_quadratic, x0, lambda x: x, settings, None, "k",
+                                          False, "toy")
+    path = tmp_path / "ck"
+    design._descend(_quadratic, x0, lambda x: x, settings, path, "k", False, "toy")
+    assert [p.name for p in tmp_path.iterdir()] == ["ck"]
+    whole = path.read_bytes()
+    flipped = bytearray(whole)
+    flipped[-3] ^= 0xFF
+    for damaged in (whole[: len(whole) - 5], whole[:10], bytes(flipped)):
+        path.write_bytes(damaged)
+        with pytest.warns(RuntimeWarning, match="corrupt"):
+            x, h, _ = design._descend(_quadratic, x0, lambda x: x, settings, path, "k", False,
+                                      "toy")
+        np.testing.assert_array_equal(x, direct)
+        assert h == h_direct and path.read_bytes() == whole
+    path.write_bytes(b"PK\x03\x04 an old npz")
+    with pytest.raises(ValueError, match="not a jaxflutter checkpoint"):
+        design._descend(_quadratic, x0, lambda x: x, settings, path, "k", False, "toy")
+
+
+def test_optimizers_run_projected_descent_and_resume(space, tmp_path, monkeypatch):
+    """`optimize_layout` and `optimize_gains` with an optax optimiser, on a stand-in loss (a
+    quadratic bowl, for speed: the closed-loop loss's gradients are tested above). Gradient
+    descent at step 1/2 on |ρ − t|² lands on t in one step, so the projected descent gives the
+    budget projection Π(t) of the target; a rerun resumes from the checkpoint (Adam's state
+    with it) to the same result; a run with another optimiser refuses that checkpoint."""
+    rng = np.random.default_rng(3)
+    target = jnp.asarray(rng.uniform(-0.5, 1.5, 36))
+    w_target = design.DesignWeights(jnp.asarray(2.0), jnp.array([0.5, -1.0]), jnp.asarray(-3.0))
+
+    def bowl(space, settings, density0, weights0):
+        def loss(density, weights, beta, ramp):
+            value = jnp.sum((density - target) ** 2) + sum(
+                jnp.sum((a - b) ** 2) for a, b in zip(jax.tree_util.tree_leaves(weights),
+                                                      jax.tree_util.tree_leaves(w_target)))
+            return value, (value, 0.0, 0.0)
+        return loss
+
+    monkeypatch.setattr(design, "_loss_function", bowl)
+    settings = design.OptimizeSettings(steps=3, penalty=0.0)
+    sgd = design.optimize_layout(space, 6 / 36, settings, optimizer=optax.sgd(0.5),
+                                 progress=False)
+    np.testing.assert_allclose(sgd.density, design.project_to_budget(target, 6.0,
+                                                                     space.candidates),
+                               atol=1e-12)
+    gains = design.optimize_gains(space, sgd.density, settings, optimizer=optax.sgd(0.5),
+                                  progress=False)
+    assert bool(eqx.tree_equal(gains.weights, w_target, rtol=1e-12, atol=1e-12))
+    for run, path in ((lambda **k: design.optimize_layout(space, 6 / 36, settings, **k),
+                       tmp_path / "layout.ckpt"),
+                      (lambda **k: design.optimize_gains(space, sgd.density, settings, **k),
+                       tmp_path / "gains.ckpt")):
+        direct = run(progress=False)
+        first = run(checkpoint=path, progress=False)
+        again = run(checkpoint=path, progress=False)  # resumed: nothing left to do
+        for r in (first, again):
+            np.testing.assert_array_equal(r.density, direct.density)
+            assert bool(eqx.tree_equal(r.weights, direct.weights)) and r.history == direct.history
+        with pytest.raises(ValueError, match="another design run"):
+            run(checkpoint=path, progress=False, optimizer=optax.sgd(0.05))
 
 
 @pytest.mark.parametrize("kwargs, field", [

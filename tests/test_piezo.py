@@ -1,6 +1,10 @@
 """Piezoelectric patches: moment per volt by hand, mass/stiffness on covered elements,
-actuator/sensor reciprocity, the patched flutter boundary, and the reduced model's I/O."""
+actuator/sensor reciprocity, the patched flutter boundary, the reduced model's I/O, and
+layout files' round trip."""
 
+import dataclasses
+
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -167,3 +171,33 @@ def test_bad_layouts():
         piezo.patch_layout((4, 4), pz, [[(1, 1)]], [], density=np.full(16, 1.5))
     with pytest.raises(ValueError, match="actuator"):
         default_layout(load_case("isotropic-ss"), "quartz")
+
+
+def test_layout_to_dict_is_the_inverse_of_layout_from_dict(patched):
+    """A layout → its layout-file data → the same layout (arrays, channels, material, mesh);
+    and file data (rectangles, any element order) → a layout → the same data, normalised."""
+    case, layout, model = patched
+    back = piezo.layout_from_dict(piezo.layout_to_dict(layout), case.panel.mesh)
+    assert bool(eqx.tree_equal(back, layout))
+    np.testing.assert_array_equal(piezo.actuator_coupling(model, back),
+                                  piezo.actuator_coupling(model, layout))
+    data = {"material": "mfc", "fibre_angle": 30.0, "embedded_depth": 0.004,
+            "actuators": [{"i": [2, 3], "j": [0, 1]}, [[5, 5], [0, 5]]],
+            "sensors": [[[4, 4], [4, 3]]]}
+    embedded = piezo.layout_from_dict(data, (6, 6))
+    assert piezo.layout_to_dict(embedded) == {
+        "material": "mfc", "fibre_angle": 30.0, "embedded_depth": 0.004,
+        "actuators": [[[2, 0], [3, 0], [2, 1], [3, 1]], [[0, 5], [5, 5]]],
+        "sensors": [[[4, 3], [4, 4]]]}
+    assert bool(eqx.tree_equal(piezo.layout_from_dict(piezo.layout_to_dict(embedded), (6, 6)),
+                               embedded))
+    # What a layout file cannot say is refused, not rounded.
+    part = piezo.patch_layout((6, 6), jf.pzt5a(), [[(0, 0)]], [], density=np.full(36, 0.5))
+    with pytest.raises(ValueError, match="density"):
+        piezo.layout_to_dict(part)
+    empty = dataclasses.replace(embedded, n_actuators=3)
+    with pytest.raises(ValueError, match="channel 2"):
+        piezo.layout_to_dict(empty)
+    softer = eqx.tree_at(lambda x: x.material.v_max, embedded, jnp.asarray(100.0))
+    with pytest.raises(ValueError, match="material"):
+        piezo.layout_to_dict(softer)

@@ -1,6 +1,7 @@
 """Binary layout refinement: the swap ranking against a brute-force enumeration, the batched
-λ_max test against single `suppression_run`s, and the search's invariants, checkpoint and
-input checks."""
+λ_max test against single `suppression_run`s, and the search's invariants, checkpoint
+(atomic, a corrupt one discarded), one compiled test for every layout's own basis, and input
+checks."""
 
 import itertools
 import json
@@ -143,11 +144,56 @@ def test_refinement_resumes_from_its_checkpoint(space, refined):
     assert np.array_equal(again.binary, result.binary) and again.history == result.history
     assert (again.lam, again.score, again.lambda_max) == (result.lam, result.score,
                                                           result.lambda_max)
+    assert sorted(p.name for p in path.parent.iterdir()) == ["refine.json"]  # no temporary
     other = path.with_name("other.json")
     other.write_text(json.dumps({"key": "another run"}))
     with pytest.raises(ValueError, match="checkpoint"):
         refine.refine_layout(space, start, LAM, settings, guards=(GUARD,), checkpoint=other,
                              progress=False)
+
+
+class _Judged(Exception):
+    pass
+
+
+def test_a_truncated_checkpoint_is_discarded(space, refined, monkeypatch):
+    """A checkpoint cut short is not JSON: the run warns and starts afresh from its start
+    layout (not the checkpoint's), judging it first."""
+    start, settings, path, result = refined
+    cut = path.with_name("cut.json")
+    cut.write_bytes(path.read_bytes()[:-20])
+    judged = []
+
+    def margin_function(*args):
+        def judge(densities, lam):
+            judged.append(np.asarray(densities, dtype=bool))
+            raise _Judged
+        return judge
+
+    monkeypatch.setattr(refine, "_margin_function", margin_function)
+    with pytest.warns(RuntimeWarning, match="corrupt"), pytest.raises(_Judged):
+        refine.refine_layout(space, start, LAM, settings, guards=(GUARD,), basis_of=_own_basis,
+                             lambda_max_of=_stand_in_lambda_max, checkpoint=cut,
+                             progress=False)
+    np.testing.assert_array_equal(judged[0], start[None])
+
+
+def test_own_bases_share_one_compiled_test(space, refined, monkeypatch):
+    """A layout judged on its own basis (its own condition number) runs the λ_max test that
+    `refined` compiled (own bases, 2 phases, SETTINGS) without tracing it again, and gets its
+    own model's score."""
+    start, _, _, result = refined
+    other = _layout(space, [1, 7, 13, 3, 9, 15])
+    conditions = [float(_own_basis(design.design_panel_model(space, b.astype(float))).condition)
+                  for b in (start, other)]
+    assert conditions[0] != conditions[1]
+    traces = []
+    gain = refine.controller_gain
+    monkeypatch.setattr(refine, "controller_gain",
+                        lambda *a: (traces.append(len(a)), gain(*a))[1])
+    margin = refine.layout_margin(space, other[None], LAM, 2, SETTINGS, _own_basis)
+    assert traces == []
+    assert margin.score[0] != result.history[0]["score"]  # the start layout's score at LAM
 
 
 def test_a_layout_whose_model_does_not_flutter_fails(space):

@@ -1,6 +1,8 @@
 """Modal bases (biorthonormality, eigen-residuals, families, multi-yaw), the deflection
-operator, and the reduced model's force against the FE condensed force."""
+operator, the reduced model's force against the FE condensed force, and a new basis reusing
+the compiled model."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -170,3 +172,23 @@ def test_linear_state_matrix_is_the_jacobian_at_rest(aem2_8):
     x0 = jnp.zeros(2 * aem2_8.size)
     jac = jax.jacfwd(aem2_8.state_derivative)(x0, 700.0, 10.0, 0.01)
     np.testing.assert_allclose(jac, aem2_8.linear_state_matrix(700.0, 10.0, 0.01), atol=1e-12)
+
+
+def test_another_basis_is_data_not_a_recompile(isotropic_8, isotropic_8_coalescence, aem2_8):
+    """A basis' condition number is an array leaf: a reduced model on another basis of the
+    same size and kind (AEMs at another λ0) runs the compiled function again, untraced, and
+    gives its own model's answer."""
+    lc = isotropic_8_coalescence
+    other = jf.reduced_model(isotropic_8, jf.aeroelastic_modes(isotropic_8, 2, 0.0, 0.5 * lc,
+                                                                 lambda_coalescence=lc))
+    conditions = [float(rom.basis.condition) for rom in (aem2_8, other)]
+    assert conditions[0] != conditions[1] and all(eqx.is_array(rom.basis.condition)
+                                                   for rom in (aem2_8, other))
+
+    def growth(rom, lam):  # the largest real part of the linear open loop's eigenvalues
+        return jnp.max(jnp.linalg.eigvals(rom.linear_state_matrix(lam, 0.0, 0.01)).real)
+
+    compiled = eqx.filter_jit(eqx.debug.assert_max_traces(growth, max_traces=1))
+    for rom in (aem2_8, other):
+        np.testing.assert_allclose(compiled(rom, 700.0), growth(rom, 700.0), rtol=1e-10)
+    assert float(compiled(aem2_8, 700.0)) != float(compiled(other, 700.0))
