@@ -261,6 +261,34 @@ def _refine_full(scan: _Problem, full: _Problem, lo, hi):
     return 0.5 * (lo + hi)
 
 
+class _Spectrum(_Problem):
+    """A damped onset search on the eigenvalues s(λ) of any linear system (the reduced
+    model's): `eigenvalues(λ)` → (m,) complex, `batch(λs)` → (k, m)."""
+
+    def __init__(self, eigenvalues, batch, n_track: int):
+        super().__init__(None, damped=True, ca=0.0, n_track=n_track)
+        self._eigenvalues, self._batch = eigenvalues, batch
+
+    def eig(self, lam):
+        return self._select(np.asarray(self._eigenvalues(float(lam))))
+
+    def eig_batch(self, lams):
+        vals = np.asarray(self._batch(np.asarray(lams, dtype=float)))
+        return np.stack([self._select(v) for v in vals])
+
+
+def onset_pressure(eigenvalues, batch, n_track: int, lam_max: float = LAMBDA_SCAN_MAX
+                   ) -> float:
+    """The first λ at which an eigenvalue s(λ) of a linear system crosses into the right half
+    plane, searched as `lambda_cr` is (module docstring: doubling scan chunks, a search in
+    every dip, Brent's method to `REFINE_RTOL`) — one onset search for the FE boundary and the
+    reduced model's (`jaxflutter.rom.critical_pressure`). `eigenvalues(λ)` → (m,) complex,
+    `batch(λs)` → (k, m); the `n_track` lowest frequencies are watched."""
+    problem = _Spectrum(eigenvalues, batch, n_track)
+    lo, hi = _scan_bracket(problem, lam_max)
+    return _refine_full(problem, problem, lo, hi)
+
+
 def _boundary_mode_labels(form, lam, ca, damped, s_target):
     """In-vacuo mode numbers (1-based, ascending) of the two largest NM amplitudes in the
     projection's mode nearest `s_target` (the projection's coordinates are NM amplitudes)."""

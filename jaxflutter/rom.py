@@ -537,31 +537,24 @@ def reduced_model(model: FEModel, basis: ModalBasis, output_points=None,
 
 def flutters(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0) -> Bool[Array, ""]:
     """Whether the reduced model's linear open loop is unstable at λ: an eigenvalue of its
-    linear state matrix with a positive real part (relative to its modulus, > 1e-9).
+    linear state matrix with a positive real part (relative to its modulus, above
+    `jaxflutter.flutter.UNSTABLE_TOL`, as the FE boundary's).
     Jittable (not differentiable)."""
     s = jnp.linalg.eigvals(rom.linear_state_matrix(lam, yaw_deg, ca))
-    return jnp.max(s.real / jnp.maximum(jnp.abs(s), 1e-300)) > 1e-9
+    return jnp.max(s.real / jnp.maximum(jnp.abs(s), 1e-300)) > flutter.UNSTABLE_TOL
 
 
 def critical_pressure(rom: ReducedModel, yaw_deg: float = 0.0, ca: float = 0.0,
-                      lam_max: float = 1e5) -> float:
-    """λ_cr of the reduced model: the first λ at which an eigenvalue of the linear state matrix
-    has a positive real part (relative to its modulus, > 1e-9), bracketed on a scan of
-    [0, `lam_max`] and bisected to 1e-10 relative. With `ca = 0` this is the coalescence."""
+                      lam_max: float = flutter.LAMBDA_SCAN_MAX) -> float:
+    """λ_cr of the reduced model: the first λ ≤ `lam_max` at which an eigenvalue of its linear
+    state matrix has a positive real part, found by the same onset search as the FE boundary
+    (`jaxflutter.flutter.onset_pressure`, to 1e-7 relative). With `ca = 0` this is the
+    coalescence. A RuntimeError if the model is stable up to `lam_max`."""
     check_nonnegative("ca", ca)
-    batch = jax.jit(jax.vmap(lambda lam: flutters(rom, lam, yaw_deg, ca)))
 
-    def unstable(lams):
-        return np.asarray(batch(jnp.asarray(lams, dtype=float)))
+    def eigenvalues(lam):
+        return jnp.linalg.eigvals(rom.linear_state_matrix(lam, yaw_deg, ca))
 
-    lams = np.linspace(0.0, lam_max, 4001)
-    hits = np.flatnonzero(unstable(lams))
-    if hits.size == 0:
-        raise ValueError(f"the reduced model is stable up to lam_max = {lam_max:g}")
-    if hits[0] == 0:
-        return 0.0
-    lo, hi = lams[hits[0] - 1], lams[hits[0]]
-    while hi - lo > 1e-10 * hi:
-        mid = 0.5 * (lo + hi)
-        lo, hi = (lo, mid) if unstable([mid])[0] else (mid, hi)
-    return float(hi)
+    batch = jax.jit(jax.vmap(eigenvalues))
+    return flutter.onset_pressure(lambda lam: batch(jnp.asarray([lam]))[0], batch, rom.size,
+                                  lam_max)
