@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo lint test test-fast bench clean
+.PHONY: demo lint test test-fast test-tour bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -25,10 +25,13 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 
 test: lint
-	$(PYTEST)
+	$(PYTEST) -m "not tour"
 
 test-fast: lint
-	$(PYTEST) -m "not slow"
+	$(PYTEST) -m "not slow and not tour"
+
+test-tour: $(STAMP)
+	$(PYTEST) -m tour
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py

@@ -17,8 +17,10 @@ def test_readme_has_a_library_tour():
     assert len(blocks) == 1 and "compare_layouts" in blocks[0]
 
 
-@pytest.mark.slow
+@pytest.mark.tour
 def test_readme_tour_runs(capsys):
+    """The whole tour as written (about 16 min on 2 cores: the λ_max studies and the layout
+    design; `make test-tour`)."""
     namespace = {}
     exec(compile(_python_blocks()[0], str(README), "exec"), namespace)
     comparison = namespace["comparison"]

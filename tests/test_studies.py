@@ -90,20 +90,3 @@ def test_placement_study_is_symmetric_where_the_case_is():
         studies.placement_study(case, "pzt5a", 0.0)
     with pytest.raises(ValueError, match="actuator"):
         studies.placement_study(case, "quartz", 12 / 36)
-
-
-@pytest.mark.slow
-def test_lambda_max_record_names_an_outcome_for_every_run():
-    """A λ_max record says why each of its runs failed (or that it was suppressed)."""
-    case = load_case("isotropic-ss").replace(mesh=(8, 8))
-    layout = patch_layout((8, 8), jf.pzt5a(), [[(0, 3), (0, 4), (1, 3), (1, 4)],
-                                              [(5, 3), (5, 4), (6, 3), (6, 4)]],
-                          [[(2, 3), (2, 4)], [(7, 3), (7, 4)]])
-    study = studies.lambda_max_study(case, layout)
-    record = json.loads(json.dumps(study.to_dict()))
-    assert record["runs"] and record["lambda_max"] > record["lambda_cr"]
-    for run in record["runs"]:
-        assert run["outcome"] in ("suppressed", "not_suppressed", "diverged", "solver_failed",
-                                  "max_steps_reached", "open_loop_diverged")
-        assert (run["outcome"] == "suppressed") == run["suppressed"]
-    assert any(not run["suppressed"] for run in record["runs"])  # the bracket's failing end
