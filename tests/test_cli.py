@@ -35,6 +35,7 @@ def _write(tmp_path, text, name="case.toml"):
     return str(path)
 
 
+@pytest.mark.slow
 def test_flutter_json_on_a_case_file(tmp_path, capsys):
     path = _write(tmp_path, SMALL_CASE)
     assert cli.main(["flutter", path, "--json"]) == 0
@@ -129,6 +130,7 @@ def test_case_from_dict_orthotropic_material():
     assert isinstance(case.panel.laminate.plies[0].material, jf.Orthotropic)
 
 
+@pytest.mark.slow
 def test_lco_and_sweep_json(tmp_path, capsys):
     assert cli.main(["lco", "isotropic-ss", "--mesh", "8x8", "--lam", "800", "--json",
                      "--plot", str(tmp_path / "lco.png")]) == 0

@@ -13,6 +13,9 @@ from scipy.integrate import trapezoid
 import jaxflutter as jf
 from jaxflutter import control
 
+#: Long integration checks: in `make test`, not in `make test-fast`.
+pytestmark = pytest.mark.slow
+
 CA = 0.01
 closed_loop_jit = eqx.filter_jit(control.closed_loop)
 

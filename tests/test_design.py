@@ -23,6 +23,7 @@ def space(design_space_6):
     return design_space_6
 
 
+@pytest.mark.slow
 def test_gradients_match_central_differences(space):
     rng = np.random.default_rng(0)
     rho = jnp.asarray(np.where(space.candidates, rng.uniform(0.3, 0.7, 36), 0.0))
@@ -59,6 +60,7 @@ def test_gradients_match_central_differences(space):
     assert np.all(np.asarray(g_rho)[~space.candidates] == 0.0)  # non-candidates do nothing
 
 
+@pytest.mark.slow
 def test_fixed_step_loop_matches_the_adaptive_solution(space):
     """The design's fixed-step loop (Δτ = 2/ρ) against adaptive Dopri8 at tight tolerances,
     same gain and switch-on state: the same response, not just a stable one."""
@@ -112,6 +114,7 @@ def test_actuation_ramp_scales_authority_not_mass(space):
         np.testing.assert_allclose(ramp.sensing, lin.sensing, rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_flight_conditions_are_a_vmapped_batch(space):
     """Several (λ, yaw) at once, each with its own switch-on state, give each condition's own
     objectives (one layout, many flight states): swapping the conditions swaps the results."""
@@ -138,6 +141,7 @@ def test_flight_conditions_are_a_vmapped_batch(space):
     assert float(batch.cost[0]) != float(batch.cost[1])
 
 
+@pytest.mark.slow
 def test_switch_on_phases_repeat_each_condition(space):
     """`switch_on_phases=2`: the condition twice, switched on at the LCO's last sample (the
     one-phase state) and half a period before it."""

@@ -64,6 +64,7 @@ def test_linear_matrices_are_the_energy_hessian(basis):
     assert np.abs(np.asarray(mats.coupling)).max() > 0  # B ≠ 0 really couples
 
 
+@pytest.mark.slow
 def test_seven_point_gauss_integrates_the_von_karman_energy_exactly():
     abd = _unsymmetric_abd()
     x = jax.random.normal(jax.random.PRNGKey(0), (24,))

@@ -12,9 +12,11 @@ EXAMPLES = Path(__file__).parent.parent / "examples"
 @pytest.mark.parametrize("script, args, expect", [
     ("flutter_boundary.py", ["4"], "lambda_cr"),
     ("lco_sweep.py", ["6", "8"], "W_max/h"),
-    ("yawed_flow.py", ["6", "aem:2@0,2@90,1@45"], "multi-yaw basis"),
-    ("closed_loop.py", ["1400"], "suppressed: True"),
-    ("layout_optimisation.py", ["6", "1"], "actuator elements kept"),
+    pytest.param("yawed_flow.py", ["6", "aem:2@0,2@90,1@45"], "multi-yaw basis",
+                 marks=pytest.mark.slow),
+    pytest.param("closed_loop.py", ["1400"], "suppressed: True", marks=pytest.mark.slow),
+    pytest.param("layout_optimisation.py", ["6", "1"], "actuator elements kept",
+                 marks=pytest.mark.slow),
 ])
 def test_example_runs(script, args, expect, monkeypatch, capsys):
     monkeypatch.setattr(sys, "argv", [script, *args])

@@ -75,6 +75,7 @@ def test_tangent_is_the_force_jacobian(unsymmetric):
     np.testing.assert_allclose(K0[nb:, nb:], m.membrane, atol=1e-9 * np.abs(m.membrane).max())
 
 
+@pytest.mark.slow
 def test_condensation_is_exact(unsymmetric):
     m = unsymmetric
     w_b, _ = _random_state(m, 3.0)

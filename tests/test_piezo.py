@@ -136,6 +136,7 @@ def test_uniform_moment_does_no_work_on_rigid_free_motion():
     np.testing.assert_allclose(float(f @ wq), -1.0, rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_patches_raise_the_flutter_boundary(patched):
     _, _, model = patched
     fb = jf.flutter_boundary(model, 0.0, 0.01)

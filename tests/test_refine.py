@@ -13,6 +13,9 @@ import jaxflutter as jf
 from jaxflutter import control, design, refine
 from jaxflutter.piezo import patch_layout
 
+#: Long integration checks: in `make test`, not in `make test-fast`.
+pytestmark = pytest.mark.slow
+
 MESH = (6, 6)
 SETTINGS = jf.LCOSettings(duration=20.0, window=2.0, samples=256)
 # The refinement's test λ and guard: the start layout fails at LAM (W/h 1.9), passes at GUARD.

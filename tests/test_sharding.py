@@ -1,4 +1,4 @@
-"""Sharded sweeps on 4 simulated CPU devices give the unsharded numbers (issue 7); with
+"""Sharded sweeps on 4 simulated CPU devices give the unsharded numbers; with
 shared_steps=False each shard gives what an unsharded chunk of its rows gives. JAX fixes
 its device count at import, so the check runs in a fresh interpreter."""
 
@@ -7,6 +7,11 @@ import os
 import subprocess
 import sys
 import textwrap
+
+import pytest
+
+#: Long integration checks: in `make test`, not in `make test-fast`.
+pytestmark = pytest.mark.slow
 
 SCRIPT = textwrap.dedent("""
     import json

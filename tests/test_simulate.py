@@ -87,6 +87,7 @@ def test_sweep_equals_single_runs_and_resumes(aem2_8, tmp_path, monkeypatch):
         jf.load_sweep(out)
 
 
+@pytest.mark.slow
 def test_conservative_model_conserves_the_fe_energy(isotropic_8):
     """λ = 0, C_a = 0, natural modes: the ROM is Hamiltonian; its energy, evaluated with the FE
     mass matrix and the FE condensed strain energy, must stay constant."""
