@@ -143,8 +143,8 @@ class LayoutComparison:
             "sensor_elements": int(self.space.sensors.covered.sum()),
             "symmetric": self.placement.symmetric,
             "history": self.descent.history, "stopped": self.descent.stopped, "layout": layout,
-            "gain_norm_layout": self.placement.to_dict()["layout"], "settings": repr(self.settings),
-            "actuation_ramp": self.actuation_ramp,
+            "gain_norm_layout": layout_to_dict(self.placement.layout),
+            "settings": repr(self.settings), "actuation_ramp": self.actuation_ramp,
             "ramp_continuation": self.settings.ramp_continuation, "objective": self.objective,
             "swap_rounds": self.swap_rounds, "refine": self.refine, "inputs": self.inputs}
 

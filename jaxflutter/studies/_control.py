@@ -14,7 +14,7 @@ from ..control import (
     closed_loop,
     controller_gain,
 )
-from ..outcome import outcome_name
+from ..outcome import is_failure, outcome_name
 from ..piezo import PatchLayout
 from ..simulate import LCOSettings, check_lco_inputs
 from ._common import finite_or_none
@@ -39,7 +39,7 @@ class ControlStudy:
 
     def to_dict(self) -> dict:
         r, layout = self.response, self.patched.layout
-        ok = self.outcome in ("suppressed", "not_suppressed")
+        ok = not bool(is_failure(r.outcome))  # measures of a failed run are not results
         noise = self.noise
         return {
             "case": self.case, "lam": self.lam, "actuator": layout.material.name,
