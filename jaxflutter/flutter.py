@@ -17,9 +17,13 @@ How a boundary is found, and why it is not missed between scan points:
    golden-section ones on a cusp) in its two neighbouring intervals; if that search meets an
    unstable point, the bracket closes there.
 3. **Refine on the full FE problem**: the bracket is checked on the full eigenproblem (widened
-   locally if the projection moved it) and refined by Brent's method to 1e-7 relative, on a
-   function that is smooth through the boundary: Re[(μ_a − μ_b)²] for the coalescing pair
-   (positive before, −4 Im² after) and max Re s for the onset.
+   locally if the projection moved it; if 10 % does not reach the full problem's boundary, the
+   projection is doubled and the search repeated) and refined by Brent's method to 1e-7
+   relative, on a function that is smooth through the boundary: Re[(μ_a − μ_b)²] for the
+   coalescing pair (positive before, −4 Im² after) and max Re s for the onset. The full
+   problem's few tracked eigenvalues come from sparse shift-invert solves
+   (`jaxflutter.sparse`), or from a dense solve of every eigenvalue (`eigensolver="dense"`, the
+   reference, and what a tiny mesh gets).
 
 The mode labels (`*_modes`) are the two in-vacuo mode numbers (1 = lowest) with the largest
 amplitudes in the mode that turns unstable at the boundary (for degenerate in-vacuo pairs, such
@@ -32,12 +36,20 @@ import dataclasses
 import math
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from scipy import optimize
 
+from . import sparse
 from ._checks import check_finite, check_nonnegative
 from .assembly import FEModel
-from .modes import damped_eigenvalues, natural_modes, omega_squared, standard_form
+from .modes import (
+    StandardForm,
+    damped_eigenvalues,
+    natural_modes,
+    omega_squared,
+    standard_form,
+)
 
 #: Relative imaginary part of ω² above which a pair counts as coalesced (round-off on
 #: near-degenerate real pairs stays near √ε ≈ 1e-8).
@@ -220,9 +232,8 @@ def _bisect(problem: _Problem, lo, hi):
     return lo, hi
 
 
-def _refine_full(scan: _Problem, full: _Problem, lo, hi):
-    """The boundary of the full problem near the scan bracket (lo, hi), to REFINE_RTOL."""
-    target = scan.eig(hi)
+def _bracket_on_full(full: _Problem, lo, hi):
+    """(lo, hi) moved so that the full problem is stable at lo and unstable at hi."""
     # The projection moves the boundary slightly: widen geometrically until the full problem
     # is stable at lo and unstable at hi.
     step = 1e-5
@@ -230,18 +241,26 @@ def _refine_full(scan: _Problem, full: _Problem, lo, hi):
         lo, hi = hi, hi * (1 + step)
         step *= 4
         if step > 0.1:
-            raise RuntimeError(
-                "the full FE problem does not confirm the boundary found on the natural-mode "
-                "projection; increase n_scan_modes")
+            raise _NotConfirmed("the full problem is stable 10 % past the projection's bracket")
     step = 1e-5
     while full.unstable(full.eig(lo)):
         lo, hi = lo * (1 - step), lo
         step *= 4
         if step > 0.1:
-            raise RuntimeError(
-                "the natural-mode projection missed an instability of the full FE problem; "
-                "increase n_scan_modes")
+            raise _NotConfirmed("the full problem is unstable 10 % below the projection's "
+                                "bracket")
+    return lo, hi
 
+
+def _refine_full(scan: _Problem, full: _Problem, lo, hi):
+    """The boundary of the full problem near the scan bracket (lo, hi), to REFINE_RTOL."""
+    target = scan.eig(hi)
+    whole = full
+    if hasattr(full, "near"):
+        centre = (target[np.argmax(target.real)] if full.damped
+                  else target[np.argmax(np.abs(target.imag))])
+        full = full.near(centre)
+    lo, hi = _bracket_on_full(full, lo, hi)
     if full.damped:
         def f(lam):
             return float(np.max(full.eig(lam).real))
@@ -256,9 +275,13 @@ def _refine_full(scan: _Problem, full: _Problem, lo, hi):
 
     flo, fhi = f(lo), f(hi)
     if (full.damped and flo < 0 < fhi) or (not full.damped and flo > 0 > fhi):
-        return float(optimize.brentq(f, lo, hi, xtol=1e-12, rtol=REFINE_RTOL))
-    lo, hi = _bisect(full, lo, hi)
-    return 0.5 * (lo + hi)
+        lam = float(optimize.brentq(f, lo, hi, xtol=1e-12, rtol=REFINE_RTOL))
+    else:
+        lo, hi = _bisect(full, lo, hi)
+        lam = 0.5 * (lo + hi)
+    if whole is not full and whole.unstable(whole.eig(lam * (1 - 4 * REFINE_RTOL))):
+        raise _NotConfirmed("another mode of the full problem is unstable below the boundary")
+    return lam
 
 
 class _Spectrum(_Problem):
@@ -301,23 +324,129 @@ def _boundary_mode_labels(form, lam, ca, damped, s_target):
     return tuple(sorted(int(i) + 1 for i in np.argsort(-np.abs(vec))[:2]))
 
 
-def _forms(model: FEModel, yaw_deg, n_modes, n_scan_modes):
-    if not 1 <= n_modes <= n_scan_modes:
-        raise ValueError(f"n_modes must be between 1 and n_scan_modes ({n_scan_modes}), "
-                         f"got {n_modes}")
-    check_finite("yaw", yaw_deg)
-    n_scan = min(int(n_scan_modes), model.n_bending)
-    n_track = min(int(n_modes), n_scan)
-    nm = natural_modes(model, n_scan)
-    return standard_form(model, yaw_deg, nm.shapes), standard_form(model, yaw_deg), n_track
+class _SparseProblem(_Problem):
+    """The full FE problem for the refinement: only the eigenvalues nearest the low end of the
+    spectrum, from sparse shift-invert solves (`jaxflutter.sparse`)."""
+
+    def __init__(self, matrices, yaw_deg, damped: bool, ca: float, n_track: int):
+        super().__init__(None, damped, ca, n_track)
+        self.matrices, self.yaw = matrices, float(yaw_deg)
+        size = matrices.n_bending * (2 if damped else 1)
+        # Both members of each conjugate pair (damped) and a margin, so that the n_track lowest
+        # are among those found.
+        self.k = min((2 * n_track + 6) if damped else (n_track + 4), size - 2)
+
+    def eig(self, lam):
+        if self.damped:
+            vals, _ = sparse.damped_eigenvalues(self.matrices, float(lam), self.yaw, self.ca,
+                                                self.k)
+        else:
+            vals, _ = sparse.undamped_modes(self.matrices, float(lam), self.yaw, self.k)
+        return self._select(vals)
+
+    def near(self, target) -> _NearProblem:
+        """The same problem watching only the few eigenvalues nearest `target` (s or ω²)."""
+        return _NearProblem(self, target)
 
 
-def _coalescence(scan_form, full_form, n_track):
-    scan = _Problem(scan_form, damped=False, ca=0.0, n_track=n_track)
-    full = _Problem(full_form, damped=False, ca=0.0, n_track=n_track)
-    lo, hi = _scan_bracket(scan)
-    lam_c = _refine_full(scan, full, lo, hi)
-    mu = full.eig(lam_c * (1 + 2 * REFINE_RTOL))
+class _NearProblem(_Problem):
+    """A full sparse problem reduced to the `_NEAR_COUNT` eigenvalues nearest one target (the
+    scan's critical eigenvalue): each solve is a few Arnoldi steps instead of tens. The
+    refinement confirms afterwards that no other tracked mode is unstable."""
+
+    def __init__(self, problem: _SparseProblem, target):
+        super().__init__(None, problem.damped, problem.ca, _NEAR_COUNT)
+        self.problem = problem
+        # Damped: a complex shift at the critical frequency on the imaginary axis; undamped:
+        # the real ω² where the pair coalesces.
+        self.shift = complex(0.0, abs(target.imag)) if problem.damped else float(target.real)
+
+    def eig(self, lam):
+        p = self.problem
+        if p.damped:
+            vals, _ = sparse.damped_eigenvalues(p.matrices, float(lam), p.yaw, p.ca,
+                                                _NEAR_COUNT, shift=self.shift)
+        else:
+            vals, _ = sparse.undamped_modes(p.matrices, float(lam), p.yaw, _NEAR_COUNT,
+                                            shift=self.shift)
+        return vals
+
+
+#: Eigenvalues watched near the critical one during the refinement.
+_NEAR_COUNT = 4
+
+
+EIGENSOLVERS = ("sparse", "dense")
+
+
+class _NotConfirmed(Exception):
+    """The full problem does not confirm the scan projection's bracket."""
+
+
+class _Searches:
+    """The boundary searches of one model at one yaw: scan projections on the natural modes
+    (doubled in size until the full problem confirms the bracket) and the full problem."""
+
+    def __init__(self, model: FEModel, yaw_deg, n_modes, n_scan_modes, eigensolver):
+        if not 1 <= n_modes <= n_scan_modes:
+            raise ValueError(f"n_modes must be between 1 and n_scan_modes ({n_scan_modes}), "
+                             f"got {n_modes}")
+        if eigensolver not in EIGENSOLVERS:
+            raise ValueError(f"eigensolver must be one of {list(EIGENSOLVERS)}, "
+                             f"got {eigensolver!r}")
+        check_finite("yaw", yaw_deg)
+        self.model, self.yaw = model, float(yaw_deg)
+        self.n_scan = min(int(n_scan_modes), model.n_bending)
+        self.n_track = min(int(n_modes), self.n_scan)
+        # ARPACK needs fewer eigenpairs than DOF − 1: a tiny mesh is solved densely.
+        self.dense = eigensolver == "dense" or 2 * self.n_track + 8 >= model.n_bending
+        self.matrices = None if self.dense else sparse.sparse_matrices(model)
+        self._full_form = standard_form(model, yaw_deg) if self.dense else None
+        self._scan_forms = {}
+
+    def scan_form(self, n_scan: int) -> StandardForm:
+        form = self._scan_forms.get(n_scan)
+        if form is not None:
+            return form
+        if self.dense or n_scan >= self.model.n_bending - 1:
+            form = standard_form(self.model, self.yaw, natural_modes(self.model, n_scan).shapes)
+        else:
+            m = self.matrices
+            _, shapes = sparse.natural_modes(m, n_scan)
+            p = m.project(shapes)
+            t = math.radians(self.yaw)
+            form = StandardForm(
+                jnp.asarray(p["stiffness"]),
+                jnp.asarray(m.d110 / m.a**3 * (math.cos(t) * p["ax"] + math.sin(t) * p["ay"])),
+                jnp.asarray(m.d110 / (m.omega0 * m.a**4) * p["damping"]), jnp.asarray(shapes))
+        self._scan_forms[n_scan] = form
+        return form
+
+    def full(self, damped: bool, ca: float) -> _Problem:
+        if self.dense:
+            return _Problem(self._full_form, damped, ca, self.n_track)
+        return _SparseProblem(self.matrices, self.yaw, damped, ca, self.n_track)
+
+    def boundary(self, damped: bool, ca: float):
+        """(λ of the boundary on the full problem, the scan form that bracketed it)."""
+        n_scan = self.n_scan
+        full = self.full(damped, ca)
+        while True:
+            form = self.scan_form(n_scan)
+            scan = _Problem(form, damped, ca, self.n_track)
+            lo, hi = _scan_bracket(scan)
+            try:
+                return _refine_full(scan, full, lo, hi), form
+            except _NotConfirmed as err:
+                if n_scan >= self.model.n_bending:
+                    raise RuntimeError(f"the full FE problem does not confirm the boundary "
+                                       f"found on the natural-mode projection ({err})") from None
+                n_scan = min(2 * n_scan, self.model.n_bending)
+
+
+def _coalescence(searches: _Searches):
+    lam_c, scan_form = searches.boundary(False, 0.0)
+    mu = searches.full(False, 0.0).eig(lam_c * (1 + 2 * REFINE_RTOL))
     pair = mu[np.argsort(-np.abs(mu.imag))[:2]]
     omega_c = math.sqrt(float(np.mean(pair.real)))
     s_c = 1j * np.sqrt(pair[0])
@@ -327,14 +456,15 @@ def _coalescence(scan_form, full_form, n_track):
 
 
 def lambda_coalescence(model: FEModel, yaw_deg: float = 0.0, *, n_modes: int = 12,
-                       n_scan_modes: int = 48) -> float:
+                       n_scan_modes: int = 24, eigensolver: str = "sparse") -> float:
     """The undamped coalescence λ alone (as `flutter_boundary(...).lambda_coalescence`, at
     half its cost)."""
-    return _coalescence(*_forms(model, yaw_deg, n_modes, n_scan_modes))[0]
+    return _coalescence(_Searches(model, yaw_deg, n_modes, n_scan_modes, eigensolver))[0]
 
 
 def flutter_boundary(model: FEModel, yaw_deg: float = 0.0, ca: float = 0.0, *,
-                     n_modes: int = 12, n_scan_modes: int = 48) -> FlutterBoundary:
+                     n_modes: int = 12, n_scan_modes: int = 24,
+                     eigensolver: str = "sparse") -> FlutterBoundary:
     """Both linear flutter boundaries of `model` at yaw `yaw_deg` (degrees) and aerodynamic
     damping coefficient `ca` (see the module docstring for the method).
 
@@ -346,20 +476,20 @@ def flutter_boundary(model: FEModel, yaw_deg: float = 0.0, ca: float = 0.0, *,
     - `n_modes`: the boundaries concern the `n_modes` lowest aeroelastic modes. The full FE
       spectrum also holds close pairs of mesh-level modes whose weak coalescences come at low
       λ, depend on the mesh and vanish with damping; they are not a panel's flutter boundary.
-    - `n_scan_modes`: natural modes in the scanning projection (capped at the DOF count; the
-      final values are refined on the full FE problem).
+    - `n_scan_modes`: natural modes in the scanning projection to start with (capped at the
+      DOF count); doubled until the full FE problem, on which the values are refined, confirms
+      the projection's bracket.
+    - `eigensolver`: "sparse" (shift-invert solves of the full problem for the few eigenvalues
+      tracked, `jaxflutter.sparse`) or "dense" (every eigenvalue of the full problem: the
+      reference for small meshes; used anyway when the mesh has too few DOF for ARPACK).
     """
     check_nonnegative("ca", ca)
-    forms = _forms(model, yaw_deg, n_modes, n_scan_modes)
-    lam_c, omega_c, labels = _coalescence(*forms)
-    scan_form, full_form, n_track = forms
+    searches = _Searches(model, yaw_deg, n_modes, n_scan_modes, eigensolver)
+    lam_c, omega_c, labels = _coalescence(searches)
 
     # Damped onset.
-    scan_d = _Problem(scan_form, damped=True, ca=float(ca), n_track=n_track)
-    full_d = _Problem(full_form, damped=True, ca=float(ca), n_track=n_track)
-    lo, hi = _scan_bracket(scan_d)
-    lam_cr = _refine_full(scan_d, full_d, lo, hi)
-    s = full_d.eig(lam_cr * (1 + 2 * REFINE_RTOL))  # tracked modes only
+    lam_cr, scan_form = searches.boundary(True, float(ca))
+    s = searches.full(True, float(ca)).eig(lam_cr * (1 + 2 * REFINE_RTOL))  # tracked only
     s_cr = s[np.argmax(s.real)]
     omega_cr = float(abs(s_cr.imag))
     cr_labels = _boundary_mode_labels(scan_form, lam_cr * (1 + 1e-6), float(ca), True, s_cr)

@@ -49,7 +49,7 @@ import numpy as np
 import scipy.linalg
 from jaxtyping import Array, Bool, Float
 
-from . import flutter
+from . import flutter, sparse
 from ._checks import check_finite, check_nonnegative, check_positive
 from .aerodynamics import aerodynamic_influence
 from .assembly import FEModel, deflection_matrix, panel_grid
@@ -141,10 +141,11 @@ def half_wave_numbers(model: FEModel, vectors) -> np.ndarray:
     return np.stack([m + 1, n + 1], axis=1)
 
 
-def _purify_degenerate(model: FEModel, omega2: np.ndarray, shapes: np.ndarray) -> np.ndarray:
+def _purify_degenerate(mass, model: FEModel, omega2: np.ndarray, shapes: np.ndarray
+                       ) -> np.ndarray:
     """Rotate every degenerate cluster of natural modes (e.g. (2,1)/(1,2) of a square) onto
-    vectors of one half-wave family each; eigh returns an arbitrary mix of them."""
-    mass = np.asarray(model.mass)
+    vectors of one half-wave family each; eigh returns an arbitrary mix of them. `mass` M_b
+    (sparse or dense)."""
     out = shapes.copy()
     k = 0
     while k < len(omega2):
@@ -192,20 +193,46 @@ def _families(families) -> tuple[int, ...] | None:
     return fams
 
 
+def _lowest_count(model: FEModel, needed: int, families) -> int:
+    """How many of the lowest modes to compute first: a margin past `needed` (a degenerate
+    pair must not be cut), more when families are picked from them (doubled on a shortfall)."""
+    want = needed * (3 if families else 1) + 6
+    return min(want, model.n_bending)
+
+
+def _fewer_than_all(model: FEModel, k: int) -> bool:
+    """Whether `k` eigenpairs can come from a shift-invert solve (ARPACK needs k < n − 1);
+    otherwise the mesh is small enough for a dense solve of every mode."""
+    return k < model.n_bending - 1
+
+
 def natural_mode_basis(model: FEModel, n_modes: int, families=None) -> ModalBasis:
     """The `n_modes` lowest in-vacuo modes (`families=None`), or the `n_modes` lowest of each
-    y-half-wave family: `families` = F for 1…F, or a sequence such as (1, 3, 5)."""
+    y-half-wave family: `families` = F for 1…F, or a sequence such as (1, 3, 5). Sparse
+    shift-invert solves (`jaxflutter.sparse`) for the lowest modes only."""
     families = _families(families)
     _check_count(model, n_modes * (len(families) if families else 1))
-    omega2, shapes = scipy.linalg.eigh(np.asarray(model.linear_stiffness),
-                                       np.asarray(model.mass))
-    shapes = _purify_degenerate(model, omega2, shapes)
-    if families is None:
-        idx = np.arange(n_modes)
-    else:
-        idx = _select_families(model, shapes, n_modes, families, "natural modes")
+    matrices = sparse.sparse_matrices(model)
+    k = _lowest_count(model, n_modes * (len(families) if families else 1), families)
+    while True:
+        if _fewer_than_all(model, k):
+            omega2, shapes = sparse.natural_modes(matrices, k)
+        else:
+            omega2, shapes = scipy.linalg.eigh(np.asarray(model.linear_stiffness),
+                                               np.asarray(model.mass))
+        shapes = _purify_degenerate(matrices.mass, model, omega2, shapes)
+        try:
+            if families is None:
+                idx = np.arange(n_modes)
+            else:
+                idx = _select_families(model, shapes, n_modes, families, "natural modes")
+            break
+        except ValueError:
+            if k >= model.n_bending:
+                raise
+            k = min(2 * k, model.n_bending)
     right = _scale_max_w(model, shapes[:, idx])
-    left, cond = _biorthonormal_left(np.asarray(model.mass), right, right)
+    left, cond = _biorthonormal_left(matrices.mass, right, right)
     return ModalBasis(jnp.asarray(right), jnp.asarray(left),
                       jnp.sqrt(jnp.clip(jnp.asarray(omega2[idx]), 0.0)),
                       jnp.zeros(idx.size), jnp.zeros(idx.size), "nm", cond)
@@ -236,32 +263,48 @@ def aeroelastic_modes(model: FEModel, n_modes: int, yaw_deg: float = 0.0,
     if lam0 >= lambda_coalescence:
         raise ValueError(f"lam0 = {lam0:g} must lie below the undamped coalescence "
                          f"lambda_coalescence = {lambda_coalescence:.6g} at yaw {yaw_deg:g} deg")
-    mass = np.asarray(model.mass)
-    stiff = np.asarray(model.linear_stiffness + lam0 * model.d110 / model.a**3
-                       * aerodynamic_influence(model, yaw_deg))
-    mu, vl, vr = scipy.linalg.eig(stiff, mass, left=True, right=True)
-    order = np.argsort(mu.real)
-    mu, vl, vr = mu[order], vl[:, order], vr[:, order]
-    count = n_modes if families is None else vr.shape[1]
-    if np.any(np.abs(mu[:count].imag) > _COMPLEX_TOL * np.abs(mu[:count])):
-        raise ValueError(f"lam0 = {lam0:g}: the aeroelastic frequencies are complex (at or "
-                         f"above a coalescence); choose a smaller lam0")
+    matrices = sparse.sparse_matrices(model)
+    k = _lowest_count(model, n_modes * (len(families) if families else 1), families)
+    while True:
+        if _fewer_than_all(model, k):
+            mu, vr, vl = sparse.undamped_modes(matrices, float(lam0), float(yaw_deg), k,
+                                               left=True)
+        else:
+            stiff = np.asarray(model.linear_stiffness + lam0 * model.d110 / model.a**3
+                               * aerodynamic_influence(model, yaw_deg))
+            mu, vl, vr = scipy.linalg.eig(stiff, np.asarray(model.mass), left=True, right=True)
+            order = np.argsort(mu.real)
+            mu, vl, vr = mu[order], vl[:, order], vr[:, order]
+        count = n_modes if families is None else vr.shape[1]
+        if np.any(np.abs(mu[:count].imag) > _COMPLEX_TOL * np.abs(mu[:count])):
+            raise ValueError(f"lam0 = {lam0:g}: the aeroelastic frequencies are complex (at or "
+                             f"above a coalescence); choose a smaller lam0")
+        if families is None:
+            break
+        try:
+            idx = _select_families(model, _real_vectors(vr), n_modes, families,
+                                   "aeroelastic modes")
+            break
+        except ValueError:
+            if k >= model.n_bending:
+                raise
+            k = min(2 * k, model.n_bending)
 
-    def real_vectors(v):  # real up to a phase: rotate by the phase of the largest component
-        big = v[np.argmax(np.abs(v), axis=0), np.arange(v.shape[1])]
-        return (v * (np.abs(big) / big)).real
-
-    vr, vl = real_vectors(vr), real_vectors(vl)
+    vr, vl = _real_vectors(vr), _real_vectors(vl)
     if families is None:
         idx = np.arange(n_modes)
-    else:
-        idx = _select_families(model, vr, n_modes, families, "aeroelastic modes")
     right = _scale_max_w(model, vr[:, idx])
-    left, cond = _biorthonormal_left(mass, right, vl[:, idx])
+    left, cond = _biorthonormal_left(matrices.mass, right, vl[:, idx])
     n = idx.size
     return ModalBasis(jnp.asarray(right), jnp.asarray(left),
                       jnp.sqrt(jnp.asarray(mu.real[idx])), jnp.full(n, float(lam0)),
                       jnp.full(n, float(yaw_deg)), "aem", cond)
+
+
+def _real_vectors(v):
+    """Eigenvectors real up to a phase: rotated by the phase of their largest component."""
+    big = v[np.argmax(np.abs(v), axis=0), np.arange(v.shape[1])]
+    return (v * (np.abs(big) / big)).real
 
 
 def combine_bases(model: FEModel, bases: list[ModalBasis]) -> ModalBasis:
@@ -269,7 +312,7 @@ def combine_bases(model: FEModel, bases: list[ModalBasis]) -> ModalBasis:
     right = np.concatenate([np.asarray(b.right) for b in bases], axis=1)
     left = np.concatenate([np.asarray(b.left) for b in bases], axis=1)
     _check_count(model, right.shape[1])
-    left, cond = _biorthonormal_left(np.asarray(model.mass), right, left)
+    left, cond = _biorthonormal_left(sparse.sparse_matrices(model).mass, right, left)
     kinds = {b.kind for b in bases}
     return ModalBasis(jnp.asarray(right), jnp.asarray(left),
                       jnp.concatenate([b.frequencies_rad_s for b in bases]),
@@ -291,13 +334,13 @@ def span_basis(model: FEModel, bases: list[ModalBasis], rtol: float = 1e-8) -> M
     """
     check_positive("rtol", rtol)
     right = np.concatenate([np.asarray(b.right) for b in bases], axis=1)
-    mass = np.asarray(model.mass)
-    stiffness = np.asarray(model.linear_stiffness)
-    gram = right.T @ mass @ right
+    matrices = sparse.sparse_matrices(model)
+    mass = matrices.mass
+    gram = right.T @ (mass @ right)
     g, u = np.linalg.eigh(0.5 * (gram + gram.T))
     keep = g > rtol * g.max()
     orthonormal = right @ (u[:, keep] / np.sqrt(g[keep]))
-    k = orthonormal.T @ stiffness @ orthonormal
+    k = orthonormal.T @ matrices.stiffness_product(orthonormal)
     omega2, v = np.linalg.eigh(0.5 * (k + k.T))
     modes = _scale_max_w(model, orthonormal @ v)
     left, cond = _biorthonormal_left(mass, modes, modes)

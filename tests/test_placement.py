@@ -42,7 +42,8 @@ def test_selection_respects_the_area_budget_exactly(maps, area):
     nfcg, nkfeg = maps
     chosen = placement.select_elements(nfcg, (8, 8), area)
     assert chosen.size == round(area * 64)
-    assert set(chosen) == set(np.argsort(-nfcg)[:chosen.size])
+    # The largest values (mirror elements tie to round-off: either may be taken).
+    np.testing.assert_allclose(np.sort(nfcg[chosen]), np.sort(nfcg)[-chosen.size:], rtol=1e-9)
     layout, data = placement.layout_from_maps((8, 8), jf.pzt5a(), nfcg, nkfeg, 12 / 64)
     assert int(layout.covered.sum()) == 12
     cover = np.asarray(layout.covered).reshape(8, 8)

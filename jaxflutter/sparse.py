@@ -1,0 +1,303 @@
+"""The free-DOF FE matrices as SciPy sparse matrices, and the shift-invert eigen-solves on them.
+
+Every eigenproblem that needs a few eigenpairs of the full FE model is solved here, host side,
+with ARPACK on a shift-invert operator whose sparse LU factorisation (SuperLU) is made once per
+matrix and reused for the right and the left (transposed) problem:
+
+- natural modes: K_L φ = ω² M_b φ (`natural_modes`), symmetric (`eigsh`);
+- undamped aeroelastic eigenvalues: (K_L + λ (D110/a³) A_a) φ = μ M_b φ (`undamped_modes`),
+  right and left vectors;
+- damped aeroelastic eigenvalues: (s² M_b + s g_a G̃ + K_L + λ Ã_a) φ = 0 (`damped_eigenvalues`),
+  on the first-order form [[0, I], [−K, −C]] z = s diag(I, M_b) z.
+
+K_L = K_b − K_bm K_m⁻¹ K_mb is never formed (it is dense when the laminate has bending–extension
+coupling): a solve with K_L − σ M_b is a solve with the sparse block matrix
+[[K_b − σ M_b, K_bm], [K_mb, K_m]], and a product with K_L uses a factorisation of K_m.
+
+The element matrices are rebuilt here from the `FEModel`'s per-element laminate data, so nothing
+of size nb × nb is dense. Memory: a 48 × 48 simply supported mesh (9,212 free bending DOF) holds
+about 2.3 M non-zeros per bending-family matrix (≈ 28 MB in CSC), against 680 MB for one dense
+matrix (`SparseMatrices.nbytes`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from .assembly import FEModel
+from .element import StiffnessIntegrals, aerodynamic_matrices
+
+#: ARPACK's relative tolerance (eigenvalues to about 1e-11 relative) and iteration cap.
+_ARPACK_TOL = 1e-12
+_ARPACK_MAXITER = 5000
+#: Shifts in units of ω0² (ω² problems) and ω0 (s problems): below the lowest frequency of any
+#: constrained panel (≈ 19.7 ω0 simply supported, 36 ω0 clamped) and clear of it, so that the
+#: nearest eigenvalues are the lowest and no two wanted ones sit at nearly equal distance.
+_SHIFT_OMEGA2 = -25.0
+_SHIFT_S = -5.0
+
+
+def _ncv(k: int, n: int) -> int:
+    """Arnoldi vectors: 3 k (2 k + 1, ARPACK's default, stalls when the k-th and (k+1)-th
+    eigenvalues are nearly as far from the shift)."""
+    return min(n, max(3 * k, 20))
+
+
+def _free_numbering(dofs: np.ndarray, free: np.ndarray, size: int) -> np.ndarray:
+    index = np.full(size, -1)
+    index[free] = np.arange(free.size)
+    return index[dofs]
+
+
+def _scatter(element_mats: np.ndarray, rows: np.ndarray, cols: np.ndarray, shape) -> sp.csc_array:
+    """Σ_e element_mats[e] at the free numbering (rows, cols), constrained DOF (−1) dropped."""
+    nelem, r, c = element_mats.shape
+    ii = np.broadcast_to(rows[:, :, None], (nelem, r, c)).ravel()
+    jj = np.broadcast_to(cols[:, None, :], (nelem, r, c)).ravel()
+    vv = element_mats.ravel()
+    keep = (ii >= 0) & (jj >= 0)
+    return sp.csc_array(sp.coo_array((vv[keep], (ii[keep], jj[keep])), shape=shape))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SparseMatrices:
+    """The constrained FE matrices of an `FEModel` in SciPy CSC form.
+
+    `mass` M_b, `bending` K_b, `ax` A_x, `ay` A_y, `damping` G (nb × nb); `membrane` K_m
+    (nm × nm); `coupling` K_bm (nb × nm, no entries when B = 0). The aerodynamic ones are the
+    raw integrals, as in `FEModel`; `aero_stiffness` and `aero_damping` scale them.
+    """
+
+    mass: sp.csc_array
+    bending: sp.csc_array
+    ax: sp.csc_array
+    ay: sp.csc_array
+    damping: sp.csc_array
+    membrane: sp.csc_array
+    coupling: sp.csc_array
+    d110: float
+    a: float
+    omega0: float
+
+    @property
+    def n_bending(self) -> int:
+        return self.mass.shape[0]
+
+    @property
+    def coupled(self) -> bool:
+        """Whether K_bm has any entry above round-off (B ≠ 0 somewhere)."""
+        if self.coupling.nnz == 0:
+            return False
+        scale = max(abs(self.bending).max(), 1e-300)
+        return bool(abs(self.coupling).max() > 1e-14 * scale)
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held by the matrices' index and value arrays."""
+        return sum(m.data.nbytes + m.indices.nbytes + m.indptr.nbytes
+                   for m in (self.mass, self.bending, self.ax, self.ay, self.damping,
+                             self.membrane, self.coupling))
+
+    def aero_stiffness(self, yaw_deg: float) -> sp.csc_array:
+        """(D110/a³) A_a, A_a = A_x cos Λ + A_y sin Λ (multiply by λ)."""
+        t = math.radians(float(yaw_deg))
+        return (self.d110 / self.a**3) * (math.cos(t) * self.ax + math.sin(t) * self.ay)
+
+    @property
+    def aero_damping(self) -> sp.csc_array:
+        """(D110/(ω0 a⁴)) G (multiply by g_a = √(λ C_a))."""
+        return (self.d110 / (self.omega0 * self.a**4)) * self.damping
+
+    def factorise(self, matrix: sp.sparray) -> _Factorised:
+        """A sparse LU of `matrix` + the in-plane condensation: solves with
+        matrix − K_bm K_m⁻¹ K_mb, directly and transposed."""
+        return _Factorised(matrix, self.coupling if self.coupled else None, self.membrane)
+
+    def stiffness_product(self, x: np.ndarray) -> np.ndarray:
+        """K_L x (x: (nb,) or (nb, k))."""
+        out = self.bending @ x
+        if self.coupled:
+            out = out - self.coupling @ self._membrane_lu.solve(self.coupling.T @ x)
+        return out
+
+    @property
+    def _membrane_lu(self):
+        lu = self.__dict__.get("_mlu")
+        if lu is None:
+            lu = _splu(self.membrane)
+            object.__setattr__(self, "_mlu", lu)
+        return lu
+
+    def project(self, right: np.ndarray, left: np.ndarray | None = None):
+        """Galerkin/Petrov–Galerkin projections Φ_Lᵀ X Φ_R (n × n) of M_b, K_L, A_x, A_y and G
+        (`left` defaults to `right`), as a dict."""
+        left = right if left is None else left
+        out = {name: left.T @ (getattr(self, name) @ right)
+               for name in ("mass", "ax", "ay", "damping")}
+        out["stiffness"] = left.T @ self.stiffness_product(right)
+        return out
+
+
+def _splu(matrix):
+    """SuperLU of a structurally symmetric FE matrix: minimum-degree ordering of A + Aᵀ with
+    pivots preferred on the diagonal (3x less fill and 3x faster solves than the default
+    COLAMD at 32 x 32; backward error ~1e-16 on indefinite complex shifts)."""
+    return spla.splu(sp.csc_array(matrix), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1,
+                     options={"SymmetricMode": True})
+
+
+class _Factorised:
+    """Solves with S = matrix − K_bm K_m⁻¹ K_mb through the sparse block matrix
+    [[matrix, K_bm], [K_mb, K_m]] (or `matrix` alone when there is no coupling)."""
+
+    def __init__(self, matrix, coupling, membrane):
+        self.nb = matrix.shape[0]
+        block = matrix if coupling is None else sp.block_array(
+            [[matrix, coupling], [coupling.T, membrane]])
+        try:
+            self.lu = _splu(block)
+        except RuntimeError as err:  # "Factor is exactly singular"
+            raise ValueError(f"the shifted FE matrix is singular ({err}); the panel may be "
+                             f"unconstrained or the shift an eigenvalue") from err
+        self.dtype = self.lu.U.dtype
+
+    def solve(self, rhs: np.ndarray, trans: str = "N") -> np.ndarray:
+        if self.lu.shape[0] == self.nb:
+            return self.lu.solve(rhs, trans=trans)
+        pad = np.zeros((self.lu.shape[0] - self.nb,) + rhs.shape[1:], dtype=rhs.dtype)
+        return self.lu.solve(np.concatenate([rhs, pad]), trans=trans)[: self.nb]
+
+
+def sparse_matrices(model: FEModel) -> SparseMatrices:
+    """The model's free-DOF matrices, sparse, built from its per-element laminate data (no
+    dense nb × nb matrix is formed)."""
+    mats = StiffnessIntegrals(model.basis).matrices(model.element_abd,
+                                                    model.element_mass_per_area)
+    aero = aerodynamic_matrices(model.basis)
+    free_b, free_m = np.asarray(model.free_bending), np.asarray(model.free_inplane)
+    nb, nm = free_b.size, free_m.size
+    bdofs = _free_numbering(np.asarray(model.element_bending_dofs), free_b,
+                            model.n_full_bending)
+    mdofs = _free_numbering(np.asarray(model.element_inplane_dofs), free_m,
+                            model.n_full_bending // 2)
+    nelem = bdofs.shape[0]
+
+    def bending_family(m):
+        m = np.asarray(m)
+        m = np.broadcast_to(m, (nelem,) + m.shape[-2:]) if m.ndim == 2 else m
+        return _scatter(m, bdofs, bdofs, (nb, nb))
+
+    return SparseMatrices(
+        mass=bending_family(mats.mass), bending=bending_family(mats.bending),
+        ax=bending_family(aero.ax), ay=bending_family(aero.ay),
+        damping=bending_family(aero.damping),
+        membrane=_scatter(np.asarray(mats.membrane), mdofs, mdofs, (nm, nm)),
+        coupling=_scatter(np.asarray(mats.coupling), bdofs, mdofs, (nb, nm)),
+        d110=float(model.d110), a=float(model.a), omega0=float(model.omega0))
+
+
+# --- eigen-solves ---------------------------------------------------------------------------------
+
+def _start_vector(n: int) -> np.ndarray:
+    """A fixed ARPACK start vector: ARPACK's own is random, and results would differ in the
+    last digits from call to call."""
+    return np.random.default_rng(0).standard_normal(n)
+
+
+def _arpack_count(k: int, n: int) -> int:
+    if not 1 <= k < n - 1:
+        raise ValueError(f"k = {k} eigenpairs requested of a problem of size {n}: use a dense "
+                         f"solve (jaxflutter.modes) for such a small mesh")
+    return k
+
+
+def natural_modes(sm: SparseMatrices, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The `k` lowest in-vacuo eigenpairs: ω² (k,) ascending and shapes (nb, k), mass-
+    normalised (φᵀ M_b φ = 1). Shift-invert about σ = −25 ω0² (below every ω², so the
+    shifted matrix stays definite even for a panel with rigid modes)."""
+    nb = sm.n_bending
+    k = _arpack_count(k, nb)
+    sigma = _SHIFT_OMEGA2 * sm.omega0**2
+    fact = sm.factorise(sm.bending - sigma * sm.mass)
+    op = spla.LinearOperator((nb, nb), matvec=fact.solve, dtype=float)
+    stiff = spla.LinearOperator((nb, nb), matvec=sm.stiffness_product, dtype=float)
+    mu, vecs = spla.eigsh(stiff, k=k, M=sm.mass, sigma=sigma, OPinv=op, which="LM",
+                          tol=_ARPACK_TOL, maxiter=_ARPACK_MAXITER, ncv=_ncv(k, nb),
+                          v0=_start_vector(nb))
+    order = np.argsort(mu)
+    mu, vecs = mu[order], vecs[:, order]
+    # ARPACK's vectors are M-orthonormal to its tolerance; normalise each exactly.
+    vecs = vecs / np.sqrt(np.einsum("ik,ik->k", vecs, sm.mass @ vecs))
+    return mu, vecs
+
+
+def _shift_invert_eigs(apply, n: int, k: int, dtype):
+    """The `k` largest-magnitude eigenpairs ν of the operator `apply` (ARPACK)."""
+    op = spla.LinearOperator((n, n), matvec=apply, dtype=dtype)
+    k = _arpack_count(k, n)
+    try:
+        return spla.eigs(op, k=k, which="LM", tol=_ARPACK_TOL, maxiter=_ARPACK_MAXITER,
+                         ncv=_ncv(k, n), v0=_start_vector(n).astype(dtype))
+    except spla.ArpackNoConvergence as err:
+        raise RuntimeError(f"the shift-invert eigen-solve did not converge ({err})") from err
+
+
+def undamped_modes(sm: SparseMatrices, lam: float, yaw_deg: float, k: int, *,
+                   left: bool = False, shift: float | None = None):
+    """The `k` undamped aeroelastic eigenvalues μ = ω² of (K_L + λ (D110/a³) A_a) φ = μ M_b φ
+    nearest `shift` (rad²/s²; default −25 ω0²: the lowest), sorted by real part, with right
+    vectors (nb, k) and, if `left`, left vectors ψ ((K_L + λ Ã_a)ᵀ ψ = μ M_b ψ) in the same
+    order. Vectors unscaled."""
+    nb = sm.n_bending
+    sigma = _SHIFT_OMEGA2 * sm.omega0**2 if shift is None else float(shift)
+    shifted = sm.bending + float(lam) * sm.aero_stiffness(yaw_deg) - sigma * sm.mass
+    fact = sm.factorise(shifted)
+    nu, vr = _shift_invert_eigs(lambda x: fact.solve(sm.mass @ x), nb, k, float)
+    mu = sigma + 1.0 / nu
+    order = np.argsort(mu.real)
+    mu, vr = mu[order], vr[:, order]
+    if not left:
+        return mu, vr
+    nu_l, vl = _shift_invert_eigs(lambda x: fact.solve(sm.mass @ x, trans="T"), nb, k, float)
+    mu_l = sigma + 1.0 / nu_l
+    # Pair each left vector with the right eigenvalue it belongs to.
+    match = np.argmin(np.abs(mu_l[None, :] - mu[:, None]), axis=1)
+    if np.unique(match).size != match.size:
+        raise RuntimeError("left and right aeroelastic eigenvalues could not be paired")
+    return mu, vr, vl[:, match]
+
+
+def damped_eigenvalues(sm: SparseMatrices, lam: float, yaw_deg: float, ca: float, k: int,
+                       shift: complex | None = None):
+    """The `k` damped aeroelastic eigenvalues s (rad/s) nearest `shift` (default −5 ω0: the
+    lowest frequencies, with their conjugates; a complex shift finds the eigenvalues near one
+    frequency), sorted by imaginary part, and the first-order eigenvectors (2 nb, k) = [φ; s φ]
+    in the same order.
+
+    First-order form A z = s B z, A = [[0, I], [−K, −C]], B = diag(I, M_b), K = K_L + λ Ã_a,
+    C = √(λ C_a) G̃; shift-invert (A − σB)⁻¹ B needs one solve with K + σ C + σ² M_b. The
+    velocity half is carried divided by ω_r = 20 ω0 (about the lowest frequency): x and s x
+    differ by |s| ≫ 1 in these units, and an unbalanced operator costs Arnoldi digits."""
+    nb = sm.n_bending
+    sigma = _SHIFT_S * sm.omega0 if shift is None else shift
+    K = sm.bending + float(lam) * sm.aero_stiffness(yaw_deg)
+    C = math.sqrt(float(lam) * float(ca)) * sm.aero_damping
+    fact = sm.factorise(K + sigma * C + sigma**2 * sm.mass)
+    c_sigma = C + sigma * sm.mass
+    omega_r = 20.0 * sm.omega0
+
+    def apply(z):  # D⁻¹ (A − σB)⁻¹ B D, D = diag(I, ω_r I)
+        r1, r2 = z[:nb], omega_r * (sm.mass @ z[nb:])
+        x = -fact.solve(r2 + c_sigma @ r1)
+        return np.concatenate([x, (r1 + sigma * x) / omega_r])
+
+    nu, z = _shift_invert_eigs(apply, 2 * nb, k, fact.dtype)
+    s = sigma + 1.0 / nu
+    z[nb:] *= omega_r
+    order = np.argsort(s.imag)
+    return s[order], z[:, order]
