@@ -71,6 +71,9 @@ from .flutter import (  # noqa: E402
     flutter_boundary as flutter_boundary,
     lambda_coalescence as lambda_coalescence,
 )
+from .sensitivity import lambda_cr as lambda_cr  # noqa: E402
+from .sparse import SparseMatrices as SparseMatrices  # noqa: E402
+from .sparse import sparse_matrices as sparse_matrices  # noqa: E402
 from .nonlinear import (  # noqa: E402
     ModalStiffness as ModalStiffness,
     condensed_force as condensed_force,
