@@ -13,6 +13,8 @@ In-plane: u = v = 0 on every edge (immovable) for both.
 
 from __future__ import annotations
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -119,24 +121,30 @@ def free_dofs(nx: int, ny: int, boundary: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 class FEModel(eqx.Module):
-    """Assembled, constrained linear matrices of a panel, and what the nonlinear terms need.
+    """The assembled, constrained linear FE model of a panel: its element matrices, numbering and
+    normalisation, and what the nonlinear terms need.
 
-    Matrices act on the free DOF (`free_bending`, `free_inplane` index the full numbering):
-    `mass` M_b, `bending` K_b, `ax` A_x, `ay` A_y, `damping` G (nb × nb); `membrane` K_m
-    (nm × nm); `coupling` K_bm (nb × nm, zero when B = 0). The aerodynamic matrices are the raw
-    integrals ∫ Nᵀ N,x, ∫ Nᵀ N,y, ∫ Nᵀ N; `jaxflutter.aerodynamics` scales them by λ D110/a³
-    and g_a D110/(ω0 a⁴).
+    Element matrices (local DOF order, `jaxflutter.element`): `element_mass` ∫ ρh Nᵀ N,
+    `element_bending` ∫ Bkᵀ D Bk (nelem, 16, 16); `element_membrane` ∫ Bmᵀ A Bm (nelem, 8, 8);
+    `element_coupling` ∫ Bkᵀ B Bm (nelem, 16, 8). The aerodynamic element matrices depend on the
+    geometry alone (`aerodynamic_matrices(basis)`).
+
+    The global matrices on the free DOF (`free_bending`, `free_inplane` index the full
+    numbering) are never stored. `jaxflutter.sparse.sparse_matrices` gives them sparse (what the
+    eigen-solves use); `project` gives Galerkin projections Φ_Lᵀ X Φ_R from the element matrices
+    (differentiable, what reduced models use); the properties `mass` M_b, `bending` K_b, `ax`
+    A_x, `ay` A_y, `damping` G (nb × nb), `membrane` K_m (nm × nm) and `coupling` K_bm (nb × nm)
+    assemble them dense — the reference for small meshes, O(nb²) memory. The aerodynamic
+    matrices are the raw integrals ∫ Nᵀ N,x, ∫ Nᵀ N,y, ∫ Nᵀ N; `jaxflutter.aerodynamics` scales
+    them by λ D110/a³ and g_a D110/(ω0 a⁴).
 
     Normalisation (`d110`, `rho_h`, `h`, `a`) always belongs to the bare host panel.
     """
 
-    mass: Float[Array, "nb nb"]
-    bending: Float[Array, "nb nb"]
-    ax: Float[Array, "nb nb"]
-    ay: Float[Array, "nb nb"]
-    damping: Float[Array, "nb nb"]
-    membrane: Float[Array, "nm nm"]
-    coupling: Float[Array, "nb nm"]
+    element_mass: Float[Array, "nelem 16 16"]
+    element_bending: Float[Array, "nelem 16 16"]
+    element_membrane: Float[Array, "nelem 8 8"]
+    element_coupling: Float[Array, "nelem 16 8"]
     free_bending: Int[Array, " nb"]
     free_inplane: Int[Array, " nm"]
     element_bending_dofs: Int[Array, "nelem 16"]
@@ -158,24 +166,126 @@ class FEModel(eqx.Module):
         return jnp.sqrt(self.d110 / (self.rho_h * self.a**4))
 
     @property
-    def linear_stiffness(self) -> Float[Array, "nb nb"]:
-        """Bending stiffness with the in-plane DOF condensed (in-plane inertia neglected):
-        K_b − K_bm K_m⁻¹ K_mb; equal to K_b when B = 0."""
-        return self.bending - self.coupling @ jnp.linalg.solve(self.membrane, self.coupling.T)
+    def n_bending(self) -> int:
+        return self.free_bending.shape[0]
 
     @property
-    def n_bending(self) -> int:
-        return self.mass.shape[0]
+    def n_inplane(self) -> int:
+        return self.free_inplane.shape[0]
 
     @property
     def n_full_bending(self) -> int:
         nx, ny = self.mesh
         return 4 * (nx + 1) * (ny + 1)
 
+    @property
+    def element_free_dofs(self) -> tuple[np.ndarray, np.ndarray]:
+        """Element DOF in the free numbering, (nelem, 16) bending and (nelem, 8) in-plane, −1
+        where constrained (from the mesh and boundary alone: constants even under jit)."""
+        return _element_free_dofs(*self.mesh, self.boundary)
+
+    def _bending_family(self, element_mats) -> Float[Array, "nb nb"]:
+        rows = jnp.asarray(self.element_free_dofs[0])
+        mats = jnp.broadcast_to(element_mats, (rows.shape[0],) + element_mats.shape[-2:])
+        return _scatter(mats, rows, rows, self.n_bending, self.n_bending)
+
+    @property
+    def mass(self) -> Float[Array, "nb nb"]:
+        return self._bending_family(self.element_mass)
+
+    @property
+    def bending(self) -> Float[Array, "nb nb"]:
+        return self._bending_family(self.element_bending)
+
+    @property
+    def ax(self) -> Float[Array, "nb nb"]:
+        return self._bending_family(aerodynamic_matrices(self.basis).ax)
+
+    @property
+    def ay(self) -> Float[Array, "nb nb"]:
+        return self._bending_family(aerodynamic_matrices(self.basis).ay)
+
+    @property
+    def damping(self) -> Float[Array, "nb nb"]:
+        return self._bending_family(aerodynamic_matrices(self.basis).damping)
+
+    @property
+    def membrane(self) -> Float[Array, "nm nm"]:
+        rows = jnp.asarray(self.element_free_dofs[1])
+        return _scatter(self.element_membrane, rows, rows, self.n_inplane, self.n_inplane)
+
+    @property
+    def coupling(self) -> Float[Array, "nb nm"]:
+        b, m = (jnp.asarray(d) for d in self.element_free_dofs)
+        return _scatter(self.element_coupling, b, m, self.n_bending, self.n_inplane)
+
+    @property
+    def linear_stiffness(self) -> Float[Array, "nb nb"]:
+        """Bending stiffness with the in-plane DOF condensed (in-plane inertia neglected):
+        K_b − K_bm K_m⁻¹ K_mb; equal to K_b when B = 0. Dense (see the class docstring)."""
+        return self.bending - self.coupling @ jnp.linalg.solve(self.membrane, self.coupling.T)
+
+    @property
+    def coupled(self) -> bool:
+        """Whether K_bm may be non-zero: True under a trace; else whether any element's B is
+        above round-off relative to D."""
+        try:
+            abd = np.abs(np.asarray(self.element_abd))
+        except jax.errors.TracerArrayConversionError:
+            return True
+        return bool(abd[:, :3, 3:].max() > 1e-12 * max(abd[:, 3:, 3:].max(), 1e-300))
+
+    def project(self, name: str, left: Float[Array, "nb n"], right: Float[Array, "nb m"]
+                ) -> Float[Array, "n m"]:
+        """Φ_Lᵀ X Φ_R (n, m) for X = `name` ("mass", "linear_stiffness", "ax", "ay",
+        "damping"), summed element by element (differentiable; no nb × nb matrix). The
+        condensed stiffness subtracts (K_mb Φ_L)ᵀ K_m⁻¹ (K_mb Φ_R) when the laminate is
+        coupled, with a dense K_m solve."""
+        bdofs, mdofs = self.element_free_dofs
+        lft, rgt = _element_rows(left, bdofs), _element_rows(right, bdofs)
+        if name == "linear_stiffness":
+            out = jnp.einsum("ein,eij,ejm->nm", lft, self.element_bending, rgt)
+            if not self.coupled:
+                return out
+            kml = _gather_add(jnp.einsum("eji,ejn->ein", self.element_coupling, lft), mdofs,
+                              self.n_inplane)
+            kmr = _gather_add(jnp.einsum("eji,ejn->ein", self.element_coupling, rgt), mdofs,
+                              self.n_inplane)
+            return out - kml.T @ jnp.linalg.solve(self.membrane, kmr)
+        if name == "mass":
+            mats = self.element_mass
+        elif name in ("ax", "ay", "damping"):
+            mats = getattr(aerodynamic_matrices(self.basis), name)
+            return jnp.einsum("ein,ij,ejm->nm", lft, mats, rgt)
+        else:
+            raise ValueError(f"project: unknown matrix {name!r}")
+        return jnp.einsum("ein,eij,ejm->nm", lft, mats, rgt)
+
     def expand_bending(self, w_free: Float[Array, "nb ..."]) -> Float[Array, "nfull ..."]:
         """Free bending DOF → full numbering (zeros on constrained DOF)."""
         full = jnp.zeros((self.n_full_bending,) + w_free.shape[1:], dtype=w_free.dtype)
         return full.at[self.free_bending].set(w_free)
+
+
+def _element_rows(vectors, dofs):
+    """(nb, n) free-DOF vectors → (nelem, d, n) element rows (zeros where constrained)."""
+    padded = jnp.concatenate([vectors, jnp.zeros((1,) + vectors.shape[1:], vectors.dtype)])
+    return padded[jnp.where(jnp.asarray(dofs) < 0, vectors.shape[0], jnp.asarray(dofs))]
+
+
+def _gather_add(element_rows, dofs, size):
+    """Σ_e of (nelem, d, n) element rows into (size, n) at the free numbering `dofs`."""
+    idx = jnp.where(jnp.asarray(dofs) < 0, size, jnp.asarray(dofs))
+    out = jnp.zeros((size + 1,) + element_rows.shape[2:], element_rows.dtype)
+    return out.at[idx].add(element_rows)[:size]
+
+
+@functools.lru_cache(maxsize=32)
+def _element_free_dofs(nx: int, ny: int, boundary: str) -> tuple[np.ndarray, np.ndarray]:
+    bdofs, mdofs = element_dofs(nx, ny)
+    free_b, free_m = free_dofs(nx, ny, boundary)
+    nnodes = (nx + 1) * (ny + 1)
+    return (_free_numbering(bdofs, free_b, 4 * nnodes), _free_numbering(mdofs, free_m, 2 * nnodes))
 
 
 def _scatter(element_mats, rows, cols, size_r, size_c):
@@ -220,11 +330,12 @@ def assemble(panel: Panel, *, quadrature_order: int = DEFAULT_QUADRATURE_ORDER,
     basis = ElementBasis(panel.a / nx, panel.b / ny, quadrature_order)
     bdofs, mdofs = element_dofs(nx, ny)
     free_b, free_m = free_dofs(nx, ny, panel.boundary)
-    element_abd, element_mass_per_area, *matrices = _assemble(
+    element_abd, element_mass_per_area, mats = _assemble(
         panel, basis, element_abd, element_mass_per_area)
     # Geometry and numbering stay outside the compiled pass: concrete even under an outer jit.
     return FEModel(
-        *matrices, free_bending=jnp.asarray(free_b), free_inplane=jnp.asarray(free_m),
+        mats.mass, mats.bending, mats.membrane, mats.coupling,
+        free_bending=jnp.asarray(free_b), free_inplane=jnp.asarray(free_m),
         element_bending_dofs=jnp.asarray(bdofs), element_inplane_dofs=jnp.asarray(mdofs),
         element_abd=element_abd, element_mass_per_area=element_mass_per_area,
         basis=basis, a=panel.a, b=panel.b, d110=lam.d110, rho_h=lam.mass_per_area,
@@ -233,8 +344,7 @@ def assemble(panel: Panel, *, quadrature_order: int = DEFAULT_QUADRATURE_ORDER,
 
 @eqx.filter_jit
 def _assemble(panel: Panel, basis: ElementBasis, element_abd, element_rho_h):
-    """The per-element laminate data and the seven matrices of `FEModel`, in one compiled pass
-    (the DOF numbering is static: it comes from the mesh)."""
+    """The per-element laminate data and element matrices, in one compiled pass."""
     nx, ny = panel.mesh
     nelem = nx * ny
     lam = panel.laminate
@@ -244,19 +354,8 @@ def _assemble(panel: Panel, basis: ElementBasis, element_abd, element_rho_h):
         element_rho_h = jnp.broadcast_to(lam.mass_per_area, (nelem,))
     element_abd = jnp.asarray(element_abd, dtype=float)
     element_rho_h = jnp.asarray(element_rho_h, dtype=float)
-    bdofs_full, mdofs_full = element_dofs(nx, ny)
-    free_b, free_m = free_dofs(nx, ny, panel.boundary)
-    nnodes = (nx + 1) * (ny + 1)
-    bdofs = jnp.asarray(_free_numbering(bdofs_full, free_b, 4 * nnodes))
-    mdofs = jnp.asarray(_free_numbering(mdofs_full, free_m, 2 * nnodes))
-    nb, nm = free_b.size, free_m.size
-    mats = StiffnessIntegrals(basis).matrices(element_abd, element_rho_h)
-    aero = aerodynamic_matrices(basis)
-    family = [mats.mass, mats.bending] + [jnp.broadcast_to(m[None], (nelem, 16, 16))
-                                          for m in (aero.ax, aero.ay, aero.damping)]
-    return (element_abd, element_rho_h, *(_scatter(m, bdofs, bdofs, nb, nb) for m in family),
-            _scatter(mats.membrane, mdofs, mdofs, nm, nm),
-            _scatter(mats.coupling, bdofs, mdofs, nb, nm))
+    return (element_abd, element_rho_h,
+            StiffnessIntegrals(basis).matrices(element_abd, element_rho_h))
 
 
 def deflection_matrix(model: FEModel, points) -> Float[Array, "p nb"]:

@@ -455,11 +455,23 @@ def _coalescence(searches: _Searches):
     return float(lam_c), omega_c, labels
 
 
+#: Undamped coalescences already found, per (model, yaw, settings): bases, boundaries and
+#: studies ask for the same one again.
+_COALESCENCES = sparse._LRU(64)
+
+
+def _cached_coalescence(searches: _Searches, n_modes, n_scan_modes, eigensolver):
+    key = sparse.model_key(searches.model)
+    key = None if key is None else (key, searches.yaw, n_modes, n_scan_modes, eigensolver)
+    return _COALESCENCES.get(key, lambda: _coalescence(searches))
+
+
 def lambda_coalescence(model: FEModel, yaw_deg: float = 0.0, *, n_modes: int = 12,
                        n_scan_modes: int = 24, eigensolver: str = "sparse") -> float:
     """The undamped coalescence λ alone (as `flutter_boundary(...).lambda_coalescence`, at
-    half its cost)."""
-    return _coalescence(_Searches(model, yaw_deg, n_modes, n_scan_modes, eigensolver))[0]
+    half its cost; cached per model and yaw)."""
+    searches = _Searches(model, yaw_deg, n_modes, n_scan_modes, eigensolver)
+    return _cached_coalescence(searches, n_modes, n_scan_modes, eigensolver)[0]
 
 
 def flutter_boundary(model: FEModel, yaw_deg: float = 0.0, ca: float = 0.0, *,
@@ -485,7 +497,7 @@ def flutter_boundary(model: FEModel, yaw_deg: float = 0.0, ca: float = 0.0, *,
     """
     check_nonnegative("ca", ca)
     searches = _Searches(model, yaw_deg, n_modes, n_scan_modes, eigensolver)
-    lam_c, omega_c, labels = _coalescence(searches)
+    lam_c, omega_c, labels = _cached_coalescence(searches, n_modes, n_scan_modes, eigensolver)
 
     # Damped onset.
     lam_cr, scan_form = searches.boundary(True, float(ca))

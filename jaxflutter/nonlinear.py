@@ -60,7 +60,7 @@ def tangent_stiffness(model: FEModel, w_b, w_m) -> Float[Array, "nb+nm nb+nm"]:
 
 def inplane_response(model: FEModel, w_b: Float[Array, " nb"]) -> Float[Array, " nm"]:
     """W_m*(W_b): the in-plane DOF that minimise the energy for given bending DOF (exact)."""
-    zeros = jnp.zeros(model.membrane.shape[0], dtype=w_b.dtype)
+    zeros = jnp.zeros(model.n_inplane, dtype=w_b.dtype)
     g = jax.grad(strain_energy, argnums=2)(model, w_b, zeros)
     return -jnp.linalg.solve(model.membrane, g)
 

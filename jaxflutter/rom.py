@@ -524,7 +524,7 @@ class ReducedModel(eqx.Module):
 def modal_input_output(model: FEModel, basis: ModalBasis, actuator_coupling, sensor_coupling):
     """(actuation (n, k), sensing (s, n)) in the reduced model's units (`ReducedModel`):
     −M̄⁻¹ Φ_Lᵀ K_bφ / (h ω0²) and −h K_φb Φ_R."""
-    m_inv = jnp.linalg.inv(basis.left.T @ model.mass @ basis.right)
+    m_inv = jnp.linalg.inv(model.project("mass", basis.left, basis.right))
     actuation = -(m_inv @ (basis.left.T @ actuator_coupling)) / (model.h * model.omega0**2)
     return actuation, -model.h * (sensor_coupling @ basis.right)
 
@@ -546,12 +546,11 @@ def reduced_model(model: FEModel, basis: ModalBasis, output_points=None,
                           DEFAULT_OUTPUT_POINT[1] * float(model.b)]]
     check_positive("panel_grid_per_element", panel_grid_per_element)
     right, left = basis.right, basis.left
-    m_bar = left.T @ model.mass @ right
-    m_inv = jnp.linalg.inv(m_bar)
+    m_inv = jnp.linalg.inv(model.project("mass", left, right))
     w0sq = model.omega0**2
 
-    def project(mat, scale):
-        return m_inv @ (left.T @ mat @ right) / scale
+    def project(name, scale):
+        return m_inv @ model.project(name, left, right) / scale
 
     tensors = modal_stiffness(model, model.h * right, left)
     quadratic = jnp.einsum("rk,kst->rst", m_inv, tensors.quadratic) / (model.h * w0sq)
@@ -565,11 +564,10 @@ def reduced_model(model: FEModel, basis: ModalBasis, output_points=None,
                          f"got {kbp.shape} and {kpb.shape}")
     actuation, sensing = modal_input_output(model, basis, kbp, kpb)
     return ReducedModel(
-        stiffness=project(model.linear_stiffness, w0sq),
-        aero_x=project(model.d110 / model.a**3 * model.ax, w0sq),
-        aero_y=project(model.d110 / model.a**3 * model.ay, w0sq),
-        damping=project(model.d110 / (model.omega0 * model.a**4) * model.damping,
-                        model.omega0),
+        stiffness=project("linear_stiffness", w0sq),
+        aero_x=model.d110 / model.a**3 * project("ax", w0sq),
+        aero_y=model.d110 / model.a**3 * project("ay", w0sq),
+        damping=model.d110 / (model.omega0 * model.a**4) * project("damping", model.omega0),
         quadratic=quadratic, cubic=cubic,
         output=deflection_matrix(model, pts) @ right,
         output_points=jnp.asarray(pts),

@@ -30,11 +30,14 @@ import numpy as np
 
 from . import flutter, sparse
 from .assembly import FEModel
-from .element import StiffnessIntegrals, aerodynamic_matrices
+from .element import aerodynamic_matrices
 
-#: Newton steps on Re s(λ) = 0 after the search (quadratic convergence: 2–3 are used).
-_NEWTON_STEPS = 6
-_NEWTON_RTOL = 1e-14
+#: Newton steps on Re s(λ) = 0 after the search (quadratic convergence: 2–3 are used). They
+#: stop at 1e-13 relative or where the steps stop shrinking (the eigen-solve's round-off, larger
+#: on a weak crossing); a last step above 1e-9 relative is a failure.
+_NEWTON_STEPS = 8
+_NEWTON_RTOL = 1e-13
+_NEWTON_ACCEPT = 1e-9
 
 
 def _null_vectors(sm: sparse.SparseMatrices, lam, yaw, ca, s):
@@ -81,16 +84,20 @@ def critical_eigenpair(model: FEModel, yaw_deg: float = 0.0, ca: float = 0.0):
     sm = searches.matrices if searches.matrices is not None else sparse.sparse_matrices(model)
     s_all = searches.full(True, ca).eig(lam)
     s = s_all[np.argmax(s_all.real)]
+    previous = np.inf
     for _ in range(_NEWTON_STEPS):
         vals, _ = sparse.damped_eigenvalues(sm, lam, yaw, ca, 4, shift=complex(0.0, s.imag))
         s = vals[np.argmin(np.abs(vals - s))]
         phi, psi, _, _ = _null_vectors(sm, lam, yaw, ca, s)
         step = -s.real / _derivatives(sm, lam, yaw, ca, s, phi, psi).real
-        lam += step
-        if abs(step) <= _NEWTON_RTOL * lam:
+        if abs(step) >= previous:  # round-off reached: keep the last iterate
             break
-    else:
-        raise RuntimeError(f"the Newton steps on Re s = 0 did not converge near λ = {lam:.8g}")
+        lam, previous = lam + step, abs(step)
+        if previous <= _NEWTON_RTOL * lam:
+            break
+    if previous > _NEWTON_ACCEPT * lam:
+        raise RuntimeError(f"the Newton steps on Re s = 0 did not converge near λ = {lam:.8g} "
+                           f"(last step {previous:.3g})")
     vals, _ = sparse.damped_eigenvalues(sm, lam, yaw, ca, 4, shift=complex(0.0, s.imag))
     s = vals[np.argmin(np.abs(vals - s))]
     return (lam, s, *_null_vectors(sm, lam, yaw, ca, s))
@@ -118,8 +125,6 @@ def _form_derivatives(model, yaw_deg, ca, lam, s, vectors, tangents):
 def _quadratic_form(model: FEModel, yaw_deg, ca, lam, s, phi, psi, u_phi, u_psi):
     """ψᵀ Q(s; λ) φ with the in-plane responses held fixed, from the element matrices (its
     derivative with respect to anything the model depends on is ψᵀ dQ φ)."""
-    mats = StiffnessIntegrals(model.basis).matrices(model.element_abd,
-                                                    model.element_mass_per_area)
     aero = aerodynamic_matrices(model.basis)
     nb_full = model.n_full_bending
 
@@ -136,11 +141,12 @@ def _quadratic_form(model: FEModel, yaw_deg, ca, lam, s, phi, psi, u_phi, u_psi)
     t = jnp.deg2rad(yaw_deg)
     aero_k = model.d110 / model.a**3 * (jnp.cos(t) * aero.ax + jnp.sin(t) * aero.ay)
     aero_c = jnp.sqrt(lam * ca) * model.d110 / (model.omega0 * model.a**4) * aero.damping
-    per_element = s**2 * mats.mass + mats.bending + lam * aero_k + s * aero_c
+    per_element = (s**2 * model.element_mass + model.element_bending
+                   + (lam * aero_k + s * aero_c)[None])
     form = jnp.einsum("ei,eij,ej->", qe, per_element, pe)
-    form = form - jnp.einsum("ei,eij,ej->", qe, mats.coupling, ue)
-    form = form - jnp.einsum("ei,eji,ej->", we, mats.coupling, pe)
-    return form + jnp.einsum("ei,eij,ej->", we, mats.membrane, ue)
+    form = form - jnp.einsum("ei,eij,ej->", qe, model.element_coupling, ue)
+    form = form - jnp.einsum("ei,eji,ej->", we, model.element_coupling, pe)
+    return form + jnp.einsum("ei,eij,ej->", we, model.element_membrane, ue)
 
 
 def _host(model: FEModel, yaw_deg, ca):

@@ -22,15 +22,18 @@ matrix (`SparseMatrices.nbytes`).
 
 from __future__ import annotations
 
+import collections
 import dataclasses
+import hashlib
 import math
 
+import jax
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from .assembly import FEModel
-from .element import StiffnessIntegrals, aerodynamic_matrices
+from .element import aerodynamic_matrices
 
 #: ARPACK's relative tolerance (eigenvalues to about 1e-11 relative) and iteration cap.
 _ARPACK_TOL = 1e-12
@@ -46,12 +49,6 @@ def _ncv(k: int, n: int) -> int:
     """Arnoldi vectors: 3 k (2 k + 1, ARPACK's default, stalls when the k-th and (k+1)-th
     eigenvalues are nearly as far from the shift)."""
     return min(n, max(3 * k, 20))
-
-
-def _free_numbering(dofs: np.ndarray, free: np.ndarray, size: int) -> np.ndarray:
-    index = np.full(size, -1)
-    index[free] = np.arange(free.size)
-    return index[dofs]
 
 
 def _scatter(element_mats: np.ndarray, rows: np.ndarray, cols: np.ndarray, shape) -> sp.csc_array:
@@ -173,18 +170,50 @@ class _Factorised:
         return self.lu.solve(np.concatenate([rhs, pad]), trans=trans)[: self.nb]
 
 
+def model_key(model: FEModel) -> str | None:
+    """A digest of everything the model's matrices depend on (None under a trace): the key of
+    the caches of what a study would otherwise recompute per call (`sparse_matrices`, the
+    undamped coalescence)."""
+    digest = hashlib.sha1(repr((model.mesh, model.boundary)).encode())
+    try:
+        for leaf in jax.tree_util.tree_leaves(model):
+            digest.update(np.ascontiguousarray(np.asarray(leaf)).tobytes())
+    except jax.errors.TracerArrayConversionError:
+        return None
+    return digest.hexdigest()
+
+
+class _LRU:
+    """A small least-recently-used cache."""
+
+    def __init__(self, size: int):
+        self.size, self.items = size, collections.OrderedDict()
+
+    def get(self, key, make):
+        if key is None:
+            return make()
+        if key in self.items:
+            self.items.move_to_end(key)
+            return self.items[key]
+        value = self.items[key] = make()
+        if len(self.items) > self.size:
+            self.items.popitem(last=False)
+        return value
+
+
+_MATRICES = _LRU(4)
+
+
 def sparse_matrices(model: FEModel) -> SparseMatrices:
-    """The model's free-DOF matrices, sparse, built from its per-element laminate data (no
-    dense nb × nb matrix is formed)."""
-    mats = StiffnessIntegrals(model.basis).matrices(model.element_abd,
-                                                    model.element_mass_per_area)
+    """The model's free-DOF matrices, sparse, assembled from its element matrices (no dense
+    nb × nb matrix is formed). The last few models' matrices are cached (`model_key`)."""
+    return _MATRICES.get(model_key(model), lambda: _sparse_matrices(model))
+
+
+def _sparse_matrices(model: FEModel) -> SparseMatrices:
     aero = aerodynamic_matrices(model.basis)
-    free_b, free_m = np.asarray(model.free_bending), np.asarray(model.free_inplane)
-    nb, nm = free_b.size, free_m.size
-    bdofs = _free_numbering(np.asarray(model.element_bending_dofs), free_b,
-                            model.n_full_bending)
-    mdofs = _free_numbering(np.asarray(model.element_inplane_dofs), free_m,
-                            model.n_full_bending // 2)
+    nb, nm = model.n_bending, model.n_inplane
+    bdofs, mdofs = model.element_free_dofs
     nelem = bdofs.shape[0]
 
     def bending_family(m):
@@ -193,11 +222,11 @@ def sparse_matrices(model: FEModel) -> SparseMatrices:
         return _scatter(m, bdofs, bdofs, (nb, nb))
 
     return SparseMatrices(
-        mass=bending_family(mats.mass), bending=bending_family(mats.bending),
+        mass=bending_family(model.element_mass), bending=bending_family(model.element_bending),
         ax=bending_family(aero.ax), ay=bending_family(aero.ay),
         damping=bending_family(aero.damping),
-        membrane=_scatter(np.asarray(mats.membrane), mdofs, mdofs, (nm, nm)),
-        coupling=_scatter(np.asarray(mats.coupling), bdofs, mdofs, (nb, nm)),
+        membrane=_scatter(np.asarray(model.element_membrane), mdofs, mdofs, (nm, nm)),
+        coupling=_scatter(np.asarray(model.element_coupling), bdofs, mdofs, (nb, nm)),
         d110=float(model.d110), a=float(model.a), omega0=float(model.omega0))
 
 

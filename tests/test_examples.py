@@ -17,6 +17,7 @@ EXAMPLES = Path(__file__).parent.parent / "examples"
     pytest.param("closed_loop.py", ["1400"], "suppressed: True", marks=pytest.mark.slow),
     pytest.param("layout_optimisation.py", ["6", "1"], "actuator elements kept",
                  marks=pytest.mark.slow),
+    pytest.param("ply_tailoring.py", ["4", "2", "1"], "gradient ascent", marks=pytest.mark.slow),
 ])
 def test_example_runs(script, args, expect, monkeypatch, capsys):
     monkeypatch.setattr(sys, "argv", [script, *args])

@@ -1,0 +1,131 @@
+"""The linear layer: flutter boundaries, aeroelastic modes and their cost against the mesh, and
+the undamped boundary beside the Ritz code `panels` (optional: `pip install panels`).
+
+1. `flutter_boundary` (both boundaries, second call) of `isotropic-ss` and `composite-clamped`
+   at 16 × 16, beside `panels` (16 × 16 Ritz terms, the same undamped-coalescence definition,
+   `_panels_reference.py`) and the ratio; each code's distance from its own converged value
+   (jaxflutter: Richardson's estimate from the 16/24/32 meshes; panels: 24 terms).
+2. 6 AEMs of `composite-clamped` at 24 × 24; λ_cr of `composite-clamped` at 32 × 32.
+3. How each cost grows with the free bending DOF, meshes 8 … 48: assembly, sparse matrices,
+   12 natural modes, 6 AEMs, `flutter_boundary`; and the sparse matrices' memory.
+
+Run: `.venv/bin/python benchmarks/bench_linear.py [--repeat 3] [--meshes 8,16,24,32,48]`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import jax  # noqa: E402
+from _timing import median_time  # noqa: E402
+
+import jaxflutter as jf  # noqa: E402
+from jaxflutter import sparse  # noqa: E402
+from jaxflutter.cases import load_case  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+
+
+def _model(name, mesh):
+    case = load_case(name)
+    return case, jf.assemble(case.panel.with_mesh((mesh, mesh)))
+
+
+def _boundary(name, mesh):
+    case, model = _model(name, mesh)
+    return jf.flutter_boundary(model, float(case.yaw), float(case.ca))
+
+
+def _richardson(values, meshes):
+    """Extrapolated value from the last three meshes (order from the data)."""
+    (f1, f2, f3), (h1, h2, h3) = values[-3:], [1.0 / m for m in meshes[-3:]]
+    if (f2 - f1) * (f3 - f2) <= 0 or f3 == f2:
+        return f3
+    # Solve (f1 − f2)/(f2 − f3) = (h1^p − h2^p)/(h2^p − h3^p) for p by bisection.
+    import math
+
+    ratio = (f1 - f2) / (f2 - f3)
+    lo, hi = 0.1, 8.0
+    for _ in range(100):
+        p = 0.5 * (lo + hi)
+        r = (h1**p - h2**p) / (h2**p - h3**p)
+        lo, hi = (p, hi) if r < ratio else (lo, p)
+    return f3 - (f2 - f3) * h3**p / (h2**p - h3**p) if math.isfinite(p) else f3
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--meshes", default="8,16,24,32,48")
+    args = parser.parse_args(argv)
+    meshes = [int(m) for m in args.meshes.split(",")]
+    print(f"Machine: {platform.machine()}, {os.cpu_count()} cores, {platform.python_version()}, "
+          f"jax {jax.__version__} (CPU)\n")
+
+    try:
+        from _panels_reference import panels_coalescence
+    except ImportError as err:
+        panels_coalescence = None
+        print(f"(panels not available: {err}; its columns are left out)\n")
+
+    print("## 16 x 16: flutter_boundary (both boundaries) against panels (16 x 16 terms)\n")
+    print("| case | jaxflutter s | panels s | ratio | jaxflutter λ_coal | panels λ_coal | "
+          "jaxflutter λ_cr | jaxflutter λ_coal extrap. (16/24/32) |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name in ("isotropic-ss", "composite-clamped"):
+        case, model = _model(name, 16)
+        fb = jf.flutter_boundary(model, float(case.yaw), float(case.ca))  # compiles
+        t_ours = median_time(lambda: jf.flutter_boundary(model, float(case.yaw),
+                                                        float(case.ca)), args.repeat)
+        seq = [_boundary(name, m).lambda_coalescence for m in (16, 24, 32)]
+        extrap = _richardson(seq, [16, 24, 32])
+        if panels_coalescence is not None:
+            lam_p, t_p = panels_coalescence(name, 16)
+            row_p = f"{t_p:.2f} | {t_ours / t_p:.2f} | {lam_p:.2f}"
+        else:
+            row_p = "– | – | –"
+        print(f"| {name} | {t_ours:.2f} | {row_p.split(' | ')[0]} | {row_p.split(' | ')[1]} | "
+              f"{fb.lambda_coalescence:.2f} | {row_p.split(' | ')[2]} | {fb.lambda_cr:.2f} | "
+              f"{extrap:.2f} |")
+
+    print("\n## Goals: 6 AEMs at 24 x 24; lambda_cr at 32 x 32 (composite-clamped)\n")
+    case, model24 = _model("composite-clamped", 24)
+    lam_c = jf.lambda_coalescence(model24, 0.0)
+    t_aem = median_time(lambda: jf.aeroelastic_modes(model24, 6, 0.0,
+                                                     lambda_coalescence=lam_c), args.repeat)
+    _, model32 = _model("composite-clamped", 32)
+    t = time.perf_counter()
+    fb32 = jf.flutter_boundary(model32, 0.0, float(case.ca))
+    t_cr = time.perf_counter() - t
+    print(f"- 6 AEMs at 24 x 24 (given λ_coal): {t_aem:.2f} s (goal 3 s)")
+    print(f"- flutter_boundary at 32 x 32: {t_cr:.2f} s, λ_cr = {fb32.lambda_cr:.3f} "
+          f"(goal 60 s)\n")
+
+    print("## Cost against the mesh (composite-clamped; seconds, median of --repeat)\n")
+    print("| mesh | free bending DOF | assemble | sparse matrices | sparse MB | 12 NMs | "
+          "6 AEMs | flutter_boundary |")
+    print("|---|---|---|---|---|---|---|---|")
+    for mesh in meshes:
+        case, model = _model("composite-clamped", mesh)
+        panel = case.panel.with_mesh((mesh, mesh))
+        rep = 1 if mesh >= 32 else args.repeat
+        t_asm = median_time(lambda: jax.block_until_ready(jf.assemble(panel)), rep)
+        t_sp = median_time(lambda: sparse.sparse_matrices(model), rep)
+        mb = sparse.sparse_matrices(model).nbytes / 2**20
+        t_nm = median_time(lambda: jf.natural_mode_basis(model, 12), rep)
+        lam_c = jf.lambda_coalescence(model, 0.0)
+        t_aem = median_time(lambda: jf.aeroelastic_modes(model, 6, 0.0,
+                                                         lambda_coalescence=lam_c), rep)
+        t_fb = median_time(lambda: jf.flutter_boundary(model, 0.0, float(case.ca)), rep)
+        print(f"| {mesh} x {mesh} | {model.n_bending} | {t_asm:.2f} | {t_sp:.2f} | {mb:.1f} | "
+              f"{t_nm:.2f} | {t_aem:.2f} | {t_fb:.2f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
