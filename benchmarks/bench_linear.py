@@ -1,13 +1,14 @@
 """The linear layer: flutter boundaries, aeroelastic modes and their cost against the mesh, and
 the undamped boundary beside the Ritz code `panels` (optional: `pip install panels`).
 
-1. `flutter_boundary` (both boundaries, second call) of `isotropic-ss` and `composite-clamped`
-   at 16 × 16, beside `panels` (16 × 16 Ritz terms, the same undamped-coalescence definition,
-   `_panels_reference.py`) and the ratio; each code's distance from its own converged value
-   (jaxflutter: Richardson's estimate from the 16/24/32 meshes; panels: 24 terms).
+1. `flutter_boundary` (both boundaries) of `isotropic-ss` and `composite-clamped` at 16 × 16,
+   beside `panels` (16 × 16 Ritz terms, the undamped coalescence only, `_panels_reference.py`),
+   and the ratio; jaxflutter's per-model caches are emptied before every timed call. Beside
+   them, jaxflutter's Richardson estimate from its 16/24/32 meshes.
 2. 6 AEMs of `composite-clamped` at 24 × 24; λ_cr of `composite-clamped` at 32 × 32.
 3. How each cost grows with the free bending DOF, meshes 8 … 48: assembly, sparse matrices,
-   12 natural modes, 6 AEMs, `flutter_boundary`; and the sparse matrices' memory.
+   12 natural modes, 6 AEMs, `flutter_boundary`; the sparse matrices' memory beside one dense
+   nb × nb matrix.
 
 Run: `.venv/bin/python benchmarks/bench_linear.py [--repeat 3] [--meshes 8,16,24,32,48]`.
 """
@@ -28,8 +29,17 @@ from _timing import median_time  # noqa: E402
 import jaxflutter as jf  # noqa: E402
 from jaxflutter import sparse  # noqa: E402
 from jaxflutter.cases import load_case  # noqa: E402
+from jaxflutter.studies import richardson_estimate  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
+
+
+def _cold(fn):
+    """`fn` with jaxflutter's per-model caches emptied first: every timed call is a cold one."""
+    def run():
+        sparse.clear_caches()
+        return fn()
+    return run
 
 
 def _model(name, mesh):
@@ -40,23 +50,6 @@ def _model(name, mesh):
 def _boundary(name, mesh):
     case, model = _model(name, mesh)
     return jf.flutter_boundary(model, float(case.yaw), float(case.ca))
-
-
-def _richardson(values, meshes):
-    """Extrapolated value from the last three meshes (order from the data)."""
-    (f1, f2, f3), (h1, h2, h3) = values[-3:], [1.0 / m for m in meshes[-3:]]
-    if (f2 - f1) * (f3 - f2) <= 0 or f3 == f2:
-        return f3
-    # Solve (f1 − f2)/(f2 − f3) = (h1^p − h2^p)/(h2^p − h3^p) for p by bisection.
-    import math
-
-    ratio = (f1 - f2) / (f2 - f3)
-    lo, hi = 0.1, 8.0
-    for _ in range(100):
-        p = 0.5 * (lo + hi)
-        r = (h1**p - h2**p) / (h2**p - h3**p)
-        lo, hi = (p, hi) if r < ratio else (lo, p)
-    return f3 - (f2 - f3) * h3**p / (h2**p - h3**p) if math.isfinite(p) else f3
 
 
 def main(argv=None):
@@ -81,10 +74,10 @@ def main(argv=None):
     for name in ("isotropic-ss", "composite-clamped"):
         case, model = _model(name, 16)
         fb = jf.flutter_boundary(model, float(case.yaw), float(case.ca))  # compiles
-        t_ours = median_time(lambda: jf.flutter_boundary(model, float(case.yaw),
-                                                        float(case.ca)), args.repeat)
+        t_ours = median_time(_cold(lambda: jf.flutter_boundary(model, float(case.yaw),
+                                                              float(case.ca))), args.repeat)
         seq = [_boundary(name, m).lambda_coalescence for m in (16, 24, 32)]
-        extrap = _richardson(seq, [16, 24, 32])
+        extrap = richardson_estimate(seq, [16, 24, 32])
         if panels_coalescence is not None:
             lam_p, t_p = panels_coalescence(name, 16)
             row_p = f"{t_p:.2f} | {t_ours / t_p:.2f} | {lam_p:.2f}"
@@ -97,9 +90,11 @@ def main(argv=None):
     print("\n## Goals: 6 AEMs at 24 x 24; lambda_cr at 32 x 32 (composite-clamped)\n")
     case, model24 = _model("composite-clamped", 24)
     lam_c = jf.lambda_coalescence(model24, 0.0)
-    t_aem = median_time(lambda: jf.aeroelastic_modes(model24, 6, 0.0,
-                                                     lambda_coalescence=lam_c), args.repeat)
+    t_aem = median_time(_cold(lambda: jf.aeroelastic_modes(model24, 6, 0.0,
+                                                           lambda_coalescence=lam_c)),
+                        args.repeat)
     _, model32 = _model("composite-clamped", 32)
+    sparse.clear_caches()
     t = time.perf_counter()
     fb32 = jf.flutter_boundary(model32, 0.0, float(case.ca))
     t_cr = time.perf_counter() - t
@@ -108,23 +103,24 @@ def main(argv=None):
           f"(goal 60 s)\n")
 
     print("## Cost against the mesh (composite-clamped; seconds, median of --repeat)\n")
-    print("| mesh | free bending DOF | assemble | sparse matrices | sparse MB | 12 NMs | "
-          "6 AEMs | flutter_boundary |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| mesh | free bending DOF | assemble | sparse matrices | sparse MB | dense MB (one "
+          "nb x nb) | 12 NMs | 6 AEMs (λ_coal given) | flutter_boundary |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for mesh in meshes:
         case, model = _model("composite-clamped", mesh)
         panel = case.panel.with_mesh((mesh, mesh))
         rep = 1 if mesh >= 32 else args.repeat
         t_asm = median_time(lambda: jax.block_until_ready(jf.assemble(panel)), rep)
-        t_sp = median_time(lambda: sparse.sparse_matrices(model), rep)
+        t_sp = median_time(_cold(lambda: sparse.sparse_matrices(model)), rep)
         mb = sparse.sparse_matrices(model).nbytes / 2**20
-        t_nm = median_time(lambda: jf.natural_mode_basis(model, 12), rep)
+        t_nm = median_time(_cold(lambda: jf.natural_mode_basis(model, 12)), rep)
         lam_c = jf.lambda_coalescence(model, 0.0)
-        t_aem = median_time(lambda: jf.aeroelastic_modes(model, 6, 0.0,
-                                                         lambda_coalescence=lam_c), rep)
-        t_fb = median_time(lambda: jf.flutter_boundary(model, 0.0, float(case.ca)), rep)
+        t_aem = median_time(_cold(lambda: jf.aeroelastic_modes(model, 6, 0.0,
+                                                               lambda_coalescence=lam_c)), rep)
+        t_fb = median_time(_cold(lambda: jf.flutter_boundary(model, 0.0, float(case.ca))), rep)
+        dense_mb = model.n_bending**2 * 8 / 2**20
         print(f"| {mesh} x {mesh} | {model.n_bending} | {t_asm:.2f} | {t_sp:.2f} | {mb:.1f} | "
-              f"{t_nm:.2f} | {t_aem:.2f} | {t_fb:.2f} |", flush=True)
+              f"{dense_mb:.0f} | {t_nm:.2f} | {t_aem:.2f} | {t_fb:.2f} |", flush=True)
 
 
 if __name__ == "__main__":

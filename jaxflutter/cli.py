@@ -23,6 +23,7 @@ from .studies import (
     OBJECTIVES,
     compare_layouts,
     control_study,
+    convergence_study,
     flutter_study,
     lambda_max_study,
     lco_study,
@@ -93,6 +94,21 @@ def _emit(args, report: dict, text: str) -> int:
 
 
 def _cmd_flutter(args) -> int:
+    if args.meshes:
+        try:
+            meshes = [int(m) for m in args.meshes.split(",")]
+        except ValueError:
+            raise ValueError(f"--meshes must look like 8,16,24, got {args.meshes!r}") from None
+        r = convergence_study(_case(args), meshes).to_dict()
+        rows = [(m, s["lambda_coalescence"], s["lambda_cr"], s["frequencies_rad_s"])
+                for m, s in zip(r["meshes"], r["studies"])]
+        x = r["extrapolated"]
+        rows.append(("extr", x["lambda_coalescence"], x["lambda_cr"],
+                     [v for k, v in x.items() if k.startswith("frequency")]))
+        return _emit(args, r, "\n".join(
+            [f"case {r['case']}: n x n meshes; lambda_coal, lambda_cr, frequencies (rad/s)"]
+            + [f"{m:>5} {c:12.4f} {cr:12.4f}  " + " ".join(f"{w:9.2f}" for w in f)
+               for m, c, cr, f in rows]))
     r = flutter_study(_case(args)).to_dict()
     i = r["inputs"]
     return _emit(args, r, "\n".join([
@@ -280,7 +296,9 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--layout", help="a TOML layout file (default: the case file's "
                                             "[patches], else the preset's default layout)")
 
-    command("flutter", "linear flutter boundaries", _cmd_flutter, basis=False, plot=False)
+    p = command("flutter", "linear flutter boundaries", _cmd_flutter, basis=False, plot=False)
+    p.add_argument("--meshes", help="N1,N2,...: a mesh convergence study on n x n meshes "
+                                    "(Richardson estimate from the last three)")
     p = command("lco", "one limit-cycle run of the reduced model", _cmd_lco, duration=True)
     p.add_argument("--lam", required=True, help="dynamic pressure lambda")
     p = command("sweep", "LCO amplitude over a range of lambda", _cmd_sweep, duration=True)

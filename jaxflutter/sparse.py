@@ -142,10 +142,18 @@ class SparseMatrices:
 
 def _splu(matrix):
     """SuperLU of a structurally symmetric FE matrix: minimum-degree ordering of A + Aᵀ with
-    pivots preferred on the diagonal (3x less fill and 3x faster solves than the default
-    COLAMD at 32 x 32; backward error ~1e-16 on indefinite complex shifts)."""
-    return spla.splu(sp.csc_array(matrix), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1,
-                     options={"SymmetricMode": True})
+    diagonal pivots (at 32 × 32 a third of the default COLAMD's fill and 3x faster solves; with
+    any threshold pivoting the fill can explode on an indefinite shift, 43 s at 48 × 48). One
+    solve checks the backward error; past 1e-12 the default, pivoting COLAMD LU is used."""
+    a = sp.csc_array(matrix)
+    lu = spla.splu(a, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                   options={"SymmetricMode": True})
+    b = _start_vector(a.shape[0])
+    x = lu.solve(b.astype(lu.U.dtype))
+    scale = abs(a).sum(axis=0).max() * np.abs(x).sum() + np.abs(b).sum()
+    if np.isfinite(x).all() and np.abs(a @ x - b).sum() <= 1e-12 * scale:
+        return lu
+    return spla.splu(a)
 
 
 class _Factorised:
@@ -183,11 +191,15 @@ def model_key(model: FEModel) -> str | None:
     return digest.hexdigest()
 
 
+_CACHES: list = []
+
+
 class _LRU:
-    """A small least-recently-used cache."""
+    """A small least-recently-used cache (every one is emptied by `clear_caches`)."""
 
     def __init__(self, size: int):
         self.size, self.items = size, collections.OrderedDict()
+        _CACHES.append(self)
 
     def get(self, key, make):
         if key is None:
@@ -199,6 +211,13 @@ class _LRU:
         if len(self.items) > self.size:
             self.items.popitem(last=False)
         return value
+
+
+def clear_caches() -> None:
+    """Forget the cached sparse matrices and undamped coalescences (e.g. to time a cold
+    call)."""
+    for cache in _CACHES:
+        cache.items.clear()
 
 
 _MATRICES = _LRU(4)

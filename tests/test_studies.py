@@ -90,3 +90,24 @@ def test_placement_study_is_symmetric_where_the_case_is():
         studies.placement_study(case, "pzt5a", 0.0)
     with pytest.raises(ValueError, match="actuator"):
         studies.placement_study(case, "quartz", 12 / 36)
+
+
+def test_richardson_estimate_recovers_the_limit():
+    meshes = [8, 16, 32]
+    values = [3.0 + 5.0 / m**2 for m in meshes]  # order 2
+    assert jf.studies.richardson_estimate(values, meshes) == pytest.approx(3.0, rel=1e-9)
+    values = [2.0 - 1.0 / m**1.5 for m in meshes]
+    assert jf.studies.richardson_estimate(values, meshes) == pytest.approx(2.0, rel=1e-9)
+    assert jf.studies.richardson_estimate([1.0, 2.0, 1.5], meshes) == 1.5  # not monotone
+
+
+def test_convergence_study_is_a_flutter_study_per_mesh(isotropic_case):
+    study = jf.studies.convergence_study(isotropic_case, (4, 6, 8))
+    assert study.meshes == (4, 6, 8)
+    assert [s.inputs["mesh"] for s in study.studies] == [[4, 4], [6, 6], [8, 8]]
+    lams = [s.boundary.lambda_coalescence for s in study.studies]
+    assert study.extrapolated["lambda_coalescence"] == pytest.approx(
+        jf.studies.richardson_estimate(lams, study.meshes))
+    assert set(study.to_dict()) == {"case", "meshes", "studies", "extrapolated"}
+    with pytest.raises(ValueError, match="meshes"):
+        jf.studies.convergence_study(isotropic_case, (8, 4, 16))

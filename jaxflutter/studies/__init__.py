@@ -2,7 +2,8 @@
 `PatchLayout`, weights, settings), returns a frozen result with `to_dict()`, prints nothing
 and writes files only where a checkpoint path is given.
 
-- `flutter_study`: both linear flutter boundaries and the in-vacuo frequencies of a case.
+- `flutter_study`: both linear flutter boundaries and the in-vacuo frequencies of a case;
+  `convergence_study` the same on a sequence of meshes with Richardson estimates.
 - `lco_study`: one limit-cycle run of a case's reduced model.
 - `placement_study`: NFCG/NKFEG maps and the layout they select.
 - `patched_reduced_model`: a case with a layout on — FE model and reduced model.
@@ -18,8 +19,11 @@ from ._compare import design_settings as design_settings
 from ._compare import refine_start as refine_start
 from ._control import ControlStudy as ControlStudy
 from ._control import control_study as control_study
+from ._flutter import ConvergenceStudy as ConvergenceStudy
 from ._flutter import FlutterStudy as FlutterStudy
+from ._flutter import convergence_study as convergence_study
 from ._flutter import flutter_study as flutter_study
+from ._flutter import richardson_estimate as richardson_estimate
 from ._lambda_max import LambdaMaxStudy as LambdaMaxStudy
 from ._lambda_max import lambda_max_study as lambda_max_study
 from ._lco import LCOStudy as LCOStudy
