@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import flutter, sparse
+from ._checks import check_nonnegative
 from .assembly import FEModel
 from .element import aerodynamic_matrices
 
@@ -182,6 +183,6 @@ def lambda_cr(model: FEModel, yaw_deg: float = 0.0, ca: float = 0.0):
 
     **Returns:** a JAX scalar.
     """
-    flutter.check_nonnegative("ca", ca)
+    check_nonnegative("ca", ca)
     return _lambda_cr(model, jnp.asarray(yaw_deg, dtype=float),
                               jnp.asarray(ca, dtype=float))
