@@ -30,7 +30,7 @@ import numpy as np
 
 from . import flutter, sparse
 from ._checks import check_nonnegative
-from .assembly import FEModel
+from .assembly import FEModel, _element_rows
 from .element import aerodynamic_matrices
 
 #: Newton steps on Re s(λ) = 0 after the search (quadratic convergence: 2–3 are used). They
@@ -104,13 +104,6 @@ def critical_eigenpair(model: FEModel, yaw_deg: float = 0.0, ca: float = 0.0):
     return (lam, s, *_null_vectors(sm, lam, yaw, ca, s))
 
 
-def _element_vectors(model: FEModel, v, dofs, free, n_full):
-    """A free-DOF vector (n,) → per-element (nelem, d), zeros on constrained DOF."""
-    index = jnp.full(n_full, free.shape[0]).at[free].set(jnp.arange(free.shape[0]))
-    padded = jnp.concatenate([v, jnp.zeros(1, dtype=v.dtype)])
-    return padded[index[dofs]]
-
-
 @eqx.filter_jit
 def _form_derivatives(model, yaw_deg, ca, lam, s, vectors, tangents):
     """d(ψᵀQφ) along the tangents of (model, yaw, ca), and ∂/∂λ, ∂/∂s (compiled once)."""
@@ -127,15 +120,13 @@ def _quadratic_form(model: FEModel, yaw_deg, ca, lam, s, phi, psi, u_phi, u_psi)
     """ψᵀ Q(s; λ) φ with the in-plane responses held fixed, from the element matrices (its
     derivative with respect to anything the model depends on is ψᵀ dQ φ)."""
     aero = aerodynamic_matrices(model.basis)
-    nb_full = model.n_full_bending
+    bdofs, mdofs = model.element_free_dofs
 
     def bending(v):
-        return _element_vectors(model, v, model.element_bending_dofs, model.free_bending,
-                                nb_full)
+        return _element_rows(v, bdofs)
 
     def inplane(v):
-        return _element_vectors(model, v, model.element_inplane_dofs, model.free_inplane,
-                                nb_full // 2)
+        return _element_rows(v, mdofs)
 
     pe, qe = bending(phi), bending(psi)
     ue, we = inplane(u_phi), inplane(u_psi)
