@@ -17,9 +17,9 @@ $(STAMP): $(BIN)/python pyproject.toml
 demo: $(STAMP)
 	$(BIN)/jaxflutter reproduce --out reproduce-out
 
-# One xdist worker per usable core, whole files per worker (module fixtures built once);
-# each worker pins itself to its share of the cores (tests/conftest.py).
-PYTEST := $(BIN)/python -m pytest -q -n $(shell nproc) --dist loadfile
+# One xdist worker per usable core, each test module on one worker (module fixtures built once),
+# the longest first (tests/conftest.py); each worker pins itself to its share of the cores.
+PYTEST := $(BIN)/python -m pytest -q -n $(shell nproc) --dist loadgroup --no-loadscope-reorder
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

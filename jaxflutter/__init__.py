@@ -138,6 +138,7 @@ from .simulate import (  # noqa: E402
     LCOSettings as LCOSettings,
     Trajectory as Trajectory,
     lco_response as lco_response,
+    lco_transient as lco_transient,
     limit_cycle as limit_cycle,
     simulate as simulate,
 )

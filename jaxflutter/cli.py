@@ -14,21 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
+from . import studies
 from ._checks import check_positive_integer
 from .cases import CASES, Case, build_reduced_model, load_case
 from .control import ROBUST_PHASES, ClosedLoopNoise
 from .io import read_layout, write_layout
-from .simulate import LCOSettings, check_lco_inputs, simulate
-from .studies import (
-    OBJECTIVES,
-    compare_layouts,
-    control_study,
-    convergence_study,
-    flutter_study,
-    lambda_max_study,
-    lco_study,
-    placement_study,
-)
+from .simulate import LCOSettings, check_lco_inputs, lco_transient
 from .sweep import lco_sweep
 
 
@@ -43,13 +34,17 @@ def _parse_mesh(text: str) -> tuple[int, int]:
     return nx, ny
 
 
-def _parse_float(name: str, text: str) -> float:
+def _parse_float(name: str, text: str | None, minimum: float = -math.inf) -> float | None:
+    if text is None:  # an optional flag not given
+        return None
     try:
         value = float(text)
     except ValueError:
         value = math.nan
     if not math.isfinite(value):
         raise ValueError(f"{name} must be a finite number, got {text!r}")
+    if value < minimum:
+        raise ValueError(f"{name} must be >= {minimum:g}, got {value:g}")
     return value
 
 
@@ -66,14 +61,9 @@ def _parse_lam_range(text: str) -> np.ndarray:
 
 
 def _case(args) -> Case:
-    case = load_case(args.case)
-    if getattr(args, "mesh", None) is not None:
-        case = case.replace(mesh=_parse_mesh(args.mesh))
-    if getattr(args, "yaw", None) is not None:
-        case = case.replace(yaw=_parse_float("--yaw", args.yaw))
-    if getattr(args, "basis", None) is not None:
-        case = case.replace(basis=args.basis)
-    return case
+    return load_case(args.case).replace(  # None: the case's own
+        mesh=None if args.mesh is None else _parse_mesh(args.mesh),
+        yaw=_parse_float("--yaw", args.yaw), basis=getattr(args, "basis", None))
 
 
 def _settings(args) -> LCOSettings:
@@ -88,6 +78,12 @@ def _layout(args, case: Case):
                                                         args.actuator)
 
 
+def _plotting():
+    from . import plotting  # matplotlib: the `plot` extra, imported only for a figure
+
+    return plotting
+
+
 def _emit(args, report: dict, text: str) -> int:
     print(json.dumps(report, indent=2) if args.json else text)
     return 0
@@ -99,17 +95,17 @@ def _cmd_flutter(args) -> int:
             meshes = [int(m) for m in args.meshes.split(",")]
         except ValueError:
             raise ValueError(f"--meshes must look like 8,16,24, got {args.meshes!r}") from None
-        r = convergence_study(_case(args), meshes).to_dict()
-        rows = [(m, s["lambda_coalescence"], s["lambda_cr"], s["frequencies_rad_s"])
-                for m, s in zip(r["meshes"], r["studies"])]
+        r = studies.convergence_study(_case(args), meshes).to_dict()
         x = r["extrapolated"]
-        rows.append(("extr", x["lambda_coalescence"], x["lambda_cr"],
-                     [v for k, v in x.items() if k.startswith("frequency")]))
+        rows = [(m, s["lambda_coalescence"], s["lambda_cr"], s["frequencies_rad_s"])
+                for m, s in zip(r["meshes"], r["studies"])] + [
+            ("extr", x["lambda_coalescence"], x["lambda_cr"],
+             [v for k, v in x.items() if k.startswith("frequency")])]
         return _emit(args, r, "\n".join(
             [f"case {r['case']}: n x n meshes; lambda_coal, lambda_cr, frequencies (rad/s)"]
             + [f"{m:>5} {c:12.4f} {cr:12.4f}  " + " ".join(f"{w:9.2f}" for w in f)
                for m, c, cr, f in rows]))
-    r = flutter_study(_case(args)).to_dict()
+    r = studies.flutter_study(_case(args)).to_dict()
     i = r["inputs"]
     return _emit(args, r, "\n".join([
         f"case {r['case']}: {i['a']:g} x {i['b']:g}, {i['boundary']}, mesh {i['mesh'][0]}x"
@@ -123,17 +119,12 @@ def _cmd_flutter(args) -> int:
 
 def _cmd_lco(args) -> int:
     case, settings = _case(args), _settings(args)
-    study = lco_study(case, _parse_float("--lam", args.lam), settings)
+    study = studies.lco_study(case, _parse_float("--lam", args.lam), settings)
     r, rom, lam, report = study.response, study.rom, study.lam, study.to_dict()
     if args.plot:
-        from .plotting import plot_lco
-
-        x0 = np.zeros(2 * rom.size)
-        x0[0] = settings.initial_deflection
-        history = simulate(rom, x0, np.linspace(0.0, settings.duration, 8000), lam,
-                           float(case.yaw), float(case.ca), settings)
-        report["plot"] = str(plot_lco(rom, history, r, args.plot, f"{case.name}, {case.basis}, "
-                                      f"λ = {lam:g}: {r.status_name}"))
+        history = lco_transient(rom, lam, float(case.yaw), float(case.ca), settings)
+        report["plot"] = str(_plotting().plot_lco(rom, history, r, args.plot, f"{case.name}, "
+                                                  f"{case.basis}, λ = {lam:g}: {r.status_name}"))
     text = [f"case {case.name}, basis {case.basis}, lambda {lam:g}: status {r.status_name}"]
     if report["w_max_over_h"] is not None:
         freq = report["frequency_rad_s"]
@@ -153,12 +144,9 @@ def _cmd_sweep(args) -> int:
                     progress=not args.json, inputs=case.inputs(), devices=args.devices,
                     shared_steps=not args.own_steps)
     if args.plot:
-        from .plotting import plot_sweep
-
-        plot_sweep({f"{case.basis}": res}, args.plot, f"{case.name}: LCO amplitude")
+        _plotting().plot_sweep({f"{case.basis}": res}, args.plot, f"{case.name}: LCO amplitude")
     rows = res.rows()
     fmt = lambda v: f"{'-':>12}" if v is None else f"{v:12.6f}"  # noqa: E731
-
     text = [f"case {case.name}, basis {case.basis}",
             f"{'lambda':>12} {'W_max/h':>12} {'panel':>12} {'freq rad/s':>12}  status"]
     text += [f"{r['lam']:12.4f} {fmt(r['w_max_over_h'])} {fmt(r['w_max_over_h_panel'])} "
@@ -168,20 +156,16 @@ def _cmd_sweep(args) -> int:
 
 def _cmd_control(args) -> int:
     case = _case(args)
-    sigma = [_parse_float(flag, text) for flag, text in (
+    sigma = [_parse_float(flag, text, minimum=0.0) for flag, text in (
         ("--process-noise", args.process_noise), ("--measurement-noise", args.measurement_noise))]
-    for flag, value in zip(("--process-noise", "--measurement-noise"), sigma):
-        if value < 0:
-            raise ValueError(f"{flag} must be >= 0, got {value:g}")
     noise = ClosedLoopNoise(args.seed, *sigma) if any(s > 0 for s in sigma) else None
-    study = control_study(case, _parse_float("--lam", args.lam), _layout(args, case),
+    study = studies.control_study(case, _parse_float("--lam", args.lam), _layout(args, case),
                           actuator=args.actuator, settings=_settings(args), noise=noise)
     r = study.to_dict()
     if args.plot:
-        from .plotting import plot_control
-
-        r["plot"] = str(plot_control(study.response, study.v_max, args.plot, f"{case.name}, "
-                                     f"{args.actuator}, λ = {r['lam']:g}: {r['status']}"))
+        r["plot"] = str(_plotting().plot_control(study.response, study.v_max, args.plot,
+                                                 f"{case.name}, {args.actuator}, "
+                                                 f"λ = {r['lam']:g}: {r['status']}"))
     text = [f"case {case.name}, {args.actuator} ({r['area_fraction']:.1%} of the area, "
             f"{r['actuator_channels']} voltage channels), lambda {r['lam']:g}: {r['status']}",
             f"W_max/h open loop {r['w_max_over_h_open_loop']:.4f} -> controlled "
@@ -196,9 +180,9 @@ def _cmd_control(args) -> int:
 
 def _cmd_lambda_max(args) -> int:
     case = _case(args)
-    design = None if args.design_lam is None else _parse_float("--design-lam", args.design_lam)
-    study = lambda_max_study(case, _layout(args, case), actuator=args.actuator,
-                             design_lam=design, check_points=args.check,
+    study = studies.lambda_max_study(case, _layout(args, case), actuator=args.actuator,
+                             design_lam=_parse_float("--design-lam", args.design_lam),
+                             check_points=args.check,
                              switch_on_phases=args.phases)
     r = study.to_dict()
     return _emit(args, r, f"case {case.name}, {args.actuator}: lambda_cr {r['lambda_cr']:.2f}, "
@@ -208,9 +192,8 @@ def _cmd_lambda_max(args) -> int:
 
 def _cmd_placement(args) -> int:
     case = _case(args)
-    lam = None if args.lam is None else _parse_float("--lam", args.lam)
-    study = placement_study(case, args.actuator, _parse_float("--area", args.area), lam,
-                            False if args.asymmetric else None)
+    study = studies.placement_study(case, args.actuator, _parse_float("--area", args.area),
+                            _parse_float("--lam", args.lam), False if args.asymmetric else None)
     r = study.to_dict()
     text = [f"case {case.name}, {args.actuator}, design lambda {r['design_lam']:.2f}: "
             f"{r['elements']} elements ({r['area_fraction']:.1%})"]
@@ -221,11 +204,9 @@ def _cmd_placement(args) -> int:
         r["out"] = str(write_layout(args.out, study.layout))
         text.append(f"layout written to {args.out}")
     if args.plot:
-        from .plotting import plot_placement
-
-        r["plot"] = str(plot_placement(case.panel.mesh, study.nfcg, study.nkfeg, study.layout,
-                                       args.plot, f"{case.name}, {args.actuator}, design λ = "
-                                       f"{r['design_lam']:.0f}"))
+        r["plot"] = str(_plotting().plot_placement(
+            case.panel.mesh, study.nfcg, study.nkfeg, study.layout, args.plot,
+            f"{case.name}, {args.actuator}, design λ = {r['design_lam']:.0f}"))
     return _emit(args, r, "\n".join(text))
 
 
@@ -234,7 +215,7 @@ def _cmd_optimize(args) -> int:
     check_positive_integer("--steps", args.steps)
     fractions = tuple(_parse_float("--design-fractions", f)
                       for f in args.design_fractions.split(","))
-    study = compare_layouts(
+    study = studies.compare_layouts(
         case, args.actuator, _parse_float("--area", args.area), args.steps,
         actuation_ramp=args.ramp, ramp_continuation=args.ramp_continuation,
         design_fractions=fractions, objective=args.objective, switch_on_phases=args.phases,
@@ -244,10 +225,8 @@ def _cmd_optimize(args) -> int:
     if args.out:
         r["out"] = str(write_layout(args.out, study.optimized.patched.layout))
     if args.plot:
-        from .plotting import plot_optimized_layout
-
         gain_norm = np.asarray(study.gain_norm.patched.layout.actuator_channel) >= 0
-        r["plot"] = str(plot_optimized_layout(
+        r["plot"] = str(_plotting().plot_optimized_layout(
             case.panel.mesh, study.descent.density, study.binary, gain_norm,
             study.space.sensors.covered, args.plot, f"{case.name}, {args.actuator}"))
     return _emit(args, r, f"case {case.name}, {args.actuator}, {r['actuator_elements']} "
@@ -273,9 +252,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     case_help = f"a preset ({', '.join(CASES)}) or a TOML case file"
 
-    def command(name, help, func, *, basis=True, duration=False, plot=True):
+    def command(name, help, func, *, basis=True, duration=False, plot=True, lam=None):
         p = sub.add_parser(name, help=help)
         p.add_argument("case", help=case_help)
+        if lam:
+            p.add_argument("--lam", required=True, help=lam)
         p.add_argument("--mesh", help="elements along x and y, e.g. 12x12")
         p.add_argument("--yaw", help="flow yaw angle in degrees (from x toward y)")
         if basis:
@@ -299,16 +280,15 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("flutter", "linear flutter boundaries", _cmd_flutter, basis=False, plot=False)
     p.add_argument("--meshes", help="N1,N2,...: a mesh convergence study on n x n meshes "
                                     "(Richardson estimate from the last three)")
-    p = command("lco", "one limit-cycle run of the reduced model", _cmd_lco, duration=True)
-    p.add_argument("--lam", required=True, help="dynamic pressure lambda")
-    p = command("sweep", "LCO amplitude over a range of lambda", _cmd_sweep, duration=True)
-    p.add_argument("--lam", required=True, help="START:STOP:N (N points, both ends included)")
+    command("lco", "one limit-cycle run of the reduced model", _cmd_lco, duration=True,
+            lam="dynamic pressure lambda")
+    p = command("sweep", "LCO amplitude over a range of lambda", _cmd_sweep, duration=True,
+                lam="START:STOP:N (N points, both ends included)")
     p.add_argument("--out", help="a .npz file: written as chunks finish, resumed if present")
     p.add_argument("--devices", type=int, help="shard the sweep over this many devices")
     p.add_argument("--own-steps", action="store_true", help="each shard its own steps")
     p = command("control", "LQR + EKF suppression of the LCO with piezo patches", _cmd_control,
-                duration=True)
-    p.add_argument("--lam", required=True, help="dynamic pressure lambda")
+                duration=True, lam="dynamic pressure lambda")
     actuator(p)
     p.add_argument("--process-noise", default="0", help="on the modal accelerations, /sqrt(tau)")
     p.add_argument("--measurement-noise", default="0", help="on the charges, in units of R_e")
@@ -336,7 +316,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ramp-continuation", action="store_true", help="grow Q from 0")
     p.add_argument("--design-fractions", default="0.9", help="of the gain-norm lambda_max")
     p.add_argument("--phases", type=int, default=1, help="objective over K switch-on phases")
-    p.add_argument("--objective", choices=OBJECTIVES, default="cost")
+    p.add_argument("--objective", choices=studies.OBJECTIVES, default="cost")
     p.add_argument("--swap-rounds", type=int, default=0,
                    help=f"refine by N rounds of swaps judged by the {ROBUST_PHASES}-phase "
                         "lambda_max")

@@ -236,8 +236,10 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
     R_e_inv = jnp.linalg.inv(R_e)
     m = 2 * n
 
+    matrices = rom.flight_matrices(lam, yaw_deg, ca)
+
     def plant(x, u):
-        return rom.state_derivative(x, lam, yaw_deg, ca, u)
+        return rom.derivative_at(matrices, x, u)
 
     controller = diffrax.PIDController(rtol=open_loop.rtol, atol=open_loop.atol,
                                        norm=optx.max_norm)

@@ -37,7 +37,7 @@ from .rom import (
     natural_mode_basis,
     reduced_model,
 )
-from .simulate import LCOSettings, limit_cycle, simulate
+from .simulate import LCOSettings, lco_transient, limit_cycle
 from .studies import (
     compare_layouts,
     control_study,
@@ -152,10 +152,7 @@ def _isotropic_lco_study(out: Path, quick: bool, lam_c: float) -> tuple[dict, li
     aem1 = rom2.shapes()[:, 0]
     mac = float((aem1 @ model.mass @ lco_shape) ** 2
                 / ((aem1 @ model.mass @ aem1) * (lco_shape @ model.mass @ lco_shape)))
-    x0 = np.zeros(2 * rom2.size)
-    x0[0] = settings.initial_deflection
-    history = simulate(rom2, x0, np.linspace(0.0, settings.duration, 8000), 800.0, yaw, ca,
-                       settings)
+    history = lco_transient(rom2, 800.0, yaw, ca, settings)
     plot_lco(rom2, history, r800, out / "fig3_lco_800.png",
              f"isotropic-ss, 2 AEMs, λ = 800: W_max/h = {float(r800.w_max_over_h):.4f}")
 

@@ -125,16 +125,17 @@ def _solve(rom: ReducedModel, x0: Float[Array, "B 2n"], ts: Float[Array, " T"], 
     """
     n = rom.size
     bound = settings.divergence_bound
-    field = jax.vmap(rom.state_derivative, in_axes=(0, 0, 0, None))
+    # Each member's linear matrices once, not at every stage of every step.
+    matrices = jax.vmap(rom.flight_matrices, in_axes=(0, 0, None))(lams, yaws, ca)
+    field = jax.vmap(rom.derivative_at)
 
-    def vector_field(t, x, args):
-        lams, yaws, ca = args
+    def vector_field(t, x, matrices):
         alive = jnp.max(jnp.abs(x[:, :n]), axis=1) < bound
-        return jnp.where(alive[:, None], field(x, lams, yaws, ca), 0.0)
+        return jnp.where(alive[:, None], field(matrices, x), 0.0)
 
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field), diffrax.Dopri8(), t0=0.0, t1=ts[-1], dt0=None,
-        y0=x0, args=(lams, yaws, ca), saveat=diffrax.SaveAt(ts=ts),
+        y0=x0, args=matrices, saveat=diffrax.SaveAt(ts=ts),
         stepsize_controller=diffrax.PIDController(rtol=settings.rtol, atol=settings.atol,
                                                   norm=optx.max_norm),
         max_steps=settings.max_steps, throw=False)
@@ -166,6 +167,16 @@ def simulate(rom: ReducedModel, x0: Float[Array, " 2n"], ts: Float[Array, " T"],
     ys = ys[:, 0]
     failed, _ = _member_failure(ys, result, settings.divergence_bound, n)
     return Trajectory(ts, ys[:, :n], ys[:, n:], ~failed)
+
+
+def lco_transient(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0,
+                  settings: LCOSettings = LCOSettings(), samples: int = 8000) -> Trajectory:
+    """The whole open-loop run that `lco_response` measures the end of (from
+    `settings.initial_deflection` in mode 1), at `samples` times over [0, `settings.duration`]
+    (τ): the history a figure shows."""
+    x0 = jnp.zeros(2 * rom.size).at[0].set(settings.initial_deflection)
+    return simulate(rom, x0, jnp.linspace(0.0, settings.duration, samples), lam, yaw_deg, ca,
+                    settings)
 
 
 def _zero_crossing_frequency(ts, w):

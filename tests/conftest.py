@@ -34,6 +34,41 @@ jax.config.update("jax_compilation_cache_dir", JIT_CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.3)
 
 
+#: Seconds per test module, one core each (`pytest -n 2 --durations=0`, 2026-12-16), and per
+#: example (each example is its own unit of work). The xdist scheduler (`--dist loadgroup`,
+#: Makefile) hands out units in collection order, so the longest go first and no long module is
+#: left running alone at the end; re-measure when a module's cost changes a lot.
+SECONDS = {"test_control": 312, "test_design": 296, "test_refine": 224, "test_reproduce": 152,
+           "test_cli": 111, "test_sharding": 90, "test_rom": 67, "test_nonlinear": 59,
+           "test_simulate": 58, "test_sparse": 35, "test_riccati": 34, "test_sensitivity": 33,
+           "test_element": 32, "test_outcome": 25, "test_piezo": 18, "test_flutter": 17,
+           "test_studies": 14, "test_modes": 10, "test_placement": 10,
+           "layout_optimisation.py": 132, "yawed_flow.py": 34, "ply_tailoring.py": 24,
+           "closed_loop.py": 17, "flutter_boundary.py": 14, "lco_sweep.py": 12}
+#: Modules that share a session fixture run on the same worker, so that it is built once:
+#: `design_space_6` (design, refine), `patched` and `controlled_rom` (control, piezo).
+SAME_WORKER = {"test_refine": "test_design", "test_piezo": "test_control"}
+
+
+def _unit(item) -> str:
+    """The unit of work an item belongs to: its module (module fixtures are built once), or
+    the example it runs."""
+    module = item.path.stem
+    if module == "test_examples" and hasattr(item, "callspec"):
+        return item.callspec.params["script"]
+    return SAME_WORKER.get(module, module)
+
+
+def pytest_collection_modifyitems(config, items):
+    cost = {}
+    for unit, seconds in SECONDS.items():
+        unit = SAME_WORKER.get(unit, unit)
+        cost[unit] = cost.get(unit, 0) + seconds
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(_unit(item)))
+    items.sort(key=lambda item: -cost.get(_unit(item), 0))  # stable: order within a unit kept
+
+
 def pytest_sessionfinish(session, exitstatus):
     if OWN_CACHE:
         shutil.rmtree(JIT_CACHE, ignore_errors=True)

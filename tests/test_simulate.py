@@ -31,6 +31,12 @@ def test_flat_below_and_lco_above_the_critical_pressure(aem2_8, lcr):
     assert 0.9 < float(above.w_max_over_h) < 1.3  # paper Fig. 2: about 1.1 at λ = 800
     assert float(above.w_max_over_h_panel) >= float(above.w_max_over_h) - 1e-12
     np.testing.assert_allclose(float(jnp.sum(above.participation)), 1.0, rtol=1e-12)
+    # The transient a figure shows is the run `limit_cycle` measured: it starts at the settings'
+    # initial deflection and ends in the measured window's last state.
+    history = jf.lco_transient(aem2_8, 800.0, 0.0, CA, samples=500)
+    assert bool(history.success) and history.q.shape == (500, 2)
+    np.testing.assert_allclose(history.q[0], [jf.LCOSettings().initial_deflection, 0.0])
+    np.testing.assert_allclose(history.q[-1], above.window.q[-1], rtol=1e-7, atol=1e-9)
 
 
 def test_supercritical_hopf_amplitude_grows_like_sqrt(aem2_8, lcr):
