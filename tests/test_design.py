@@ -102,6 +102,7 @@ def test_fixed_step_loop_matches_the_adaptive_solution(space):
                                np.sqrt(np.mean(np.asarray(fixed.w)[late] ** 2)), rtol=1e-10)
 
 
+@pytest.mark.slow
 def test_actuation_ramp_scales_authority_not_mass(space):
     """RAMP q: actuation ∝ ρ / (1 + q (1 − ρ)), mass and stiffness ∝ ρ; 0/1 layouts unchanged."""
     ramped = dataclasses.replace(space, actuation_ramp=3.0)
@@ -175,6 +176,7 @@ def _layout_data(space, binary, material):
             "sensors": [[[4, 2], [4, 3]]]}
 
 
+@pytest.mark.slow
 def test_a_binary_design_is_a_patch_layout(space):
     """`DesignSpace.layout`: a 0/1 design as the layout file would give it (an empty channel
     dropped, the next renumbered), and the same physics: the panel, actuation and sensing the
@@ -359,6 +361,7 @@ def test_checkpoint_is_atomic_and_a_damaged_one_is_discarded(tmp_path):
         design._descend(_quadratic, x0, lambda x: x, settings, path, "k", False, "toy")
 
 
+@pytest.mark.slow
 def test_optimizers_run_projected_descent_and_resume(space, tmp_path, monkeypatch):
     """`optimize_layout` and `optimize_gains` with an optax optimiser, on a stand-in loss (a
     quadratic bowl, for speed: the closed-loop loss's gradients are tested above). Gradient
@@ -411,6 +414,7 @@ def test_bad_settings(kwargs, field):
         design.OptimizeSettings(**kwargs)
 
 
+@pytest.mark.slow  # its design space takes 40 s to build
 @pytest.mark.parametrize("area", [0.0, 1.0, -0.2, 0.01])
 def test_bad_area_budget(space, area):
     with pytest.raises(ValueError, match="area budget"):

@@ -10,8 +10,8 @@ EXAMPLES = Path(__file__).parent.parent / "examples"
 
 
 @pytest.mark.parametrize("script, args, expect", [
-    ("flutter_boundary.py", ["4"], "lambda_cr"),
-    ("lco_sweep.py", ["6", "8"], "W_max/h"),
+    pytest.param("flutter_boundary.py", ["4"], "lambda_cr", marks=pytest.mark.slow),
+    pytest.param("lco_sweep.py", ["6", "8"], "W_max/h", marks=pytest.mark.slow),
     pytest.param("yawed_flow.py", ["6", "aem:2@0,2@90,1@45"], "multi-yaw basis",
                  marks=pytest.mark.slow),
     pytest.param("closed_loop.py", ["1400"], "suppressed: True", marks=pytest.mark.slow),

@@ -14,6 +14,7 @@ from jaxflutter.piezo import patch_layout
 CA = 0.01
 
 
+@pytest.mark.slow
 def test_state_space_for_python_control(controlled_rom):
     rom = controlled_rom
     lam = 1000.0

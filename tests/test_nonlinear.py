@@ -93,6 +93,7 @@ def test_condensation_is_exact(unsymmetric):
                                atol=1e-5 * np.abs(K_c @ small).max())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("which", ["symmetric", "unsymmetric"])
 def test_modal_tensors_are_exact_and_derive_from_the_reduced_potential(which, request):
     m = request.getfixturevalue(which)
@@ -119,6 +120,7 @@ def test_modal_tensors_are_exact_and_derive_from_the_reduced_potential(which, re
             np.testing.assert_allclose(Q, Q.transpose(perm), atol=1e-9 * np.abs(Q).max())
 
 
+@pytest.mark.slow
 def test_linear_modal_stiffness_and_modes_use_the_condensed_stiffness(unsymmetric):
     m = unsymmetric
     K_c = np.asarray(m.bending - m.coupling @ np.linalg.solve(m.membrane, m.coupling.T))

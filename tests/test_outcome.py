@@ -59,6 +59,7 @@ def test_an_event_ends_a_diffrax_solve_with_event_occurred():
     assert np.log(100.0) <= float(sol.ts[-1]) < 10.0  # stopped at the step past e^t = 100
 
 
+@pytest.mark.slow
 def test_runs_are_named_by_how_they_ended(aem2_8):
     """Below λ_cr the panel is flat; above it the LCO (W/h ≈ 1.07 at λ = 800) crosses a
     divergence bound of 0.3 (diverged, measures NaN) while the flat run beside it in the same

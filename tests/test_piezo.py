@@ -143,6 +143,7 @@ def test_patches_raise_the_flutter_boundary(patched):
     assert 560.0 < fb.lambda_cr < 640.0  # bare 514.9; the paper's own layout: 512 → 612
 
 
+@pytest.mark.slow
 def test_reduced_model_inputs_and_outputs(patched):
     case, layout, model = patched
     kbp = piezo.actuator_coupling(model, layout)

@@ -25,7 +25,9 @@ def _scipy_gain(A, B, Q, R):
     return np.linalg.solve(R, B.T @ scipy.linalg.solve_continuous_are(A, B, Q, R))
 
 
-@pytest.mark.parametrize("n, k, seed", [(2, 1, 0), (4, 2, 1), (8, 3, 2), (14, 7, 3)])
+@pytest.mark.parametrize("n, k, seed", [(2, 1, 0), (4, 2, 1),  # each size compiles anew
+                                        pytest.param(8, 3, 2, marks=pytest.mark.slow),
+                                        pytest.param(14, 7, 3, marks=pytest.mark.slow)])
 def test_lqr_gain_matches_scipy(n, k, seed):
     A, B, Q, R = _system(np.random.default_rng(seed), n, k)
     P = np.asarray(solve_continuous_are(A, B, Q, R))
@@ -59,6 +61,7 @@ def test_lyapunov_matches_scipy():
                                scipy.linalg.solve_continuous_lyapunov(A, C), atol=1e-12)
 
 
+@pytest.mark.slow
 def test_lqr_gradient_matches_central_differences():
     rng = np.random.default_rng(5)
     A, B, Q, R = _system(rng, 4, 2)

@@ -140,6 +140,7 @@ def test_deflection_matrix_interpolates_exactly(isotropic_8):
         jf.deflection_matrix(m, [[a + 1.0, 0.0]])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("which", ["isotropic", "unsymmetric"])
 def test_reduced_force_equals_the_projected_fe_force(which, aem2_8, request):
     if which == "isotropic":

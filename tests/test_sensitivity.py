@@ -26,6 +26,7 @@ def test_value_is_the_flutter_boundary(composite_8):
     assert lam == pytest.approx(jf.flutter_boundary(composite_8, 0.0, 0.01).lambda_cr, rel=1e-7)
 
 
+@pytest.mark.slow
 def test_ply_angle_derivative_matches_central_differences():
     def f(theta):
         return jf.lambda_cr(jf.assemble(_clamped(theta)), 0.0, 0.01)
@@ -34,6 +35,7 @@ def test_ply_angle_derivative_matches_central_differences():
     assert grad == pytest.approx(_central(f, 40.0, 1e-3), rel=1e-5)
 
 
+@pytest.mark.slow
 def test_patch_density_and_yaw_derivatives_match_central_differences():
     """A bonded PZT5A pair on one side of the clamped panel: B ≠ 0 there, so the in-plane
     condensation's derivative is part of it."""

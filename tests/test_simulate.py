@@ -39,6 +39,7 @@ def test_flat_below_and_lco_above_the_critical_pressure(aem2_8, lcr):
     np.testing.assert_allclose(history.q[-1], above.window.q[-1], rtol=1e-7, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_supercritical_hopf_amplitude_grows_like_sqrt(aem2_8, lcr):
     deltas = np.array([0.005, 0.01, 0.02, 0.04])
     lams = lcr * (1 + deltas)
@@ -54,6 +55,7 @@ def test_supercritical_hopf_amplitude_grows_like_sqrt(aem2_8, lcr):
     assert np.all(np.diff(res.frequency_rad_s) > 0)  # hardening: the frequency rises
 
 
+@pytest.mark.slow
 def test_sweep_equals_single_runs_and_resumes(aem2_8, tmp_path, monkeypatch):
     lams = np.array([600.0, 700.0, 900.0, 1000.0])
     out = tmp_path / "sweep.npz"

@@ -79,6 +79,7 @@ def test_flutter_study_is_the_flutter_boundary_with_its_inputs():
         study.case = "other"
 
 
+@pytest.mark.slow
 def test_placement_study_is_symmetric_where_the_case_is():
     case = load_case("isotropic-ss").replace(mesh=(6, 6))
     study = studies.placement_study(case, "pzt5a", 12 / 36)
