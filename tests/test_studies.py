@@ -42,6 +42,13 @@ def test_atomic_write_keeps_the_old_file_when_the_write_fails(tmp_path, monkeypa
     assert sorted(p.name for p in tmp_path.iterdir()) == ["result.json"]  # no temporary left
 
 
+def test_atomic_write_gives_the_mode_a_plain_write_would(tmp_path):
+    plain = tmp_path / "plain.txt"
+    plain.write_text("x")
+    written = io.atomic_write_text(tmp_path / "atomic.txt", "x")
+    assert (written.stat().st_mode & 0o777) == (plain.stat().st_mode & 0o777)
+
+
 def test_fingerprint_is_canonical():
     a = io.fingerprint({"case": {"a": 1.0, "mesh": [8, 8]}, "area": 0.153})
     assert a == io.fingerprint({"area": 0.153, "case": {"mesh": [8, 8], "a": 1.0}})
