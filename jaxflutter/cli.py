@@ -160,7 +160,7 @@ def _cmd_control(args) -> int:
         ("--process-noise", args.process_noise), ("--measurement-noise", args.measurement_noise))]
     noise = ClosedLoopNoise(args.seed, *sigma) if any(s > 0 for s in sigma) else None
     study = studies.control_study(case, _parse_float("--lam", args.lam), _layout(args, case),
-                          actuator=args.actuator, settings=_settings(args), noise=noise)
+                                  actuator=args.actuator, settings=_settings(args), noise=noise)
     r = study.to_dict()
     if args.plot:
         r["plot"] = str(_plotting().plot_control(study.response, study.v_max, args.plot,
@@ -180,10 +180,9 @@ def _cmd_control(args) -> int:
 
 def _cmd_lambda_max(args) -> int:
     case = _case(args)
-    study = studies.lambda_max_study(case, _layout(args, case), actuator=args.actuator,
-                             design_lam=_parse_float("--design-lam", args.design_lam),
-                             check_points=args.check,
-                             switch_on_phases=args.phases)
+    study = studies.lambda_max_study(
+        case, _layout(args, case), actuator=args.actuator, check_points=args.check,
+        design_lam=_parse_float("--design-lam", args.design_lam), switch_on_phases=args.phases)
     r = study.to_dict()
     return _emit(args, r, f"case {case.name}, {args.actuator}: lambda_cr {r['lambda_cr']:.2f}, "
                  f"lambda_max {r['lambda_max']:.2f}, ratio {r['ratio']:.3f} "
@@ -193,7 +192,8 @@ def _cmd_lambda_max(args) -> int:
 def _cmd_placement(args) -> int:
     case = _case(args)
     study = studies.placement_study(case, args.actuator, _parse_float("--area", args.area),
-                            _parse_float("--lam", args.lam), False if args.asymmetric else None)
+                                    _parse_float("--lam", args.lam),
+                                    False if args.asymmetric else None)
     r = study.to_dict()
     text = [f"case {case.name}, {args.actuator}, design lambda {r['design_lam']:.2f}: "
             f"{r['elements']} elements ({r['area_fraction']:.1%})"]

@@ -487,8 +487,8 @@ class ReducedModel(eqx.Module):
     def nonlinear_force(self, q: Float[Array, " n"]) -> Float[Array, " n"]:
         """Q(q̂, q̂) + C(q̂, q̂, q̂)."""
         n = self.size
-        # One index at a time, as matrix-vector products: in a solver's loop this runs about
-        # 1.5x faster on CPU than the three-operand einsum.
+        # One index at a time, as matrix-vector products: faster in a solver's loop on CPU than
+        # the three-operand einsum (with `flight_matrices`, a 6-AEM LCO run 6.2 → 4.5 s).
         t = (self.cubic.reshape(-1, n) @ q).reshape(n, n, n) + self.quadratic
         return (t.reshape(-1, n) @ q).reshape(n, n) @ q
 
