@@ -57,7 +57,7 @@ from .outcome import (
 )
 from .riccati import lqr_gain
 from .rom import ReducedModel, flutters
-from .simulate import LCOSettings, Trajectory, lco_response
+from .simulate import LCOSettings, Trajectory, _floats, lco_response
 
 #: Flatness threshold of a suppressed response (W_max/h over the final window; DESIGN.md).
 SUPPRESSED_TOLERANCE = 0.01
@@ -101,9 +101,15 @@ def lqr_weights(rom: ReducedModel, weights: ControlWeights = ControlWeights()):
 
 def controller_gain(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0,
                     weights: ControlWeights = ControlWeights()) -> Float[Array, "k 2n"]:
-    """The LQR gain K (volts per unit state) designed on the linear model at `lam`."""
+    """The LQR gain K (volts per unit state) designed on the linear model at `lam`; compiled
+    once per model shape and weights."""
     if rom.actuation.shape[1] == 0:
         raise ValueError("the reduced model has no actuators: build it with actuator_coupling")
+    return _controller_gain(rom, *_floats(lam, yaw_deg, ca), weights)
+
+
+@eqx.filter_jit
+def _controller_gain(rom, lam, yaw_deg, ca, weights):
     Q, R = lqr_weights(rom, weights)
     return lqr_gain(rom.linear_state_matrix(lam, yaw_deg, ca), rom.input_matrix(), Q, R)
 
@@ -216,12 +222,23 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
     / ρ, ρ the spectral radius of the loop's Jacobian at switch-on (no derivative through Δτ),
     well inside the stability region, where every component is damped and the discrete
     tangent is the (bounded) linearisation of a stable map.
-    Measures as in `ClosedLoopResponse`."""
+    Measures as in `ClosedLoopResponse`. Compiled once per model shape and static options (λ,
+    yaw, C_a and `v_max` are traced; `duration` is traced where it is an array)."""
     check_positive("v_max", v_max)
     check_positive("duration", duration)
     check_positive("settle_window", settle_window)
     if not isinstance(settle_window, jax.core.Tracer) and settle_window > duration:
         raise ValueError(f"settle_window ({settle_window:g}) exceeds duration ({duration:g})")
+    if fixed_step and noise is not None:
+        raise ValueError("fixed_step: not available with noise (the noise grid sets steps)")
+    return _closed_loop(rom, gain, *_floats(lam, yaw_deg, ca, v_max), weights, duration,
+                        settle_window, samples, open_loop, smooth, x_on, noise, solver,
+                        fixed_step)
+
+
+@eqx.filter_jit
+def _closed_loop(rom, gain, lam, yaw_deg, ca, v_max, weights, duration, settle_window,
+                 samples, open_loop, smooth, x_on, noise, solver, fixed_step):
     n = rom.size
     open_outcome = None
     if x_on is None:
@@ -275,8 +292,6 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
     ts = jnp.linspace(0.0, duration, samples)
     dt0 = None
     if fixed_step:
-        if noise is not None:
-            raise ValueError("fixed_step: not available with noise (the noise grid sets steps)")
         y_flat, unflatten = jax.flatten_util.ravel_pytree(jax.lax.stop_gradient(y0))
         jacobian = jax.jacfwd(lambda y: jax.flatten_util.ravel_pytree(
             field(0.0, unflatten(y), None))[0])(y_flat)
@@ -407,8 +422,6 @@ def suppression_boundary(suppressed, lam_start: float, *, growth: float = BRACKE
     return lo, hi, calls
 
 
-_gain_jit = eqx.filter_jit(controller_gain)
-
 #: The λ_max suppression rule (DESIGN.md): after switch-on the loop runs SETTLE_PERIODS +
 #: WINDOW_PERIODS periods of the developed open-loop LCO, and is suppressed if W_max/h < 0.01
 #: over the last WINDOW_PERIODS.
@@ -457,8 +470,18 @@ def suppression_run(rom: ReducedModel, gain, lam, yaw_deg=0.0, ca=0.0, *, v_max,
     the worst one's (a failure before `not_suppressed` before `suppressed`, then the largest
     controlled amplitude; `v_peak_demanded` the largest of all). Near λ_max whether a run is
     suppressed can depend on the phase at which the controller is switched on. The outcome is
-    `open_loop_diverged` (or the open loop's solver failure) where the open loop failed."""
+    `open_loop_diverged` (or the open loop's solver failure) where the open loop failed.
+    Compiled once per model shape and static options."""
     check_positive_integer("switch_on_phases", switch_on_phases)
+    check_positive("v_max", v_max)
+    return _suppression_run(rom, gain, *_floats(lam, yaw_deg, ca, v_max), weights,
+                            settle_periods, window_periods, samples, open_loop,
+                            switch_on_phases)
+
+
+@eqx.filter_jit
+def _suppression_run(rom, gain, lam, yaw_deg, ca, v_max, weights, settle_periods,
+                     window_periods, samples, open_loop, switch_on_phases):
     developed, period, x_on = switch_on_points(rom, lam, yaw_deg, ca, open_loop,
                                                switch_on_phases)
 
@@ -482,8 +505,6 @@ def suppression_run(rom: ReducedModel, gain, lam, yaw_deg=0.0, ca=0.0, *, v_max,
     return eqx.tree_at(lambda c: (c.w_max_over_h_open_loop, c.suppressed, c.success, c.outcome),
                        r, (developed.w_max_over_h, *_flags(outcome), outcome))
 
-
-_suppression_run_jit = eqx.filter_jit(suppression_run)
 
 
 class SuppressionSweep(eqx.Module):
@@ -548,13 +569,13 @@ def lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float, yaw_deg: fl
     A ValueError if nothing is suppressed at the first point, or if the reduced model's open
     loop does not flutter at the λ_max found (its basis misses the FE model's flutter mode)."""
     runs = []
-    fixed = None if design_lam is None else _gain_jit(rom, jnp.asarray(float(design_lam)),
+    fixed = None if design_lam is None else controller_gain(rom, jnp.asarray(float(design_lam)),
                                                        yaw_deg, ca, weights)
 
     def suppressed(lam):
         lam_a = jnp.asarray(float(lam))
-        gain = fixed if fixed is not None else _gain_jit(rom, lam_a, yaw_deg, ca, weights)
-        r = _suppression_run_jit(rom, gain, lam_a, yaw_deg, ca, v_max=v_max, weights=weights,
+        gain = fixed if fixed is not None else controller_gain(rom, lam_a, yaw_deg, ca, weights)
+        r = suppression_run(rom, gain, lam_a, yaw_deg, ca, v_max=v_max, weights=weights,
                                  **run_options)
         ok = bool(r.suppressed)
         runs.append(LambdaMaxRun(float(lam), ok, float(r.w_max_over_h_controlled),

@@ -605,10 +605,15 @@ def critical_pressure(rom: ReducedModel, yaw_deg: float = 0.0, ca: float = 0.0,
     (`jaxflutter.flutter.onset_pressure`, to 1e-7 relative). With `ca = 0` this is the
     coalescence. A RuntimeError if the model is stable up to `lam_max`."""
     check_nonnegative("ca", ca)
+    yaw, ca = jnp.asarray(yaw_deg, dtype=float), jnp.asarray(ca, dtype=float)
 
-    def eigenvalues(lam):
-        return jnp.linalg.eigvals(rom.linear_state_matrix(lam, yaw_deg, ca))
+    def batch(lams):
+        return _eigenvalue_batch(rom, jnp.asarray(lams, dtype=float), yaw, ca)
 
-    batch = jax.jit(jax.vmap(eigenvalues))
-    return flutter.onset_pressure(lambda lam: batch(jnp.asarray([lam]))[0], batch, rom.size,
-                                  lam_max)
+    return flutter.onset_pressure(lambda lam: batch([lam])[0], batch, rom.size, lam_max)
+
+
+@eqx.filter_jit  # one program per model shape and batch size (a new closure would recompile)
+def _eigenvalue_batch(rom: ReducedModel, lams, yaw_deg, ca):
+    return jax.vmap(lambda lam: jnp.linalg.eigvals(rom.linear_state_matrix(lam, yaw_deg, ca)))(
+        lams)

@@ -159,11 +159,22 @@ def simulate(rom: ReducedModel, x0: Float[Array, " 2n"], ts: Float[Array, " T"],
              yaw_deg=0.0, ca=0.0, settings: LCOSettings = LCOSettings()) -> Trajectory:
     """Integrate the open-loop reduced model from state `x0` = (q̂, q̂') at τ = 0 and return the
     states at the increasing times `ts` (τ); `success` is False if the solver failed or max |q̂|
-    reached `settings.divergence_bound` (the state is then held there)."""
+    reached `settings.divergence_bound` (the state is then held there). Compiled once per
+    model shape, sample count and settings."""
+    return _simulate(rom, jnp.asarray(x0, dtype=float), jnp.asarray(ts, dtype=float),
+                     *_floats(lam, yaw_deg, ca), settings)
+
+
+def _floats(*values):
+    """Numbers as float arrays: traced arguments of a compiled solve, so that a new λ, yaw or
+    C_a reuses the compiled program (a Python float would be a static argument)."""
+    return tuple(jnp.asarray(v, dtype=float) for v in values)
+
+
+@eqx.filter_jit
+def _simulate(rom, x0, ts, lam, yaw_deg, ca, settings):
     n = rom.size
-    ys, result = _solve(rom, jnp.asarray(x0, dtype=float)[None], jnp.asarray(ts, dtype=float),
-                        jnp.asarray(lam, dtype=float)[None],
-                        jnp.asarray(yaw_deg, dtype=float)[None], ca, settings)
+    ys, result = _solve(rom, x0[None], ts, lam[None], yaw_deg[None], ca, settings)
     ys = ys[:, 0]
     failed, _ = _member_failure(ys, result, settings.divergence_bound, n)
     return Trajectory(ts, ys[:, :n], ys[:, n:], ~failed)
@@ -226,14 +237,19 @@ def lco_batch(rom: ReducedModel, lams: Float[Array, " B"], yaws: Float[Array, " 
     """`lco_response` for B pairs (λ, yaw) at once: one solve of the stacked systems (a vmapped
     vector field with shared, max-norm-controlled steps — far cheaper on CPU than a vmapped
     solver, whose per-member step bookkeeping dominates for small models), then the measures
-    vmapped over the members. Every field of the result gets a leading axis B.
+    vmapped over the members. Every field of the result gets a leading axis B. Compiled once
+    per model shape, batch size and settings (λ, yaw and C_a are traced).
     `throw`: raise an `eqx.EquinoxRuntimeError` (a `RuntimeError`, also under jit) naming the
     outcome if any member failed (diverged, max_steps_reached, solver_failed); False (the
     default) returns every member's `outcome`."""
+    lams, yaws, ca = _floats(lams, yaws, ca)
+    return _lco_batch(rom, lams, jnp.broadcast_to(yaws, lams.shape), ca, settings, throw)
+
+
+@eqx.filter_jit
+def _lco_batch(rom, lams, yaws, ca, settings, throw):
     n = rom.size
     s = settings
-    lams = jnp.asarray(lams, dtype=float)
-    yaws = jnp.broadcast_to(jnp.asarray(yaws, dtype=float), lams.shape)
     ts = jnp.linspace(s.duration - s.window, s.duration, s.samples)
     x0 = jnp.zeros((lams.shape[0], 2 * n)).at[:, 0].set(s.initial_deflection)
     ys, result = _solve(rom, x0, ts, lams, yaws, ca, s)
@@ -245,11 +261,11 @@ def lco_batch(rom: ReducedModel, lams: Float[Array, " B"], yaws: Float[Array, " 
 def lco_response(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0,
                  settings: LCOSettings = LCOSettings()) -> LCOResponse:
     """Run from a small deflection of mode 1 for `settings.duration` and measure the last window
-    (module docstring). jit/grad friendly; for many λ use `lco_batch` or
-    `jaxflutter.lco_sweep` rather than `vmap` of this function. Validate inputs with
-    `check_lco_inputs` outside of traced code."""
-    batch = lco_batch(rom, jnp.asarray(lam, dtype=float)[None],
-                      jnp.asarray(yaw_deg, dtype=float)[None], ca, settings)
+    (module docstring). jit/grad friendly, compiled once per model shape and settings; for many
+    λ use `lco_batch` or `jaxflutter.lco_sweep` rather than `vmap` of this function. Validate
+    inputs with `check_lco_inputs` outside of traced code (`limit_cycle` does both)."""
+    lam, yaw_deg = _floats(lam, yaw_deg)
+    batch = lco_batch(rom, lam[None], yaw_deg[None], ca, settings)
     return jax.tree_util.tree_map(lambda v: v[0], batch)
 
 
@@ -260,15 +276,8 @@ def check_lco_inputs(lam, yaw_deg, ca) -> None:
     check_nonnegative("ca", ca)
 
 
-@eqx.filter_jit
-def _lco_response_jit(rom, lam, yaw_deg, ca, settings):
-    return lco_response(rom, lam, yaw_deg, ca, settings)
-
-
 def limit_cycle(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0,
                 settings: LCOSettings = LCOSettings()) -> LCOResponse:
-    """`lco_response` with its inputs checked, compiled once per model shape and settings."""
+    """`lco_response` with its inputs checked."""
     check_lco_inputs(lam, yaw_deg, ca)
-    return _lco_response_jit(rom, jnp.asarray(lam, dtype=float),
-                             jnp.asarray(yaw_deg, dtype=float), jnp.asarray(ca, dtype=float),
-                             settings)
+    return lco_response(rom, lam, yaw_deg, ca, settings)

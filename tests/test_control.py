@@ -17,7 +17,6 @@ from jaxflutter import control
 pytestmark = pytest.mark.slow
 
 CA = 0.01
-closed_loop_jit = eqx.filter_jit(control.closed_loop)
 
 
 def test_ekf_tracks_the_lco_from_a_wrong_estimate(controlled_rom):
@@ -86,10 +85,10 @@ def test_closed_loop_under_noise(controlled_rom):
     rom = controlled_rom
     gain = control.controller_gain(rom, 1400.0, 0.0, CA)
     options = dict(v_max=820.0, duration=3.0, samples=1200)
-    quiet = closed_loop_jit(rom, gain, 1400.0, 0.0, CA, **options)
+    quiet = control.closed_loop(rom, gain, 1400.0, 0.0, CA, **options)
 
     def run(process, measurement):
-        return closed_loop_jit(rom, gain, 1400.0, 0.0, CA, **options,
+        return control.closed_loop(rom, gain, 1400.0, 0.0, CA, **options,
                                noise=control.ClosedLoopNoise(7, process, measurement))
 
     silent = run(0.0, 0.0)
@@ -115,7 +114,7 @@ def test_suppression_sweep_matches_single_runs(controlled_rom):
     singles = []
     for k, lam in enumerate((1400.0, 2600.0)):
         gain = control.controller_gain(rom, lam, 0.0, CA)
-        single = control._suppression_run_jit(rom, gain, lam, 0.0, CA, v_max=820.0, **options)
+        single = control.suppression_run(rom, gain, lam, 0.0, CA, v_max=820.0, **options)
         singles.append(single)
         assert bool(sweep.suppressed[k]) == bool(single.suppressed)
         assert jf.outcome_name(sweep.outcome)[k] == single.outcome_name
@@ -134,7 +133,7 @@ def test_switch_on_phases_judge_the_worst_run(controlled_rom):
     larger demanded peak (checked against the two single runs)."""
     rom, lam = controlled_rom, 1400.0
     gain = control.controller_gain(rom, lam, 0.0, CA)
-    two = control._suppression_run_jit(rom, gain, lam, 0.0, CA, v_max=820.0, samples=1500,
+    two = control.suppression_run(rom, gain, lam, 0.0, CA, v_max=820.0, samples=1500,
                                        switch_on_phases=2)
     developed = jf.lco_response(rom, lam, 0.0, CA)
     period = 2 * np.pi / float(developed.frequency_rad_s / rom.omega0)
@@ -143,7 +142,7 @@ def test_switch_on_phases_judge_the_worst_run(controlled_rom):
     for t_on in (ts[-1], ts[-1] - period / 2):
         i = int(np.argmin(np.abs(ts - t_on)))
         x_on = jnp.concatenate([developed.window.q[i], developed.window.q_dot[i]])
-        singles.append(closed_loop_jit(rom, gain, lam, 0.0, CA, v_max=820.0,
+        singles.append(control.closed_loop(rom, gain, lam, 0.0, CA, v_max=820.0,
                                        duration=22 * period, settle_window=2 * period,
                                        samples=1500, x_on=x_on))
     np.testing.assert_allclose(float(two.w_max_over_h_controlled),
@@ -197,12 +196,12 @@ def test_closed_loop_outcomes_name_how_the_run_ended(controlled_rom):
     zero_gain = jnp.zeros((rom.actuation.shape[1], 2 * rom.size))
     options = dict(v_max=820.0, duration=10.0, samples=200)
     x_on = jnp.zeros(2 * rom.size).at[0].set(0.1)
-    blown = closed_loop_jit(rom, zero_gain, 1400.0, 0.0, CA, **options, x_on=x_on)
+    blown = control.closed_loop(rom, zero_gain, 1400.0, 0.0, CA, **options, x_on=x_on)
     assert blown.outcome_name == "diverged"
     assert not bool(blown.success) and not bool(blown.suppressed)
     q = np.abs(np.asarray(blown.q[:, 0]))
     assert not np.isfinite(q[-1]) and q[np.isfinite(q)][-1] > 10 * q[0]  # grew, then stopped
-    never = closed_loop_jit(rom, zero_gain, 1400.0, 0.0, CA, **options)
+    never = control.closed_loop(rom, zero_gain, 1400.0, 0.0, CA, **options)
     assert never.outcome_name == "open_loop_diverged"
     assert not bool(never.success) and not bool(never.suppressed)
     assert np.isnan(float(never.w_max_over_h_open_loop))
