@@ -91,6 +91,13 @@ class ControlWeights:
         check_nonnegative("r_e_regularisation", self.r_e_regularisation)
 
 
+def _weights_fields(weights: ControlWeights) -> tuple:
+    """The fields of `weights` as a tuple for a compiled solve: a traced weight (the design's
+    c_e) is a traced argument, the concrete ones are static (`ControlWeights(*fields)`
+    rebuilds it inside)."""
+    return tuple(getattr(weights, f.name) for f in dataclasses.fields(weights))
+
+
 def lqr_weights(rom: ReducedModel, weights: ControlWeights = ControlWeights()):
     """(Q, R) of eq. 38 in the reduced model's units (module docstring)."""
     w = rom.basis.frequencies_rad_s / rom.omega0
@@ -105,12 +112,12 @@ def controller_gain(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0,
     once per model shape and weights."""
     if rom.actuation.shape[1] == 0:
         raise ValueError("the reduced model has no actuators: build it with actuator_coupling")
-    return _controller_gain(rom, *_floats(lam, yaw_deg, ca), weights)
+    return _controller_gain(rom, *_floats(lam, yaw_deg, ca), _weights_fields(weights))
 
 
 @eqx.filter_jit
 def _controller_gain(rom, lam, yaw_deg, ca, weights):
-    Q, R = lqr_weights(rom, weights)
+    Q, R = lqr_weights(rom, ControlWeights(*weights))
     return lqr_gain(rom.linear_state_matrix(lam, yaw_deg, ca), rom.input_matrix(), Q, R)
 
 
@@ -231,14 +238,15 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
         raise ValueError(f"settle_window ({settle_window:g}) exceeds duration ({duration:g})")
     if fixed_step and noise is not None:
         raise ValueError("fixed_step: not available with noise (the noise grid sets steps)")
-    return _closed_loop(rom, gain, *_floats(lam, yaw_deg, ca, v_max), weights, duration,
-                        settle_window, samples, open_loop, smooth, x_on, noise, solver,
-                        fixed_step)
+    return _closed_loop(rom, gain, *_floats(lam, yaw_deg, ca, v_max), _weights_fields(weights),
+                        duration, settle_window, samples, open_loop, smooth, x_on, noise,
+                        solver, fixed_step)
 
 
 @eqx.filter_jit
 def _closed_loop(rom, gain, lam, yaw_deg, ca, v_max, weights, duration, settle_window,
                  samples, open_loop, smooth, x_on, noise, solver, fixed_step):
+    weights = ControlWeights(*weights)
     n = rom.size
     open_outcome = None
     if x_on is None:
@@ -474,14 +482,15 @@ def suppression_run(rom: ReducedModel, gain, lam, yaw_deg=0.0, ca=0.0, *, v_max,
     Compiled once per model shape and static options."""
     check_positive_integer("switch_on_phases", switch_on_phases)
     check_positive("v_max", v_max)
-    return _suppression_run(rom, gain, *_floats(lam, yaw_deg, ca, v_max), weights,
-                            settle_periods, window_periods, samples, open_loop,
-                            switch_on_phases)
+    return _suppression_run(rom, gain, *_floats(lam, yaw_deg, ca, v_max),
+                            _weights_fields(weights), settle_periods, window_periods, samples,
+                            open_loop, switch_on_phases)
 
 
 @eqx.filter_jit
 def _suppression_run(rom, gain, lam, yaw_deg, ca, v_max, weights, settle_periods,
                      window_periods, samples, open_loop, switch_on_phases):
+    weights = ControlWeights(*weights)
     developed, period, x_on = switch_on_points(rom, lam, yaw_deg, ca, open_loop,
                                                switch_on_phases)
 
