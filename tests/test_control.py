@@ -84,7 +84,7 @@ def test_closed_loop_under_noise(controlled_rom):
     motion under measurement noise grows linearly with σ_m (the loop is linear near w = 0)."""
     rom = controlled_rom
     gain = control.controller_gain(rom, 1400.0, 0.0, CA)
-    options = dict(v_max=820.0, duration=3.0, samples=1200)
+    options = dict(v_max=820.0, duration=3.0, samples=1500)  # the EKF test's run: compiled once
     quiet = control.closed_loop(rom, gain, 1400.0, 0.0, CA, **options)
 
     def run(process, measurement):
@@ -143,8 +143,9 @@ def test_switch_on_phases_judge_the_worst_run(controlled_rom):
         i = int(np.argmin(np.abs(ts - t_on)))
         x_on = jnp.concatenate([developed.window.q[i], developed.window.q_dot[i]])
         singles.append(control.closed_loop(rom, gain, lam, 0.0, CA, v_max=820.0,
-                                       duration=22 * period, settle_window=2 * period,
-                                       samples=1500, x_on=x_on))
+                                           duration=jnp.asarray(22 * period),
+                                           settle_window=jnp.asarray(2 * period),
+                                           samples=1500, x_on=x_on))
     np.testing.assert_allclose(float(two.w_max_over_h_controlled),
                                max(float(r.w_max_over_h_controlled) for r in singles),
                                rtol=1e-6)
@@ -194,14 +195,17 @@ def test_closed_loop_outcomes_name_how_the_run_ended(controlled_rom):
     which diverges first, it is open_loop_diverged. Neither is a success."""
     rom = dataclasses.replace(controlled_rom, cubic=-controlled_rom.cubic)
     zero_gain = jnp.zeros((rom.actuation.shape[1], 2 * rom.size))
-    options = dict(v_max=820.0, duration=10.0, samples=200)
+    # Runs compiled above: from x_on, the switch-on test's (traced duration, 1500 samples);
+    # from the open loop, the Fig. 5 run's (the defaults).
+    options = dict(v_max=820.0, duration=jnp.asarray(10.0), settle_window=jnp.asarray(2.0),
+                   samples=1500)
     x_on = jnp.zeros(2 * rom.size).at[0].set(0.1)
     blown = control.closed_loop(rom, zero_gain, 1400.0, 0.0, CA, **options, x_on=x_on)
     assert blown.outcome_name == "diverged"
     assert not bool(blown.success) and not bool(blown.suppressed)
     q = np.abs(np.asarray(blown.q[:, 0]))
     assert not np.isfinite(q[-1]) and q[np.isfinite(q)][-1] > 10 * q[0]  # grew, then stopped
-    never = control.closed_loop(rom, zero_gain, 1400.0, 0.0, CA, **options)
+    never = control.closed_loop(rom, zero_gain, 1400.0, 0.0, CA, v_max=820.0)
     assert never.outcome_name == "open_loop_diverged"
     assert not bool(never.success) and not bool(never.suppressed)
     assert np.isnan(float(never.w_max_over_h_open_loop))
