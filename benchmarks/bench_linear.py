@@ -62,6 +62,7 @@ def main(argv=None):
           f"jax {jax.__version__} (CPU)\n")
 
     try:
+        import panels  # noqa: F401  (_panels_reference imports it only when called)
         from _panels_reference import panels_coalescence
     except ImportError as err:
         panels_coalescence = None
