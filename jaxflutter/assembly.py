@@ -14,6 +14,7 @@ In-plane: u = v = 0 on every edge (immovable) for both.
 from __future__ import annotations
 
 import functools
+import os
 
 import equinox as eqx
 import jax
@@ -305,6 +306,28 @@ def _free_numbering(dofs: np.ndarray, free: np.ndarray, size: int) -> np.ndarray
     return index[dofs]
 
 
+#: Bytes per element the model holds: its mass, bending, membrane and coupling matrices
+#: (16², 16², 8², 16 × 8 float64), times 2 for the assembly pass's intermediates (measured:
+#: peak RSS grew 437 MB for 40,000 elements, 225 MB of element matrices).
+BYTES_PER_ELEMENT = 2 * 8 * (2 * 16**2 + 8**2 + 16 * 8)
+
+
+def _physical_memory() -> int | None:
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+def check_mesh_fits(nx: int, ny: int) -> None:
+    """One clear error for a mesh whose model cannot fit in this machine's memory (instead of
+    an allocation failure deep in NumPy or a machine that swaps for hours)."""
+    need, have = nx * ny * BYTES_PER_ELEMENT, _physical_memory()
+    if have is not None and need > have:
+        raise ValueError(f"mesh: {nx} x {ny} elements need about {need / 2**30:,.0f} GiB for "
+                         f"the FE model; this machine has {have / 2**30:,.0f} GiB")
+
+
 def assemble(panel: Panel, *, quadrature_order: int = DEFAULT_QUADRATURE_ORDER,
              element_abd: Float[Array, "nelem 6 6"] | None = None,
              element_mass_per_area: Float[Array, " nelem"] | None = None) -> FEModel:
@@ -322,6 +345,7 @@ def assemble(panel: Panel, *, quadrature_order: int = DEFAULT_QUADRATURE_ORDER,
     """
     nx, ny = panel.mesh
     nelem = nx * ny
+    check_mesh_fits(nx, ny)
     for name, value, shape in (("element_abd", element_abd, (nelem, 6, 6)),
                                ("element_mass_per_area", element_mass_per_area, (nelem,))):
         if value is not None and jnp.shape(value) != shape:

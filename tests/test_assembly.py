@@ -5,6 +5,7 @@ import pytest
 
 import jaxflutter as jf
 from jaxflutter.assembly import free_dofs
+from jaxflutter.cases import load_case
 
 
 @pytest.mark.parametrize("which", ["isotropic_8", "composite_8"])
@@ -42,3 +43,15 @@ def test_assemble_with_per_element_properties_matches_uniform(isotropic_case):
     np.testing.assert_allclose(m1.bending, m2.bending)
     with pytest.raises(ValueError, match="element_abd"):
         jf.assemble(panel, element_abd=np.zeros((4, 6, 6)))
+
+
+def test_a_mesh_too_large_for_the_machine_is_one_clear_error(monkeypatch):
+    from jaxflutter import assembly
+
+    panel = load_case("isotropic-ss").panel.with_mesh((40, 30))
+    need = 40 * 30 * assembly.BYTES_PER_ELEMENT
+    monkeypatch.setattr(assembly, "_physical_memory", lambda: need - 1)
+    with pytest.raises(ValueError, match=r"mesh: 40 x 30 elements need about .* GiB"):
+        jf.assemble(panel)
+    monkeypatch.setattr(assembly, "_physical_memory", lambda: None)  # unknown: not checked
+    assembly.check_mesh_fits(10**5, 10**5)

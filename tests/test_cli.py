@@ -73,6 +73,7 @@ def test_bad_case_file_gets_one_clear_message(tmp_path, capsys, edit, field):
     (["flutter", "no-such-case"], "unknown case"),
     (["flutter", "isotropic-ss", "--mesh", "0x4"], "--mesh"),
     (["flutter", "isotropic-ss", "--mesh", "twelve"], "--mesh"),
+    (["flutter", "isotropic-ss", "--mesh", "100000x100000"], "GiB for the FE model"),
     (["flutter", "isotropic-ss", "--yaw", "nan"], "--yaw"),
     (["lco", "isotropic-ss", "--lam=-5"], "lam"),
     (["lco", "isotropic-ss", "--lam", "800", "--basis", "aem:two"], "basis"),

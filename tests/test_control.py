@@ -4,7 +4,6 @@ suppressing the LCO of `isotropic-ss` at λ = 1400 (paper Fig. 5)."""
 import dataclasses
 import json
 
-import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
