@@ -360,15 +360,18 @@ class _NearProblem(_Problem):
         # Damped: a complex shift at the critical frequency on the imaginary axis; undamped:
         # the real ω² where the pair coalesces.
         self.shift = complex(0.0, abs(target.imag)) if problem.damped else float(target.real)
+        self._vectors = None  # the last solve's: the next, at a nearby λ, starts from them
 
     def eig(self, lam):
         p = self.problem
         if p.damped:
-            vals, _ = sparse.damped_eigenvalues(p.matrices, float(lam), p.yaw, p.ca,
-                                                _NEAR_COUNT, shift=self.shift)
+            vals, self._vectors = sparse.damped_eigenvalues(
+                p.matrices, float(lam), p.yaw, p.ca, _NEAR_COUNT, shift=self.shift,
+                start=self._vectors)
         else:
-            vals, _ = sparse.undamped_modes(p.matrices, float(lam), p.yaw, _NEAR_COUNT,
-                                            shift=self.shift)
+            vals, self._vectors = sparse.undamped_modes(
+                p.matrices, float(lam), p.yaw, _NEAR_COUNT, shift=self.shift,
+                start=self._vectors)
         return vals
 
 

@@ -284,28 +284,38 @@ def natural_modes(sm: SparseMatrices, k: int) -> tuple[np.ndarray, np.ndarray]:
     return mu, vecs
 
 
-def _shift_invert_eigs(apply, n: int, k: int, dtype):
-    """The `k` largest-magnitude eigenpairs ν of the operator `apply` (ARPACK)."""
+def _warm_start(vectors: np.ndarray, dtype) -> np.ndarray:
+    """An ARPACK start vector in the span of earlier eigenvectors (n, k) of a nearby problem:
+    the Krylov space then holds the wanted invariant subspace almost from its first steps."""
+    v = vectors / np.linalg.norm(vectors, axis=0)
+    v = v.sum(axis=1)
+    return (v.real + v.imag if np.dtype(dtype).kind == "f" else v).astype(dtype)
+
+
+def _shift_invert_eigs(apply, n: int, k: int, dtype, start=None):
+    """The `k` largest-magnitude eigenpairs ν of the operator `apply` (ARPACK), from the fixed
+    start vector or `start` (n, k) eigenvectors of a nearby problem (`_warm_start`)."""
     op = spla.LinearOperator((n, n), matvec=apply, dtype=dtype)
     k = _arpack_count(k, n)
+    v0 = _start_vector(n).astype(dtype) if start is None else _warm_start(start, dtype)
     try:
         return spla.eigs(op, k=k, which="LM", tol=_ARPACK_TOL, maxiter=_ARPACK_MAXITER,
-                         ncv=_ncv(k, n), v0=_start_vector(n).astype(dtype))
+                         ncv=_ncv(k, n), v0=v0)
     except spla.ArpackNoConvergence as err:
         raise RuntimeError(f"the shift-invert eigen-solve did not converge ({err})") from err
 
 
 def undamped_modes(sm: SparseMatrices, lam: float, yaw_deg: float, k: int, *,
-                   left: bool = False, shift: float | None = None):
+                   left: bool = False, shift: float | None = None, start=None):
     """The `k` undamped aeroelastic eigenvalues μ = ω² of (K_L + λ (D110/a³) A_a) φ = μ M_b φ
     nearest `shift` (rad²/s²; default −25 ω0²: the lowest), sorted by real part, with right
     vectors (nb, k) and, if `left`, left vectors ψ ((K_L + λ Ã_a)ᵀ ψ = μ M_b ψ) in the same
-    order. Vectors unscaled."""
+    order. Vectors unscaled. `start`: right vectors (nb, j) of a nearby λ to start from."""
     nb = sm.n_bending
     sigma = _SHIFT_OMEGA2 * sm.omega0**2 if shift is None else float(shift)
     shifted = sm.bending + float(lam) * sm.aero_stiffness(yaw_deg) - sigma * sm.mass
     fact = sm.factorise(shifted)
-    nu, vr = _shift_invert_eigs(lambda x: fact.solve(sm.mass @ x), nb, k, float)
+    nu, vr = _shift_invert_eigs(lambda x: fact.solve(sm.mass @ x), nb, k, float, start)
     mu = sigma + 1.0 / nu
     order = np.argsort(mu.real)
     mu, vr = mu[order], vr[:, order]
@@ -321,7 +331,7 @@ def undamped_modes(sm: SparseMatrices, lam: float, yaw_deg: float, k: int, *,
 
 
 def damped_eigenvalues(sm: SparseMatrices, lam: float, yaw_deg: float, ca: float, k: int,
-                       shift: complex | None = None):
+                       shift: complex | None = None, start=None):
     """The `k` damped aeroelastic eigenvalues s (rad/s) nearest `shift` (default −5 ω0: the
     lowest frequencies, with their conjugates; a complex shift finds the eigenvalues near one
     frequency), sorted by imaginary part, and the first-order eigenvectors (2 nb, k) = [φ; s φ]
@@ -330,7 +340,8 @@ def damped_eigenvalues(sm: SparseMatrices, lam: float, yaw_deg: float, ca: float
     First-order form A z = s B z, A = [[0, I], [−K, −C]], B = diag(I, M_b), K = K_L + λ Ã_a,
     C = √(λ C_a) G̃; shift-invert (A − σB)⁻¹ B needs one solve with K + σ C + σ² M_b. The
     velocity half is carried divided by ω_r = 20 ω0 (about the lowest frequency): x and s x
-    differ by |s| ≫ 1 in these units, and an unbalanced operator costs Arnoldi digits."""
+    differ by |s| ≫ 1 in these units, and an unbalanced operator costs Arnoldi digits.
+    `start`: eigenvectors (2 nb, j) of a nearby λ to start from."""
     nb = sm.n_bending
     sigma = _SHIFT_S * sm.omega0 if shift is None else shift
     K = sm.bending + float(lam) * sm.aero_stiffness(yaw_deg)
@@ -344,7 +355,9 @@ def damped_eigenvalues(sm: SparseMatrices, lam: float, yaw_deg: float, ca: float
         x = -fact.solve(r2 + c_sigma @ r1)
         return np.concatenate([x, (r1 + sigma * x) / omega_r])
 
-    nu, z = _shift_invert_eigs(apply, 2 * nb, k, fact.dtype)
+    if start is not None:
+        start = np.concatenate([start[:nb], start[nb:] / omega_r])
+    nu, z = _shift_invert_eigs(apply, 2 * nb, k, fact.dtype, start)
     s = sigma + 1.0 / nu
     z[nb:] *= omega_r
     order = np.argsort(s.imag)
