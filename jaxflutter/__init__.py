@@ -71,6 +71,7 @@ from .flutter import (  # noqa: E402
     flutter_boundary as flutter_boundary,
     lambda_coalescence as lambda_coalescence,
 )
+from .sensitivity import coalescence_pressure as coalescence_pressure  # noqa: E402
 from .sensitivity import lambda_cr as lambda_cr  # noqa: E402
 from .sparse import SparseMatrices as SparseMatrices  # noqa: E402
 from .sparse import sparse_matrices as sparse_matrices  # noqa: E402

@@ -1,4 +1,5 @@
-"""dλ_cr/dθ through the eigenvalue sensitivity against central differences of λ_cr itself."""
+"""dλ_cr/dθ through the eigenvalue sensitivity and dλ_c/dθ through the coalescing pair's
+discriminant, against central differences of the boundaries themselves."""
 
 import equinox as eqx
 import jax
@@ -59,3 +60,23 @@ def test_under_jit_is_one_clear_error(composite_8):
     with pytest.raises(ValueError, match="ca"):
         jf.lambda_cr(composite_8, 0.0, -1.0)
     assert jnp.ndim(jf.lambda_cr(composite_8, 0.0, 0.01)) == 0
+
+
+def test_coalescence_value_is_the_flutter_boundary(composite_8):
+    lam = float(jf.coalescence_pressure(composite_8, 30.0))
+    assert lam == pytest.approx(jf.lambda_coalescence(composite_8, 30.0), rel=1e-7)
+    with pytest.raises(TypeError, match="eagerly"):
+        jax.jit(lambda m: jf.coalescence_pressure(m, 0.0))(composite_8)
+
+
+@pytest.mark.slow
+def test_coalescence_derivatives_match_central_differences():
+    """dλ_c/dθ (ply angle) and dλ_c/dΛ (yaw) of the clamped [−θ/θ/−θ] panel."""
+    def f(theta, yaw=30.0):
+        return jf.coalescence_pressure(jf.assemble(_clamped(theta)), yaw)
+
+    grad = float(jax.grad(f)(40.0))
+    assert abs(grad) > 0.1  # the ply angle moves the boundary
+    assert grad == pytest.approx(_central(f, 40.0, 1e-3), rel=1e-5)
+    d_yaw = float(jax.grad(lambda y: f(40.0, y))(30.0))
+    assert d_yaw == pytest.approx(_central(lambda y: f(40.0, y), 30.0, 1e-3), rel=1e-5)
