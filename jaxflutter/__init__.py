@@ -30,10 +30,12 @@ from .control import (  # noqa: E402
     LambdaMax as LambdaMax,
     LambdaMaxCheck as LambdaMaxCheck,
     LambdaMaxRun as LambdaMaxRun,
+    RobustLambdaMax as RobustLambdaMax,
     SuppressionSweep as SuppressionSweep,
     closed_loop as closed_loop,
     controller_gain as controller_gain,
     lambda_max as lambda_max,
+    robust_lambda_max as robust_lambda_max,
     suppression_sweep as suppression_sweep,
 )
 from .design import (  # noqa: E402

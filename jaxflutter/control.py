@@ -172,7 +172,8 @@ class ClosedLoopResponse(eqx.Module):
     `q`, `q_dot` (T, n) plant, `q_estimate` (T, n) EKF, `voltage_demanded`,
     `voltage_applied` (T, k), `w` (T,) w/h at the output point. Scalars:
     `w_max_over_h_open_loop` (the developed LCO before switch-on), `w_max_over_h_controlled`
-    (max |w|/h over the final `settle_window`),
+    (max |w|/h over the final `settle_window`), `w_max_over_h_panel_controlled` (the same over
+    the panel's output grid, `rom.panel_output`),
     `v_peak` (applied), `v_peak_demanded`, `estimation_error` (relative state error at the end),
     `outcome` (an `Outcome`): `suppressed` (controlled amplitude below `SUPPRESSED_TOLERANCE`),
     `not_suppressed`, or a failure: `open_loop_diverged` (or the open loop's `max_steps_reached`
@@ -190,6 +191,7 @@ class ClosedLoopResponse(eqx.Module):
     w: Float[Array, " T"]
     w_max_over_h_open_loop: Float[Array, ""]
     w_max_over_h_controlled: Float[Array, ""]
+    w_max_over_h_panel_controlled: Float[Array, ""]
     v_peak: Float[Array, ""]
     v_peak_demanded: Float[Array, ""]
     estimation_error: Float[Array, ""]
@@ -317,6 +319,7 @@ def _closed_loop(rom, gain, lam, yaw_deg, ca, v_max, weights, duration, settle_w
     w = x[:, :n] @ rom.output[0]
     settle = ts >= duration - settle_window
     controlled = jnp.max(jnp.where(settle, jnp.abs(w), 0.0))
+    panel = jnp.max(jnp.where(settle[:, None], jnp.abs(x[:, :n] @ rom.panel_output.T), 0.0))
     err = jnp.linalg.norm(x[-1] - xh[-1]) / jnp.maximum(jnp.linalg.norm(x[-1]), 1e-300)
     finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(xh))
     judged = Outcome.where(controlled < SUPPRESSED_TOLERANCE, Outcome.suppressed,
@@ -328,7 +331,8 @@ def _closed_loop(rom, gain, lam, yaw_deg, ca, v_max, weights, duration, settle_w
     return ClosedLoopResponse(
         ts=ts, q=x[:, :n], q_dot=x[:, n:], q_estimate=xh[:, :n], voltage_demanded=demanded,
         voltage_applied=applied, w=w, w_max_over_h_open_loop=w_open,
-        w_max_over_h_controlled=controlled, v_peak=jnp.max(jnp.abs(applied)),
+        w_max_over_h_controlled=controlled, w_max_over_h_panel_controlled=panel,
+        v_peak=jnp.max(jnp.abs(applied)),
         v_peak_demanded=jnp.max(jnp.abs(demanded)), estimation_error=err,
         suppressed=suppressed, success=success, outcome=outcome)
 
@@ -440,27 +444,29 @@ WINDOW_PERIODS = 2.0
 ROBUST_PHASES = 4
 
 
-def phase_states(window: Trajectory, period, phases: int) -> Float[Array, "phases 2n"]:
+def phase_states(window: Trajectory, period, phases: int, offset=0.0
+                 ) -> Float[Array, "phases 2n"]:
     """States (q̂, q̂') of a developed LCO's `window` at `phases` phases evenly spaced over its
-    last `period` (τ): the last sample and j/`phases` periods before it (nearest sample)."""
+    last `period` (τ): the last sample and j/`phases` periods before it (nearest sample), all
+    moved back by `offset` (a fraction of their spacing: 0.5 falls halfway between)."""
     dt = window.ts[1] - window.ts[0]
-    shift = jnp.round(jnp.arange(phases) * period / phases / dt).astype(int)
+    shift = jnp.round((jnp.arange(phases) + offset) * period / phases / dt).astype(int)
     last = window.ts.shape[0] - 1 - jnp.clip(shift, 0, window.ts.shape[0] - 1)
     return jnp.concatenate([window.q[last], window.q_dot[last]], axis=1)
 
 
 def switch_on_points(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0,
-                     open_loop: LCOSettings = LCOSettings(), phases: int = 1):
+                     open_loop: LCOSettings = LCOSettings(), phases: int = 1, offset=0.0):
     """(developed LCO response, period τ, states (phases, 2n)): where the λ_max test switches
     the controller on — the developed open-loop LCO at `phases` phases of its last period
-    (`phase_states`). The period is the LCO's, or — where the open-loop response is not a
-    settled LCO — that of the most unstable linear mode at λ."""
+    (`phase_states`, moved by `offset`). The period is the LCO's, or — where the open-loop
+    response is not a settled LCO — that of the most unstable linear mode at λ."""
     developed = lco_response(rom, lam, yaw_deg, ca, open_loop)
     eig = jnp.linalg.eigvals(rom.linear_state_matrix(lam, yaw_deg, ca))
     linear = jnp.abs(jnp.imag(eig[jnp.argmax(jnp.real(eig))]))
     omega = developed.frequency_rad_s / rom.omega0
     period = 2 * jnp.pi / jnp.where(jnp.isfinite(omega), omega, linear)
-    return developed, period, phase_states(developed.window, period, phases)
+    return developed, period, phase_states(developed.window, period, phases, offset)
 
 
 def suppression_run(rom: ReducedModel, gain, lam, yaw_deg=0.0, ca=0.0, *, v_max,
@@ -614,3 +620,166 @@ def lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float, yaw_deg: fl
                         else None)
     return LambdaMax(lo, hi, float(lambda_cr), lo / lambda_cr, design_lam is None,
                      design_lam, tuple(runs), check, consistent, conservative)
+
+
+# --- λ_max on a sweep of switch-on states -----------------------------------------------------
+
+#: Defaults of `robust_lambda_max`: switch-on states per λ, λ per batched sweep, and the ratio of
+#: neighbouring sweep λ.
+SWEEP_PHASES = 8
+SWEEP_POINTS = 24
+SWEEP_GROWTH = 1.05
+
+
+class SweepPoint(NamedTuple):
+    """One λ of `robust_lambda_max`'s sweeps: the fraction of its switch-on runs suppressed, the
+    worst controlled W/h over the panel (NaN if a run failed), the largest demanded peak V, and
+    each run's outcome name."""
+
+    lam: float
+    pass_rate: float
+    w_max_over_h_panel_controlled: float
+    v_peak_demanded: float
+    outcomes: tuple[str, ...]
+
+
+@dataclasses.dataclass(frozen=True)
+class RobustLambdaMax:
+    """λ_max judged at `phases` switch-on states per λ (`robust_lambda_max`): `lambda_max` the
+    last λ below the first failure at which every run is suppressed, `lambda_fail` that first
+    failure (at most `rtol` above), `lambda_cr`, `ratio`, and every λ tried (`points`, sorted):
+    its pass rate and each run's outcome — a ragged boundary shows as pass rates between 0
+    and 1 rather than being averaged away."""
+
+    lambda_max: float
+    lambda_fail: float
+    lambda_cr: float
+    ratio: float
+    phases: int
+    phase_offset: float
+    redesigned: bool
+    design_lam: float | None
+    points: tuple[SweepPoint, ...]
+
+    def to_dict(self) -> dict:
+        """Plain (JSON-ready) fields; `points` as a list of dicts by field name."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        out["points"] = [p._asdict() for p in self.points]
+        return out
+
+
+@eqx.filter_jit
+def _switch_on_sweep(rom, lams, design_lam, yaw_deg, ca, weights, v_max, phases, offset,
+                     run_options):
+    """Outcomes (m, phases), controlled W/h and demanded peaks of the closed loop switched on
+    at `phases` states of the developed open loop, at every λ of `lams` (one vmapped solve)."""
+    weights = ControlWeights(*weights)
+    options = dict(run_options)
+    open_loop = options.pop("open_loop", LCOSettings())
+    settle = options.pop("settle_periods", SETTLE_PERIODS)
+    window = options.pop("window_periods", WINDOW_PERIODS)
+
+    def one(lam):
+        gain = controller_gain(rom, lam if design_lam is None else design_lam, yaw_deg, ca,
+                               weights)
+        developed, period, x_on = switch_on_points(rom, lam, yaw_deg, ca, open_loop, phases,
+                                                   offset)
+
+        def run(x):
+            r = closed_loop(rom, gain, lam, yaw_deg, ca, v_max=v_max, weights=weights,
+                            duration=(settle + window) * period, settle_window=window * period,
+                            open_loop=open_loop, x_on=x, **options)
+            # Judged panel-wide: the largest |w|/h over the output grid in the final window.
+            panel = r.w_max_over_h_panel_controlled
+            judged = Outcome.where(panel < SUPPRESSED_TOLERANCE, Outcome.suppressed,
+                                   Outcome.not_suppressed)
+            outcome = _after_open_loop(developed.outcome, Outcome.where(
+                is_failure(r.outcome), r.outcome, judged))
+            return outcome, jnp.where(is_failure(outcome), jnp.nan, panel), r.v_peak_demanded
+
+        return jax.vmap(run)(x_on)
+
+    return jax.vmap(one)(lams)
+
+
+def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
+                      yaw_deg: float = 0.0, ca: float = 0.0,
+                      weights: ControlWeights = ControlWeights(),
+                      design_lam: float | None = None, phases: int = SWEEP_PHASES,
+                      phase_offset: float = 0.0, points: int = SWEEP_POINTS,
+                      start: float = BRACKET_START, growth: float = SWEEP_GROWTH,
+                      rtol: float = 5e-3, max_sweeps: int = 8,
+                      **run_options) -> RobustLambdaMax:
+    """λ_max from sweeps, not from a bisection on one switch-on state (whose verdict near the
+    boundary moves with the phase at which the controller is switched on).
+
+    At every λ the controller is switched on at `phases` states of the developed open-loop
+    motion (`switch_on_points`: phases over the LCO's last period, or instants over one period
+    of the most unstable linear mode where the motion is not periodic; moved by
+    `phase_offset` of their spacing) and each run is judged as in `suppression_run` but
+    panel-wide (max |w|/h over the output grid < 0.01 in the final window); a λ counts as
+    suppressed only if all are. The sweep: `points` λ from `start` × λ_cr, each `growth`
+    times the last, one vmapped solve of points × phases runs, repeated from its end until a λ
+    fails (at most `max_sweeps`). λ_max is the last suppressed λ below the first failure; the
+    pair is then refined by sweeps of `points` λ between them (the same compiled solve) until
+    they are within `rtol`. `run_options`: `samples`, `settle_periods`, `window_periods`,
+    `open_loop` (`closed_loop`'s). A ValueError if the first λ fails, if every λ up to the
+    last sweep is suppressed, or if the reduced model does not flutter at λ_max."""
+    check_positive_integer("phases", phases)
+    check_positive_integer("points", points)
+    check_positive_integer("max_sweeps", max_sweeps)
+    check_positive("lambda_cr", lambda_cr)
+    check_positive("v_max", v_max)
+    check_positive("rtol", rtol)
+    if not growth > 1.0:
+        raise ValueError(f"growth must exceed 1, got {growth!r}")
+    if rom.actuation.shape[1] == 0:
+        raise ValueError("the reduced model has no actuators: build it with actuator_coupling")
+    design = None if design_lam is None else jnp.asarray(float(design_lam))
+    options = tuple(sorted(run_options.items()))
+    tried: dict[float, SweepPoint] = {}
+
+    def sweep(lams):
+        outcome, w, v = _switch_on_sweep(rom, jnp.asarray(lams), design, *_floats(yaw_deg, ca),
+                                         _weights_fields(weights), *_floats(v_max), phases,
+                                         float(phase_offset), options)
+        names = np.asarray(outcome_name(outcome), dtype=object).reshape(len(lams), phases)
+        w, v = np.asarray(w), np.asarray(v)
+        for k, lam in enumerate(lams):
+            passed = names[k] == "suppressed"
+            tried[float(lam)] = SweepPoint(float(lam), float(passed.mean()),
+                                           float(np.max(w[k])), float(np.max(v[k])),
+                                           tuple(names[k]))
+
+    def bracket():
+        lams = sorted(tried)
+        fails = [lam for lam in lams if tried[lam].pass_rate < 1.0]
+        if not fails:
+            return lams[-1], None
+        below = [lam for lam in lams if lam < fails[0]]
+        return (below[-1] if below else None), fails[0]
+
+    first = start * float(lambda_cr)
+    for _ in range(max_sweeps):
+        sweep(first * growth ** np.arange(points))
+        lo, hi = bracket()
+        if hi is not None:
+            break
+        first = lo * growth
+    else:
+        raise ValueError(f"suppressed at every λ up to {max(tried):g} "
+                         f"({max(tried) / lambda_cr:.3g} lambda_cr): raise max_sweeps")
+    if lo is None:
+        raise ValueError(f"not suppressed at every switch-on state even at {start:g} x "
+                         f"lambda_cr = {first:g}")
+    while hi - lo > rtol * lo:
+        sweep(lo * (hi / lo) ** (np.arange(1, points + 1) / (points + 1)))
+        lo, hi = bracket()
+    if not bool(flutters(rom, lo, yaw_deg, ca)):
+        raise ValueError(f"the reduced model does not flutter at lambda_max = {lo:g} (the FE "
+                         f"model's lambda_cr = {lambda_cr:g}): its basis misses the flutter "
+                         "mode; choose a larger basis")
+    return RobustLambdaMax(lo, hi, float(lambda_cr), lo / float(lambda_cr), phases,
+                           float(phase_offset), design_lam is None,
+                           None if design_lam is None else float(design_lam),
+                           tuple(tried[lam] for lam in sorted(tried)))

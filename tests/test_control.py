@@ -235,3 +235,36 @@ def test_suppression_boundary_brackets_and_bisects():
         control.suppression_boundary(lambda lam: True, 600.0, lam_limit=1e4)
     with pytest.raises(ValueError, match="lam_start"):
         control.suppression_boundary(lambda lam: True, -1.0)
+
+
+def test_robust_lambda_max_is_the_last_lambda_every_switch_on_state_passes(controlled_rom):
+    """`robust_lambda_max`: every λ tried below λ_max passes at all switch-on states, λ_fail
+    does not and lies within rtol; the runs at λ_fail are the single closed loops switched on
+    at those states, judged panel-wide; the record names every run's outcome."""
+    rom = controlled_rom
+    lam_cr = jf.critical_pressure(rom, 0.0, CA)
+    r = jf.robust_lambda_max(rom, lam_cr, v_max=820.0, ca=CA, phases=2, points=6,
+                             growth=1.25, rtol=0.05, samples=1500)
+    assert r.lambda_max < r.lambda_fail <= 1.05 * r.lambda_max + 1e-9
+    np.testing.assert_allclose(r.ratio, r.lambda_max / lam_cr)
+    rates = {p.lam: p.pass_rate for p in r.points}
+    assert all(rate == 1.0 for lam, rate in rates.items() if lam <= r.lambda_max)
+    assert rates[r.lambda_fail] < 1.0
+    fail = next(p for p in r.points if p.lam == r.lambda_fail)
+    developed, period, states = control.switch_on_points(rom, r.lambda_fail, 0.0, CA, phases=2)
+    gain = control.controller_gain(rom, r.lambda_fail, 0.0, CA)
+    for x_on, name in zip(states, fail.outcomes):
+        single = control.closed_loop(rom, gain, r.lambda_fail, 0.0, CA, v_max=820.0,
+                                     duration=22 * period, settle_window=2 * period,
+                                     samples=1500, x_on=x_on)
+        panel = float(single.w_max_over_h_panel_controlled)
+        assert panel >= float(single.w_max_over_h_controlled) - 1e-12
+        expected = ("suppressed" if panel < control.SUPPRESSED_TOLERANCE else "not_suppressed")
+        assert name == (expected if bool(single.success) else single.outcome_name)
+    record = json.loads(json.dumps(r.to_dict()))
+    assert len(record["points"]) == len(r.points) and record["phases"] == 2
+    assert all(len(p["outcomes"]) == 2 for p in record["points"])
+    for kwargs, field in (({"phases": 0}, "phases"), ({"growth": 1.0}, "growth"),
+                          ({"points": 0}, "points")):
+        with pytest.raises(ValueError, match=field):
+            jf.robust_lambda_max(rom, lam_cr, v_max=820.0, ca=CA, **kwargs)
