@@ -218,7 +218,7 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
                 open_loop: LCOSettings = LCOSettings(), smooth: bool = False,
                 x_on: Float[Array, " 2n"] | None = None,
                 noise: ClosedLoopNoise | None = None, solver=None,
-                fixed_step: bool = False) -> ClosedLoopResponse:
+                fixed_step: bool | float = False) -> ClosedLoopResponse:
     """Develop the LCO open loop (`open_loop` settings), switch the LQR + EKF controller on and
     run `duration` (τ) closed loop; `x_on` overrides the switch-on state (e.g. a stored one for
     gradient studies); `noise` adds seeded process and measurement noise from switch-on.
@@ -230,7 +230,9 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
     `jaxflutter.design` differentiates) steps instead at a constant Δτ = `STABLE_STEP_FRACTION`
     / ρ, ρ the spectral radius of the loop's Jacobian at switch-on (no derivative through Δτ),
     well inside the stability region, where every component is damped and the discrete
-    tangent is the (bounded) linearisation of a stable map.
+    tangent is the (bounded) linearisation of a stable map; a number f instead of True steps at
+    Δτ = f / ρ. The step is checked against the solver's stability region along the run
+    (`STEP_CHECKS` states): where it amplifies a damped mode the outcome is `step_unstable`.
     Measures as in `ClosedLoopResponse`. Compiled once per model shape and static options (λ,
     yaw, C_a and `v_max` are traced; `duration` is traced where it is an array)."""
     check_positive("v_max", v_max)
@@ -238,6 +240,8 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
     check_positive("settle_window", settle_window)
     if not isinstance(settle_window, jax.core.Tracer) and settle_window > duration:
         raise ValueError(f"settle_window ({settle_window:g}) exceeds duration ({duration:g})")
+    if not isinstance(fixed_step, bool):
+        check_positive("fixed_step", fixed_step)
     if fixed_step and noise is not None:
         raise ValueError("fixed_step: not available with noise (the noise grid sets steps)")
     return _closed_loop(rom, gain, *_floats(lam, yaw_deg, ca, v_max), _weights_fields(weights),
@@ -301,16 +305,20 @@ def _closed_loop(rom, gain, lam, yaw_deg, ca, v_max, weights, duration, settle_w
     y0 = (x_on, jnp.zeros(m), weights.p0 * jnp.eye(m))
     ts = jnp.linspace(0.0, duration, samples)
     dt0 = None
+    solver = diffrax.Dopri8() if solver is None else solver
     if fixed_step:
         y_flat, unflatten = jax.flatten_util.ravel_pytree(jax.lax.stop_gradient(y0))
-        jacobian = jax.jacfwd(lambda y: jax.flatten_util.ravel_pytree(
-            field(0.0, unflatten(y), None))[0])(y_flat)
-        radius = jnp.max(jnp.abs(jnp.linalg.eigvals(jax.lax.stop_gradient(jacobian))))
-        dt0 = STABLE_STEP_FRACTION / radius
+
+        def loop_jacobian(y):  # of the flattened (plant, estimate, covariance) field
+            return jax.lax.stop_gradient(jax.jacfwd(lambda v: jax.flatten_util.ravel_pytree(
+                field(0.0, unflatten(v), None))[0])(y))
+
+        radius = jnp.max(jnp.abs(jnp.linalg.eigvals(loop_jacobian(y_flat))))
+        fraction = STABLE_STEP_FRACTION if fixed_step is True else float(fixed_step)
+        dt0 = fraction / radius
         controller = diffrax.ConstantStepSize()
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(field), diffrax.Dopri8() if solver is None else solver, 0.0, duration,
-        dt0, y0,
+        diffrax.ODETerm(field), solver, 0.0, duration, dt0, y0,
         saveat=diffrax.SaveAt(ts=ts), stepsize_controller=controller,
         event=diffrax.Event(diverging), max_steps=open_loop.max_steps, throw=False)
     x, xh, _ = sol.ys
@@ -325,6 +333,9 @@ def _closed_loop(rom, gain, lam, yaw_deg, ca, v_max, weights, duration, settle_w
     judged = Outcome.where(controlled < SUPPRESSED_TOLERANCE, Outcome.suppressed,
                            Outcome.not_suppressed)
     outcome = outcome_from_diffrax(sol.result, Outcome.where(finite, judged, Outcome.diverged))
+    if fixed_step:
+        unstable = _step_amplifies_damped_modes(solver, loop_jacobian, sol.ys, dt0)
+        outcome = Outcome.where(unstable, Outcome.step_unstable, outcome)
     if open_outcome is not None:
         outcome = _after_open_loop(open_outcome, outcome)
     suppressed, success = _flags(outcome)
@@ -335,6 +346,46 @@ def _closed_loop(rom, gain, lam, yaw_deg, ca, v_max, weights, duration, settle_w
         v_peak=jnp.max(jnp.abs(applied)),
         v_peak_demanded=jnp.max(jnp.abs(demanded)), estimation_error=err,
         suppressed=suppressed, success=success, outcome=outcome)
+
+
+#: Saved states of a fixed-step run at which the step is checked against the solver's stability
+#: region (`_step_amplifies_damped_modes`).
+STEP_CHECKS = 32
+
+
+def _stability_function(solver) -> np.ndarray | None:
+    """Coefficients (ascending powers) of an explicit Runge–Kutta method's stability polynomial
+    R(z) = 1 + z bᵀ(I − zA)⁻¹ 𝟙 = Σ_k bᵀA^(k−1)𝟙 z^k; None for another kind of solver."""
+    tableau = getattr(solver, "tableau", None)
+    if tableau is None or getattr(tableau, "a_diagonal", None) is not None:
+        return None
+    stages = len(tableau.c) + 1
+    a = np.zeros((stages, stages))
+    for i, row in enumerate(tableau.a_lower):
+        a[i + 1, : len(row)] = row
+    b, v, coefficients = np.asarray(tableau.b_sol), np.ones(stages), [1.0]
+    for _ in range(stages):
+        coefficients.append(float(b @ v))
+        v = a @ v
+    return np.asarray(coefficients)
+
+
+def _step_amplifies_damped_modes(solver, loop_jacobian, ys, dt) -> Array:
+    """Whether the fixed step Δτ = `dt` takes a damped mode of the loop (Re μ < 0, μ an
+    eigenvalue of the loop's Jacobian) outside the solver's stability region, |R(μ Δτ)| > 1, at
+    any of `STEP_CHECKS` saved states: there the computed response is no longer the ODE's
+    (the step was chosen at switch-on, and the Jacobian moves with the state)."""
+    coefficients = _stability_function(solver)
+    if coefficients is None:
+        return jnp.asarray(False)
+    flat = jax.vmap(lambda *y: jax.flatten_util.ravel_pytree(y)[0])(*ys)
+    rows = np.unique(np.linspace(0, flat.shape[0] - 1, STEP_CHECKS).astype(int))
+    states = flat[rows]
+    finite = jnp.all(jnp.isfinite(states), axis=1)
+    mu = jax.vmap(lambda y: jnp.linalg.eigvals(loop_jacobian(y)))(
+        jnp.where(finite[:, None], states, 0.0))
+    growth = jnp.abs(jnp.polyval(jnp.asarray(coefficients[::-1]), mu * dt))
+    return jnp.any(finite[:, None] & (mu.real < 0) & (growth > 1 + 1e-6))
 
 
 def _flags(outcome: Outcome) -> tuple[Array, Array]:

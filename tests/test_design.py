@@ -82,6 +82,11 @@ def test_fixed_step_loop_matches_the_adaptive_solution(space):
     with pytest.raises(ValueError, match="fixed_step"):
         jf.closed_loop(rom, gain, lam, 0.0, space.ca, fixed_step=True,
                        noise=jf.ClosedLoopNoise(0, process=0.01), **kw)
+    # A step past Dopri8's stability interval (ρΔτ = 6 > 5.3) amplifies the loop's damped
+    # modes: a failure, not a suppressed run.
+    outside = jf.closed_loop(rom, gain, lam, 0.0, space.ca, fixed_step=6.0, **kw)
+    assert outside.outcome_name == "step_unstable" and not bool(outside.success)
+    assert bool(fixed.success) and fixed.outcome_name != "step_unstable"
     # The objectives from that same run, recomputed here in NumPy from Q₀ = diag(ω̂, ω̂),
     # R₀ = c_R,ref I: the cost (trapezoid), the log energy and the residual.
     o = design.closed_loop_objectives(space, rho, weights, duration=0.3, final_window=0.1,
