@@ -327,7 +327,11 @@ def _closed_loop(rom, gain, lam, yaw_deg, ca, v_max, weights, duration, settle_w
     w = x[:, :n] @ rom.output[0]
     settle = ts >= duration - settle_window
     controlled = jnp.max(jnp.where(settle, jnp.abs(w), 0.0))
-    panel = jnp.max(jnp.where(settle[:, None], jnp.abs(x[:, :n] @ rom.panel_output.T), 0.0))
+    # By sample (as the LCO's measure): the (T, grid) deflections at once would cost memory
+    # per vmapped run.
+    panel_t = jax.lax.map(lambda q: jnp.max(jnp.abs(rom.panel_output @ q)), x[:, :n],
+                          batch_size=64)
+    panel = jnp.max(jnp.where(settle, panel_t, 0.0))
     err = jnp.linalg.norm(x[-1] - xh[-1]) / jnp.maximum(jnp.linalg.norm(x[-1]), 1e-300)
     finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(xh))
     judged = Outcome.where(controlled < SUPPRESSED_TOLERANCE, Outcome.suppressed,
