@@ -31,6 +31,7 @@ from .control import (  # noqa: E402
     LambdaMaxCheck as LambdaMaxCheck,
     LambdaMaxRun as LambdaMaxRun,
     RobustLambdaMax as RobustLambdaMax,
+    SweepPoint as SweepPoint,
     SuppressionSweep as SuppressionSweep,
     closed_loop as closed_loop,
     controller_gain as controller_gain,

@@ -179,11 +179,15 @@ def _cmd_control(args) -> int:
 
 
 def _cmd_lambda_max(args) -> int:
-    case = _case(args)
-    study = studies.lambda_max_study(
-        case, _layout(args, case), actuator=args.actuator, check_points=args.check,
-        design_lam=_parse_float("--design-lam", args.design_lam), switch_on_phases=args.phases)
+    case, lam = _case(args), _parse_float("--design-lam", args.design_lam)
+    study = (studies.robust_lambda_max_study(case, _layout(args, case), actuator=args.actuator,
+                                             design_lam=lam, phases=args.sweep) if args.sweep
+             else studies.lambda_max_study(case, _layout(args, case), actuator=args.actuator,
+                                           design_lam=lam, check_points=args.check,
+                                           switch_on_phases=args.phases))
     r = study.to_dict()
+    if args.plot and args.sweep:
+        r["plot"] = str(_plotting().plot_pass_rate(study.record, args.plot, case.name))
     return _emit(args, r, f"case {case.name}, {args.actuator}: lambda_cr {r['lambda_cr']:.2f}, "
                  f"lambda_max {r['lambda_max']:.2f}, ratio {r['ratio']:.3f} "
                  f"({r['choices']['controller']})")
@@ -293,9 +297,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--process-noise", default="0", help="on the modal accelerations, /sqrt(tau)")
     p.add_argument("--measurement-noise", default="0", help="on the charges, in units of R_e")
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
-    p = command("lambda-max", "maximum flutter-free lambda with control", _cmd_lambda_max,
-                plot=False)
+    p = command("lambda-max", "maximum flutter-free lambda with control", _cmd_lambda_max)
     actuator(p)
+    p.add_argument("--sweep", type=int, default=0, help="K switch-on states per lambda, swept")
     p.add_argument("--design-lam", help="fix the controller at this lambda")
     p.add_argument("--check", type=int, default=0, help="check by a sweep of N lambda")
     p.add_argument("--phases", type=int, default=1, help="suppressed at each of K phases")

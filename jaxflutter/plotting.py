@@ -1,6 +1,6 @@
 """Figures (matplotlib, Agg backend): LCO time history and phase plane (paper Fig. 3), amplitude
-vs λ (Fig. 2), and the first AEM against the LCO shape (Fig. 1). Only the CLI and `reproduce`
-import this module; the library itself never imports matplotlib."""
+vs λ (Fig. 2), the first AEM against the LCO shape (Fig. 1), and λ_max's pass rate over λ.
+Only the CLI and `reproduce` import this module; the library itself never imports matplotlib."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .assembly import FEModel, deflection_matrix  # noqa: E402
-from .control import ClosedLoopResponse  # noqa: E402
+from .control import ClosedLoopResponse, RobustLambdaMax  # noqa: E402
 from .outcome import Outcome  # noqa: E402
 from .rom import ReducedModel  # noqa: E402
 from .simulate import LCOResponse, Trajectory  # noqa: E402
@@ -171,4 +171,21 @@ def plot_optimized_layout(mesh, density, optimized, gain_norm, sensors, path,
             a.text(i, j, "A", ha="center", va="center", fontsize=7)
         a.set(title=name, xlabel="element i", ylabel="element j")
     fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_pass_rate(record: RobustLambdaMax, path, title: str = "") -> Path:
+    """The fraction of the switch-on runs suppressed at every λ a `robust_lambda_max` tried
+    (against λ/λ_cr), with λ_max marked: a ragged boundary shows as rates between 0 and 1."""
+    lams = np.array([p.lam for p in record.points]) / record.lambda_cr
+    rates = np.array([p.pass_rate for p in record.points])
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    ax.plot(lams, rates, "o-", ms=3, lw=0.8)
+    ax.axvline(record.ratio, color="k", ls="--", lw=0.8,
+               label=f"λ_max = {record.lambda_max:.1f} ({record.ratio:.3f} λ_cr)")
+    ax.set_xlabel("λ / λ_cr")
+    ax.set_ylabel(f"suppressed runs (of {record.phases})")
+    ax.set_ylim(-0.05, 1.05)
+    ax.legend(loc="lower left")
+    ax.set_title(title)
     return _save(fig, path)

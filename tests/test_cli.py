@@ -225,6 +225,34 @@ def test_bad_lambda_max_arguments(capsys, extra, field):
     assert field in err and len(err.splitlines()) == 1
 
 
+def test_lambda_max_sweep_json_and_pass_rate_figure(tmp_path, capsys, monkeypatch):
+    """`lambda-max --sweep K`: the robust study's record (its solve stubbed: the control tests
+    check it) as JSON with every λ's pass rate and outcomes, and the pass-rate figure."""
+    from jaxflutter.studies import _lambda_max
+
+    seen = {}
+
+    def stub(rom, lambda_cr, **kwargs):
+        seen.update(kwargs, lambda_cr=lambda_cr)
+        points = tuple(jf.SweepPoint(lam, rate, 0.001, 700.0, outcomes)
+                       for lam, rate, outcomes in (
+                           (700.0, 1.0, ("suppressed",) * 3),
+                           (750.0, 2 / 3, ("suppressed", "not_suppressed", "suppressed"))))
+        return jf.RobustLambdaMax(700.0, 750.0, lambda_cr, 700.0 / lambda_cr,
+                                  kwargs["phases"], 0.0, True, None, points)
+
+    monkeypatch.setattr(_lambda_max, "robust_lambda_max", stub)
+    figure = tmp_path / "pass.png"
+    assert cli.main(["lambda-max", "isotropic-ss", "--actuator", "pzt5a", "--sweep", "3",
+                     "--json", "--plot", str(figure)]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert seen["phases"] == 3 and r["lambda_cr"] == seen["lambda_cr"]
+    assert r["lambda_max"] == 700.0 and r["choices"]["switch_on_states"] == 3
+    assert [p["pass_rate"] for p in r["points"]] == [1.0, 2 / 3]
+    assert r["points"][1]["outcomes"][1] == "not_suppressed"
+    assert figure.stat().st_size > 0 and r["plot"] == str(figure)
+
+
 @pytest.mark.parametrize("extra, field", [
     (["--area", "0", "--steps", "3"], "area"),
     (["--area", "1.0", "--steps", "3"], "area"),

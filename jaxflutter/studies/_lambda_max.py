@@ -6,7 +6,14 @@ import dataclasses
 
 from .._checks import check_positive_integer
 from ..cases import Case
-from ..control import ControlWeights, LambdaMax, lambda_max
+from ..control import (
+    SWEEP_PHASES,
+    ControlWeights,
+    LambdaMax,
+    RobustLambdaMax,
+    lambda_max,
+    robust_lambda_max,
+)
 from ..piezo import PatchLayout
 from ._patched import PatchedModel, patched_reduced_model
 
@@ -66,18 +73,85 @@ def lambda_max_study(case: Case, layout: PatchLayout | None = None, *, actuator:
     λ, or fixed at `design_lam`; suppressed at a λ only if at every one of `switch_on_phases`
     switch-on phases of the developed LCO; checked by a vectorised sweep of `check_points` λ
     if > 0. `patched` and `lambda_cr` reuse what a caller already computed for this layout."""
-    if design_lam is not None and not design_lam > 0:
-        raise ValueError(f"design_lam must be positive, got {design_lam!r}")
+    _check_design_lam(design_lam)
     if isinstance(check_points, bool) or not isinstance(check_points, int) or check_points < 0:
         raise ValueError(f"check_points must be a non-negative integer, got {check_points!r}")
     check_positive_integer("switch_on_phases", switch_on_phases)
-    if patched is None:
-        patched = patched_reduced_model(case, layout, actuator)
-    if lambda_cr is None:
-        lambda_cr = patched.lambda_cr(case)
+    patched, lambda_cr = _patched(case, layout, actuator, patched, lambda_cr)
     record = lambda_max(patched.rom, lambda_cr, v_max=float(patched.layout.material.v_max),
                         yaw_deg=float(case.yaw), ca=float(case.ca), weights=weights,
                         design_lam=design_lam, rtol=BISECTION_RTOL, check_points=check_points,
                         switch_on_phases=switch_on_phases)
     return LambdaMaxStudy(case.name, patched, record, float(lambda_cr), int(switch_on_phases),
                           weights, case.inputs())
+
+
+def _check_design_lam(design_lam) -> None:
+    if design_lam is not None and not design_lam > 0:
+        raise ValueError(f"design_lam must be positive, got {design_lam!r}")
+
+
+def _patched(case, layout, actuator, patched, lambda_cr) -> tuple[PatchedModel, float]:
+    """The patched reduced model and its FE λ_cr, unless the caller has them."""
+    if patched is None:
+        patched = patched_reduced_model(case, layout, actuator)
+    return patched, float(patched.lambda_cr(case) if lambda_cr is None else lambda_cr)
+
+
+@dataclasses.dataclass(frozen=True)
+class RobustLambdaMaxStudy:
+    """λ_max of the case named `case` judged at K switch-on states per λ on sweeps
+    (`jaxflutter.control.robust_lambda_max`): `record` (every λ tried with its pass rate and
+    each run's outcome), `lambda_cr` (FE, patches on), `weights` and the case's `inputs`."""
+
+    case: str
+    patched: PatchedModel
+    record: RobustLambdaMax
+    lambda_cr: float
+    weights: ControlWeights
+    inputs: dict
+
+    @property
+    def lambda_max(self) -> float:
+        return self.record.lambda_max
+
+    @property
+    def ratio(self) -> float:
+        return self.record.ratio
+
+    def to_dict(self) -> dict:
+        r, layout = self.record.to_dict(), self.patched.layout
+        design = self.record.design_lam
+        return {"case": self.case, "actuator": layout.material.name,
+                "lambda_cr": self.lambda_cr, "lambda_max": r["lambda_max"],
+                "ratio": r["ratio"], "lambda_fail": r["lambda_fail"],
+                "choices": {"basis": self.inputs["basis"],
+                            "controller": "redesigned at each lambda" if design is None
+                            else f"fixed, designed at lambda {design:g}",
+                            "v_max": float(layout.material.v_max),
+                            "suppressed_if": "panel-wide W_max/h < 0.01 over the last 2 of 22 "
+                                             "periods after switch-on, at every one of the "
+                                             "switch-on states",
+                            "switch_on_states": r["phases"], "phase_offset": r["phase_offset"],
+                            "area_fraction": layout.area_fraction,
+                            "weights": dataclasses.asdict(self.weights),
+                            "bisection_rtol": BISECTION_RTOL},
+                "points": r["points"], "inputs": self.inputs}
+
+
+def robust_lambda_max_study(case: Case, layout: PatchLayout | None = None, *,
+                            actuator: str = "pzt5a", weights: ControlWeights = ControlWeights(),
+                            design_lam: float | None = None, phases: int = SWEEP_PHASES,
+                            phase_offset: float = 0.0, patched: PatchedModel | None = None,
+                            lambda_cr: float | None = None) -> RobustLambdaMaxStudy:
+    """λ_cr with the patches of `layout` on and λ_max judged at `phases` switch-on states per λ
+    (`jaxflutter.control.robust_lambda_max`, refined to `BISECTION_RTOL`); otherwise as
+    `lambda_max_study`."""
+    _check_design_lam(design_lam)
+    patched, lambda_cr = _patched(case, layout, actuator, patched, lambda_cr)
+    record = robust_lambda_max(patched.rom, lambda_cr,
+                               v_max=float(patched.layout.material.v_max),
+                               yaw_deg=float(case.yaw), ca=float(case.ca), weights=weights,
+                               design_lam=design_lam, phases=phases, phase_offset=phase_offset,
+                               rtol=BISECTION_RTOL)
+    return RobustLambdaMaxStudy(case.name, patched, record, lambda_cr, weights, case.inputs())
