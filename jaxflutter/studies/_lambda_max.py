@@ -21,8 +21,20 @@ from ._patched import PatchedModel, patched_reduced_model
 BISECTION_RTOL = 5e-3
 
 
+class _Figures:
+    """λ_max and its ratio to λ_cr, from a λ_max study's `record`."""
+
+    @property
+    def lambda_max(self) -> float:
+        return self.record.lambda_max
+
+    @property
+    def ratio(self) -> float:
+        return self.record.ratio
+
+
 @dataclasses.dataclass(frozen=True)
-class LambdaMaxStudy:
+class LambdaMaxStudy(_Figures):
     """λ_max of the case named `case` with the patches of `patched`: `record` (the bracket,
     bisection and check runs, each with its outcome, `jaxflutter.control.LambdaMax`), `lambda_cr`
     (FE, patches on), `switch_on_phases`, `weights` and the case's `inputs`."""
@@ -35,32 +47,31 @@ class LambdaMaxStudy:
     weights: ControlWeights
     inputs: dict
 
-    @property
-    def lambda_max(self) -> float:
-        return self.record.lambda_max
-
-    @property
-    def ratio(self) -> float:
-        return self.record.ratio
-
     def to_dict(self) -> dict:
-        r, layout = self.record, self.patched.layout
-        design = r.design_lam
-        return {"case": self.case, "actuator": layout.material.name, "lambda_cr": self.lambda_cr,
-                "lambda_max": r.lambda_max, "ratio": r.ratio, "lambda_fail": r.lambda_fail,
-                "check": [run._asdict() for run in r.check], "consistent": r.consistent,
-                "lambda_max_conservative": r.lambda_max_conservative,
-                "choices": {"basis": self.inputs["basis"],
-                            "controller": "redesigned at each lambda" if design is None
-                            else f"fixed, designed at lambda {design:g}",
-                            "v_max": float(layout.material.v_max),
-                            "suppressed_if": "W_max/h < 0.01 over the last 2 of 22 periods of "
-                                             "the developed LCO after switch-on",
-                            "switch_on_phases": self.switch_on_phases,
-                            "area_fraction": layout.area_fraction,
-                            "weights": dataclasses.asdict(self.weights),
-                            "bisection_rtol": BISECTION_RTOL},
-                "runs": [run._asdict() for run in r.runs], "inputs": self.inputs}
+        r = self.record
+        return _summary(self, {"check": [run._asdict() for run in r.check],
+                               "consistent": r.consistent,
+                               "lambda_max_conservative": r.lambda_max_conservative},
+                        "W_max/h < 0.01 over the last 2 of 22 periods of the developed LCO "
+                        "after switch-on", {"switch_on_phases": self.switch_on_phases},
+                        {"runs": [run._asdict() for run in r.runs]})
+
+
+def _summary(study, before: dict, suppressed_if: str, choices: dict, after: dict) -> dict:
+    """A λ_max study's plain fields: the case, λ_cr, λ_max and ratio, the record's own fields
+    (`before`, `after` the choices), and the choices behind the figure."""
+    r, layout, design = study.record, study.patched.layout, study.record.design_lam
+    return {"case": study.case, "actuator": layout.material.name, "lambda_cr": study.lambda_cr,
+            "lambda_max": r.lambda_max, "ratio": r.ratio, "lambda_fail": r.lambda_fail,
+            **before,
+            "choices": {"basis": study.inputs["basis"],
+                        "controller": "redesigned at each lambda" if design is None
+                        else f"fixed, designed at lambda {design:g}",
+                        "v_max": float(layout.material.v_max), "suppressed_if": suppressed_if,
+                        **choices, "area_fraction": layout.area_fraction,
+                        "weights": dataclasses.asdict(study.weights),
+                        "bisection_rtol": BISECTION_RTOL},
+            **after, "inputs": study.inputs}
 
 
 def lambda_max_study(case: Case, layout: PatchLayout | None = None, *, actuator: str = "pzt5a",
@@ -99,7 +110,7 @@ def _patched(case, layout, actuator, patched, lambda_cr) -> tuple[PatchedModel, 
 
 
 @dataclasses.dataclass(frozen=True)
-class RobustLambdaMaxStudy:
+class RobustLambdaMaxStudy(_Figures):
     """λ_max of the case named `case` judged at K switch-on states per λ on sweeps
     (`jaxflutter.control.robust_lambda_max`): `record` (every λ tried with its pass rate and
     each run's outcome), `lambda_cr` (FE, patches on), `weights` and the case's `inputs`."""
@@ -111,32 +122,12 @@ class RobustLambdaMaxStudy:
     weights: ControlWeights
     inputs: dict
 
-    @property
-    def lambda_max(self) -> float:
-        return self.record.lambda_max
-
-    @property
-    def ratio(self) -> float:
-        return self.record.ratio
-
     def to_dict(self) -> dict:
-        r, layout = self.record.to_dict(), self.patched.layout
-        design = self.record.design_lam
-        return {"case": self.case, "actuator": layout.material.name,
-                "lambda_cr": self.lambda_cr, "lambda_max": r["lambda_max"],
-                "ratio": r["ratio"], "lambda_fail": r["lambda_fail"],
-                "choices": {"basis": self.inputs["basis"],
-                            "controller": "redesigned at each lambda" if design is None
-                            else f"fixed, designed at lambda {design:g}",
-                            "v_max": float(layout.material.v_max),
-                            "suppressed_if": "panel-wide W_max/h < 0.01 over the last 2 of 22 "
-                                             "periods after switch-on, at every one of the "
-                                             "switch-on states",
-                            "switch_on_states": r["phases"], "phase_offset": r["phase_offset"],
-                            "area_fraction": layout.area_fraction,
-                            "weights": dataclasses.asdict(self.weights),
-                            "bisection_rtol": BISECTION_RTOL},
-                "points": r["points"], "inputs": self.inputs}
+        return _summary(self, {}, "panel-wide W_max/h < 0.01 over the last 2 of 22 periods "
+                        "after switch-on, at every one of the switch-on states",
+                        {"switch_on_states": self.record.phases,
+                         "phase_offset": self.record.phase_offset},
+                        {"points": self.record.to_dict()["points"]})
 
 
 def robust_lambda_max_study(case: Case, layout: PatchLayout | None = None, *,
