@@ -227,12 +227,11 @@ def coalescence_pair(model: FEModel, yaw_deg: float = 0.0):
     tracked, cached); D(λ) = (μ_a − μ_b)² of the two full eigenvalues nearest the pair is then
     interpolated (secant steps) on a bracket of ±`_COALESCENCE_BRACKET` about it."""
     yaw = float(yaw_deg)
-    lam_c = flutter.lambda_coalescence(model, yaw)
+    # The search's (cached) λ_c and the pair's ω_c there: ω_c² is where the two meet.
+    lam_c, omega_c, _ = flutter._cached_coalescence(
+        flutter._Searches(model, yaw, 12, 24, "sparse"), 12, 24, "sparse")
     sm = sparse.sparse_matrices(model)
-    # The pair as the search found it: the tracked eigenvalue farthest off the real axis.
-    mu = flutter._Searches(model, yaw, 12, 24, "sparse").full(False, 0.0).eig(
-        lam_c * (1 + 2 * flutter.REFINE_RTOL))
-    centre = float(mu[np.argmax(np.abs(mu.imag))].real)
+    centre = omega_c**2
 
     def disc(lam):
         vals, _ = sparse.undamped_modes(sm, lam, yaw, 4, shift=centre)

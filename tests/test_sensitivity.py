@@ -80,3 +80,19 @@ def test_coalescence_derivatives_match_central_differences():
     assert grad == pytest.approx(_central(f, 40.0, 1e-3), rel=1e-5)
     d_yaw = float(jax.grad(lambda y: f(40.0, y))(30.0))
     assert d_yaw == pytest.approx(_central(lambda y: f(40.0, y), 30.0, 1e-3), rel=1e-5)
+
+
+@pytest.mark.slow
+def test_coalescence_patch_density_derivative_matches_central_differences():
+    """A bonded PZT5A pair changes mass as well as stiffness: the restricted pencil's mass
+    block (Wᵀ M_b V) moves too, which the ply-angle and yaw checks do not exercise."""
+    layout = patch_layout((8, 8), jf.pzt5a(), [[(1, 3), (1, 4), (2, 3), (2, 4)]], [])
+    panel = _clamped(40.0)
+
+    def f(rho):
+        scaled = eqx.tree_at(lambda lay: lay.density, layout, rho * layout.density)
+        return jf.coalescence_pressure(assemble_with_patches(panel, scaled), 30.0)
+
+    grad = float(jax.grad(f)(0.7))
+    assert abs(grad) > 0.1  # the patches move the boundary
+    assert grad == pytest.approx(_central(f, 0.7, 1e-4), rel=1e-5)
