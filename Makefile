@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo lint test test-fast test-tour bench clean
+.PHONY: demo lint test test-fast test-tour fuzz bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -32,6 +32,10 @@ test-fast: lint
 
 test-tour: $(STAMP)
 	$(PYTEST) -m tour
+
+# Many more fuzzed inputs than `make test` runs (tests/test_fuzz.py), random on every run.
+fuzz: $(STAMP)
+	JAXFLUTTER_FUZZ_PROFILE=fuzz $(PYTEST) -m fuzz
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py

@@ -19,7 +19,7 @@ import equinox as eqx
 import jax
 import numpy as np
 
-from .io import atomic_write_bytes
+from .io import atomic_write_bytes, atomic_write_text, fingerprint
 
 MAGIC = b"jaxflutter checkpoint 1\n"
 
@@ -123,3 +123,30 @@ def load_json(path: Path, key: str, what: str, fields: tuple[str, ...]) -> dict 
         _discard(path, f"it lacks {', '.join(missing)}")
         return None
     return data
+
+
+def save_result(path: Path, key, result) -> None:
+    """A cached result of a study step (JSON-able `result`, made from the inputs `key`) with the
+    checksum of its contents, written atomically."""
+    result = json.loads(json.dumps(result))  # as it will read back (tuples → lists)
+    atomic_write_text(path, json.dumps({"key": key, "sha256": fingerprint(result),
+                                        "result": result}, indent=2))
+
+
+def load_result(path: Path, key):
+    """The result cached at `path` by `save_result` if it was made from the inputs `key`; None if
+    there is none or it is another inputs' (to be recomputed), or, with a warning, if the file
+    is damaged (not JSON, no checksum, contents that do not match it)."""
+    if not path.exists():
+        return None
+    try:
+        data = json.loads(path.read_bytes().decode())
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        data = None
+    if not (isinstance(data, dict) and {"key", "sha256", "result"} <= set(data)
+            and fingerprint(data["result"]) == data["sha256"]):
+        warnings.warn(f"cache: {path} is damaged (truncated, or its contents do not match "
+                      "their checksum); it is ignored and recomputed", RuntimeWarning,
+                      stacklevel=2)
+        return None
+    return data["result"] if data["key"] == json.loads(json.dumps(key)) else None

@@ -41,6 +41,33 @@ def check_nonnegative(name: str, value) -> None:
         raise ValueError(f"{name} must be non-negative and finite, got {value!r}")
 
 
+def check_finite_arrays(name: str, tree) -> None:
+    """Every concrete floating-point array in `tree` (a model) finite: a model whose tensors
+    hold NaN or inf (a failed projection, a damaged file, an edit) is refused before a solve,
+    which would only end in `max_steps_reached` with NaN measures. Tracers are skipped."""
+    for path, leaf in jax.tree_util.tree_leaves_with_path(tree):
+        if (isinstance(leaf, jax.Array | np.ndarray) and not isinstance(leaf, jax.core.Tracer)
+                and np.issubdtype(leaf.dtype, np.inexact)
+                and not np.all(np.isfinite(np.asarray(leaf)))):
+            raise ValueError(f"{name}{jax.tree_util.keystr(path)} holds NaN or inf")
+
+
+def file_number(where: str, value) -> float:
+    """A number read from a file (TOML): a finite int or float, never a bool or a string."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"{where} must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise ValueError(f"{where} must be finite, got {value!r}")
+    return float(value)
+
+
+def file_integer(where: str, value) -> int:
+    """An integer read from a file (TOML), never a bool, a float or a string."""
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValueError(f"{where} must be an integer, got {value!r}")
+    return value
+
+
 def check_positive_integer(name: str, value) -> None:
     """`value` is an integer ≥ 1 (a count: steps, phases)."""
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:

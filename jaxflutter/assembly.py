@@ -319,6 +319,23 @@ def _physical_memory() -> int | None:
         return None
 
 
+def check_element_matrices(model: FEModel) -> None:
+    """Each element's mass and bending stiffness matrix symmetric positive semi-definite (up to
+    round-off): an indefinite one (a negative density or stiffness, an edited model) would
+    make the eigen-solves return NaN frequencies or meaningless modes. Concrete models only."""
+    for name in ("element_mass", "element_bending"):
+        mats = getattr(model, name)
+        if isinstance(mats, jax.core.Tracer):
+            continue
+        mats = np.asarray(mats)
+        low = np.linalg.eigvalsh(0.5 * (mats + mats.swapaxes(-1, -2)))
+        bad = np.flatnonzero(~(low[:, 0] >= -1e-10 * np.abs(low[:, -1])))
+        if bad.size:
+            raise ValueError(f"model.{name}: element {int(bad[0])} is not positive "
+                             f"semi-definite (lowest eigenvalue {low[bad[0], 0]:.3g}): a "
+                             "negative density or stiffness?")
+
+
 def check_mesh_fits(nx: int, ny: int) -> None:
     """One clear error for a mesh whose model cannot fit in this machine's memory (instead of
     an allocation failure deep in NumPy or a machine that swaps for hours)."""

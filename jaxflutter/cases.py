@@ -53,7 +53,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._checks import check_finite, check_nonnegative
+from ._checks import check_finite, check_nonnegative, file_number
 from .assembly import Panel
 from .laminate import Laminate, Ply
 from .materials import PRESETS, AbstractMaterial, Isotropic, Orthotropic, material
@@ -141,21 +141,13 @@ _ISOTROPIC_KEYS = {"E", "nu", "rho", "G"}
 _ORTHOTROPIC_KEYS = {"E1", "E2", "G12", "nu12", "rho"}
 
 
-def _number(where: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"{where} must be a number, got {value!r}")
-    if not math.isfinite(value):
-        raise ValueError(f"{where} must be finite, got {value!r}")
-    return float(value)
-
-
 def _user_material(name: str, table: dict) -> AbstractMaterial:
     keys = set(table)
     where = f"materials.{name}"
     if keys <= _ISOTROPIC_KEYS and {"E", "nu", "rho"} <= keys:
-        return Isotropic(where, **{k: _number(f"{where}.{k}", v) for k, v in table.items()})
+        return Isotropic(where, **{k: file_number(f"{where}.{k}", v) for k, v in table.items()})
     if keys == _ORTHOTROPIC_KEYS:
-        return Orthotropic(where, **{k: _number(f"{where}.{k}", v) for k, v in table.items()})
+        return Orthotropic(where, **{k: file_number(f"{where}.{k}", v) for k, v in table.items()})
     raise ValueError(
         f"{where}: give E, nu, rho (and optionally G) for an isotropic material or E1, E2, G12, "
         f"nu12, rho for an orthotropic one; got {sorted(keys)}")
@@ -177,6 +169,8 @@ def case_from_dict(data: dict) -> Case:
     _check_keys("case file", data, {"name", "panel", "flow", "materials", "model", "patches"},
                 {"panel"})
     mats = {}
+    if not isinstance(data.get("materials", {}), dict):
+        raise ValueError("materials must be a table of [materials.NAME] tables")
     for mname, table in data.get("materials", {}).items():
         if not isinstance(table, dict):
             raise ValueError(f"materials.{mname} must be a table")
@@ -192,6 +186,8 @@ def case_from_dict(data: dict) -> Case:
         where = f"panel.plies[{k}]"
         _check_keys(where, ply, {"material", "thickness", "angle"}, {"material", "thickness"})
         mname = ply["material"]
+        if not isinstance(mname, str):
+            raise ValueError(f"{where}.material must be a material name, got {mname!r}")
         if mname in mats:
             mat = mats[mname]
         elif mname in PRESETS:
@@ -200,15 +196,15 @@ def case_from_dict(data: dict) -> Case:
             raise ValueError(
                 f"{where}.material: unknown material {mname!r}; presets are {sorted(PRESETS)}"
                 + (f", case-file materials are {sorted(mats)}" if mats else ""))
-        thickness = _number(f"{where}.thickness", ply["thickness"])
+        thickness = file_number(f"{where}.thickness", ply["thickness"])
         if thickness <= 0:
             raise ValueError(f"{where}.thickness must be positive, got {thickness!r}")
-        built.append(Ply(mat, thickness, _number(f"{where}.angle", ply.get("angle", 0.0))))
+        built.append(Ply(mat, thickness, file_number(f"{where}.angle", ply.get("angle", 0.0))))
     mesh = panel["mesh"]
     if not (isinstance(mesh, list) and len(mesh) == 2
             and all(isinstance(m, int) and not isinstance(m, bool) for m in mesh)):
         raise ValueError(f"panel.mesh must be two integers [nx, ny], got {mesh!r}")
-    p = Panel(_number("panel.a", panel["a"]), _number("panel.b", panel["b"]),
+    p = Panel(file_number("panel.a", panel["a"]), file_number("panel.b", panel["b"]),
               Laminate(built), panel["boundary"], tuple(mesh))
     flow = data.get("flow", {})
     _check_keys("flow", flow, {"yaw", "ca"}, set())
@@ -220,8 +216,8 @@ def case_from_dict(data: dict) -> Case:
     patches = data.get("patches")
     if patches is not None and not isinstance(patches, dict):
         raise ValueError("patches must be a table (see jaxflutter.piezo.layout_from_dict)")
-    return Case(str(data.get("name", "case")), p, _number("flow.yaw", flow.get("yaw", 0.0)),
-                _number("flow.ca", flow.get("ca", 0.0)), basis, patches)
+    return Case(str(data.get("name", "case")), p, file_number("flow.yaw", flow.get("yaw", 0.0)),
+                file_number("flow.ca", flow.get("ca", 0.0)), basis, patches)
 
 
 def load_case(name_or_path: str | Path) -> Case:

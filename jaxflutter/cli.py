@@ -24,14 +24,11 @@ from .sweep import lco_sweep
 
 
 def _parse_mesh(text: str) -> tuple[int, int]:
-    try:
-        nx, ny = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        nx = ny = 0
-    if nx < 1 or ny < 1:
+    parts = text.lower().split("x")
+    if not (len(parts) == 2 and all(p.isdecimal() and int(p) >= 1 for p in parts)):
         raise ValueError(f"--mesh must look like 12x12 (positive elements along x, y), got "
                          f"{text!r}")
-    return nx, ny
+    return int(parts[0]), int(parts[1])
 
 
 def _parse_float(name: str, text: str | None, minimum: float = -math.inf) -> float | None:
@@ -55,8 +52,8 @@ def _parse_lam_range(text: str) -> np.ndarray:
     except ValueError:
         raise ValueError(f"--lam must look like START:STOP:N (N points, both ends included), "
                          f"got {text!r}") from None
-    if count < 1 or not (math.isfinite(start) and math.isfinite(stop)):
-        raise ValueError(f"--lam: N must be positive and the ends finite, got {text!r}")
+    if not (1 <= count <= 10**6 and math.isfinite(start) and math.isfinite(stop)):
+        raise ValueError(f"--lam: N must be 1 to 1,000,000 and the ends finite, got {text!r}")
     return np.linspace(start, stop, count)
 
 
@@ -67,10 +64,9 @@ def _case(args) -> Case:
 
 
 def _settings(args) -> LCOSettings:
-    if getattr(args, "duration", None) is None:
-        return LCOSettings()
-    duration = _parse_float("--duration", args.duration)
-    return LCOSettings(duration=duration, window=min(LCOSettings.window, duration))
+    duration = _parse_float("--duration", getattr(args, "duration", None))
+    return LCOSettings() if duration is None else LCOSettings(
+        duration=duration, window=min(LCOSettings.window, duration))
 
 
 def _layout(args, case: Case):
@@ -242,15 +238,19 @@ def _cmd_optimize(args) -> int:
 
 
 def _cmd_reproduce(args) -> int:
-    from .reproduce import reproduce
-
+    from .reproduce import reproduce  # the paper study, imported for this command only
     reproduce(Path(args.out), quick=args.quick, all_cases=args.all, docs=args.docs)
     print(f"wrote {Path(args.out) / 'summary.md'}" + (f" and {args.docs}" if args.docs else ""))
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # a usage error in one line too, not the usage block
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="jaxflutter",
         description="Nonlinear supersonic panel flutter and its active suppression (JAX).")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -329,8 +329,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="reproduce-out", help="output folder")
     p.add_argument("--quick", action="store_true", help="coarse meshes, a few minutes")
     p.add_argument("--all", action="store_true", help="all three cases, all studies")
-    p.add_argument("--docs", metavar="RESULTS.md",
-                   help="also write the summary there (the project's docs/results.md)")
+    p.add_argument("--docs", metavar="RESULTS.md", help="also write the summary there")
     p.set_defaults(func=_cmd_reproduce)
     return parser
 
@@ -342,7 +341,8 @@ def main(argv=None) -> int:
     except (ValueError, RuntimeError, ModuleNotFoundError) as err:
         if isinstance(err, ModuleNotFoundError) and err.name != "matplotlib":
             raise  # only an optional extra's absence (figures: matplotlib) is the user's
-        print(f"jaxflutter {args.command}: error: {err}", file=sys.stderr)
+        text = "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(err))  # one line
+        print(f"jaxflutter {args.command}: error: {text}", file=sys.stderr)
         return 2
 
 

@@ -47,7 +47,12 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Float
 
-from ._checks import check_nonnegative, check_positive, check_positive_integer
+from ._checks import (
+    check_finite_arrays,
+    check_nonnegative,
+    check_positive,
+    check_positive_integer,
+)
 from .outcome import (
     Outcome,
     is_failure,
@@ -110,6 +115,7 @@ def controller_gain(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0,
                     weights: ControlWeights = ControlWeights()) -> Float[Array, "k 2n"]:
     """The LQR gain K (volts per unit state) designed on the linear model at `lam`; compiled
     once per model shape and weights."""
+    check_finite_arrays("rom", rom)
     if rom.actuation.shape[1] == 0:
         raise ValueError("the reduced model has no actuators: build it with actuator_coupling")
     return _controller_gain(rom, *_floats(lam, yaw_deg, ca), _weights_fields(weights))
@@ -235,6 +241,8 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
     (`STEP_CHECKS` states): where it amplifies a damped mode the outcome is `step_unstable`.
     Measures as in `ClosedLoopResponse`. Compiled once per model shape and static options (λ,
     yaw, C_a and `v_max` are traced; `duration` is traced where it is an array)."""
+    check_finite_arrays("rom", rom)
+    check_finite_arrays("gain", gain)
     check_positive("v_max", v_max)
     check_positive("duration", duration)
     check_positive("settle_window", settle_window)
@@ -541,6 +549,7 @@ def suppression_run(rom: ReducedModel, gain, lam, yaw_deg=0.0, ca=0.0, *, v_max,
     suppressed can depend on the phase at which the controller is switched on. The outcome is
     `open_loop_diverged` (or the open loop's solver failure) where the open loop failed.
     Compiled once per model shape and static options."""
+    check_finite_arrays("rom", rom)
     check_positive_integer("switch_on_phases", switch_on_phases)
     check_positive("v_max", v_max)
     return _suppression_run(rom, gain, *_floats(lam, yaw_deg, ca, v_max),

@@ -412,16 +412,22 @@ class _Searches:
         if form is not None:
             return form
         if self.dense or n_scan >= self.model.n_bending - 1:
-            form = standard_form(self.model, self.yaw, natural_modes(self.model, n_scan).shapes)
+            modes = natural_modes(self.model, n_scan)
+            omega2 = np.asarray(modes.frequencies_rad_s) ** 2
+            form = standard_form(self.model, self.yaw, modes.shapes)
         else:
             m = self.matrices
-            _, shapes = sparse.natural_modes(m, n_scan)
+            omega2, shapes = sparse.natural_modes(m, n_scan)
             p = m.project(shapes)
             t = math.radians(self.yaw)
             form = StandardForm(
                 jnp.asarray(p["stiffness"]),
                 jnp.asarray(m.d110 / m.a**3 * (math.cos(t) * p["ax"] + math.sin(t) * p["ay"])),
                 jnp.asarray(m.d110 / (m.omega0 * m.a**4) * p["damping"]), jnp.asarray(shapes))
+        if not omega2[0] > 1e-10 * omega2[-1]:
+            raise ValueError(f"model: the panel has a rigid-body mode (lowest omega^2 "
+                             f"{omega2[0]:.3g} rad^2/s^2; no boundary condition?), so no "
+                             "flutter boundary")
         self._scan_forms[n_scan] = form
         return form
 

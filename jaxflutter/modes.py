@@ -19,11 +19,12 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
+import numpy as np
 from jaxtyping import Array, Complex, Float
 
 from ._checks import check_finite, check_nonnegative
 from .aerodynamics import aerodynamic_influence
-from .assembly import FEModel
+from .assembly import FEModel, check_element_matrices
 
 
 class NaturalModes(eqx.Module):
@@ -55,7 +56,12 @@ def natural_modes(model: FEModel, n_modes: int | None = None) -> NaturalModes:
     if n_modes is not None and not 1 <= n_modes <= model.n_bending:
         raise ValueError(
             f"n_modes must be between 1 and the {model.n_bending} bending DOF, got {n_modes}")
+    check_element_matrices(model)
     omega, X = _natural_modes(model)
+    if not isinstance(omega, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(omega))):
+        raise ValueError("model.mass: the mass matrix is singular (a massless region?): the "
+                         "dense solve needs it positive definite; the sparse one "
+                         "(jaxflutter.sparse.natural_modes) does not")
     n = model.n_bending if n_modes is None else n_modes
     return NaturalModes(omega[:n], X[:, :n])
 

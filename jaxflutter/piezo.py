@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
+from ._checks import file_integer, file_number
 from .assembly import FEModel, Panel, assemble
 from .laminate import transformed_reduced_stiffness
 from .materials import Piezoelectric
@@ -221,13 +222,18 @@ def _channel_elements(where: str, entry, mesh) -> list[tuple[int, int]]:
     """A channel of a layout file: a list of [i, j] pairs, or a rectangle {i = [lo, hi],
     j = [lo, hi]} (inclusive)."""
     if isinstance(entry, dict):
-        if set(entry) != {"i", "j"}:
+        if set(entry) != {"i", "j"} or not all(
+                isinstance(entry[k], list) and len(entry[k]) == 2 for k in "ij"):
             raise ValueError(f"{where}: a rectangle needs exactly i = [lo, hi] and j = [lo, hi]")
-        (i0, i1), (j0, j1) = entry["i"], entry["j"]
-        return [(i, j) for i in range(int(i0), int(i1) + 1) for j in range(int(j0), int(j1) + 1)]
+        (i0, i1), (j0, j1) = ([file_integer(f"{where}.{k}", v) for v in entry[k]] for k in "ij")
+        # Checked before the elements are listed: a huge rectangle would take forever.
+        if not (0 <= i0 <= i1 < mesh[0] and 0 <= j0 <= j1 < mesh[1]):
+            raise ValueError(f"{where}: the rectangle i = [{i0}, {i1}], j = [{j0}, {j1}] lies "
+                             f"outside the {mesh[0]} x {mesh[1]} mesh or has lo > hi")
+        return [(i, j) for i in range(i0, i1 + 1) for j in range(j0, j1 + 1)]
     if not isinstance(entry, list) or not all(isinstance(p, list) and len(p) == 2 for p in entry):
         raise ValueError(f"{where}: a channel is a list of [i, j] element pairs or a rectangle")
-    return [(int(i), int(j)) for i, j in entry]
+    return [(file_integer(f"{where}", i), file_integer(f"{where}", j)) for i, j in entry]
 
 
 def layout_from_dict(data: dict, mesh: tuple[int, int], material_name: str | None = None
@@ -260,8 +266,9 @@ def layout_from_dict(data: dict, mesh: tuple[int, int], material_name: str | Non
     if not groups["actuators"]:
         raise ValueError("layout.actuators: at least one actuator channel is needed")
     return patch_layout(mesh, material(name), groups["actuators"], groups["sensors"],
-                        float(data.get("fibre_angle", 0.0)),
-                        embedded_depth=data.get("embedded_depth"))
+                        file_number("layout.fibre_angle", data.get("fibre_angle", 0.0)),
+                        embedded_depth=None if data.get("embedded_depth") is None else
+                        file_number("layout.embedded_depth", data["embedded_depth"]))
 
 
 def layout_to_dict(layout: PatchLayout) -> dict:

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from ._checkpoint import load_result, save_result
 from .assembly import assemble
 from .cases import CASES, MULTI_YAW_BASIS, load_case
 from .control import ROBUST_PHASES
@@ -320,10 +321,9 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
     key = {"case": case.inputs(), "actuator": actuator, "area": area,
            "check_points": CHECK_POINTS, "robust_phases": ROBUST_PHASES}
     saved = out / f"{tag}.json"
-    if saved.exists():
-        old = json.loads(saved.read_text())
-        if old.get("key") == json.loads(json.dumps(key)):
-            return old["result"]
+    cached = load_result(saved, key)
+    if cached is not None:
+        return cached
     # Mirror symmetry about y = b/2 where the case has it (`Case.mirror_symmetric`).
     placed = placement_study(case, actuator, area)
     write_layout(out / f"{tag}_layout.toml", placed.layout)
@@ -352,7 +352,7 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
               "history": {k: history[k] for k in ("lam", "w_max_over_h_open_loop",
                                                   "w_max_over_h_controlled", "v_peak",
                                                   "v_peak_demanded", "status")}}
-    atomic_write_text(saved, json.dumps({"key": key, "result": result}, indent=2))
+    save_result(saved, key, result)
     return result
 
 
@@ -546,9 +546,9 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
                                      "steps": DESIGN_STEPS, "actuation_ramp": ramp,
                                      **({"swap_rounds": swaps} if swaps else {})}))
         saved = out / f"{tag}.json"
-        old = json.loads(saved.read_text()) if saved.exists() else {}
-        if old.get("key") == key:
-            data[tag] = old["result"]
+        cached = load_result(saved, key)
+        if cached is not None:
+            data[tag] = cached
             continue
         descent = out / f"{_design_tag(name, actuator, yaw, ramp)}_checkpoint.ckpt"
         checkpoint = out / f"{tag}_checkpoint.ckpt"
@@ -561,7 +561,7 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
                                  swap_rounds=swaps)
         except ValueError as err:  # e.g. the initial design's closed loop fails
             result = {"error": str(err), "inputs": case.inputs()}
-        atomic_write_text(saved, json.dumps({"key": key, "result": result}, indent=2))
+        save_result(saved, key, result)
         data[tag] = result
     lines = ["", "## Beyond the paper: gradient-designed actuator layouts", "",
              f"Per row: the NFCG/NKFEG layout at the paper's area, its λ_max; then {DESIGN_STEPS} "

@@ -70,9 +70,14 @@ def _care_forward(A, B, Q, R):
     P = 0.5 * (P + P.T)
 
     def kleinman(_, P):
+        # The Newton step in correction form, Aclᵀ ΔP + ΔP Acl = −Res(P): its right-hand side
+        # is the small residual, not Q + P S P, so an ill-conditioned problem (R with a 1e10
+        # condition number) keeps the accuracy the sign function's estimate had or gains.
         Acl = A - S @ P
-        Pn = solve_continuous_lyapunov(Acl.T, -(Qs + P @ S @ P))
-        return 0.5 * (Pn + Pn.T)
+        residual = A.T @ P + P @ A - P @ S @ P + Qs
+        dP = solve_continuous_lyapunov(Acl.T, -residual)
+        P = P + 0.5 * (dP + dP.T)
+        return P
 
     return jax.lax.fori_loop(0, KLEINMAN_STEPS, kleinman, P)
 

@@ -50,7 +50,7 @@ import scipy.linalg
 from jaxtyping import Array, Bool, Float
 
 from . import flutter, sparse
-from ._checks import check_finite, check_nonnegative, check_positive
+from ._checks import check_finite, check_finite_arrays, check_nonnegative, check_positive
 from .aerodynamics import aerodynamic_influence
 from .assembly import FEModel, deflection_matrix, panel_grid
 from .nonlinear import modal_stiffness
@@ -604,6 +604,7 @@ def critical_pressure(rom: ReducedModel, yaw_deg: float = 0.0, ca: float = 0.0,
     state matrix has a positive real part, found by the same onset search as the FE boundary
     (`jaxflutter.flutter.onset_pressure`, to 1e-7 relative). With `ca = 0` this is the
     coalescence. A RuntimeError if the model is stable up to `lam_max`."""
+    check_finite_arrays("rom", rom)
     check_nonnegative("ca", ca)
     yaw, ca = jnp.asarray(yaw_deg, dtype=float), jnp.asarray(ca, dtype=float)
 

@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import optimistix as optx
 from jaxtyping import Array, Float
 
-from ._checks import check_finite, check_nonnegative, check_positive
+from ._checks import check_finite, check_finite_arrays, check_nonnegative, check_positive
 from .outcome import Outcome, failure_error_if, outcome_from_diffrax, outcome_name
 from .rom import ReducedModel
 
@@ -161,6 +161,7 @@ def simulate(rom: ReducedModel, x0: Float[Array, " 2n"], ts: Float[Array, " T"],
     states at the increasing times `ts` (τ); `success` is False if the solver failed or max |q̂|
     reached `settings.divergence_bound` (the state is then held there). Compiled once per
     model shape, sample count and settings."""
+    check_finite_arrays("rom", rom)
     return _simulate(rom, jnp.asarray(x0, dtype=float), jnp.asarray(ts, dtype=float),
                      *_floats(lam, yaw_deg, ca), settings)
 
@@ -242,6 +243,7 @@ def lco_batch(rom: ReducedModel, lams: Float[Array, " B"], yaws: Float[Array, " 
     `throw`: raise an `eqx.EquinoxRuntimeError` (a `RuntimeError`, also under jit) naming the
     outcome if any member failed (diverged, max_steps_reached, solver_failed); False (the
     default) returns every member's `outcome`."""
+    check_finite_arrays("rom", rom)
     lams, yaws, ca = _floats(lams, yaws, ca)
     return _lco_batch(rom, lams, jnp.broadcast_to(yaws, lams.shape), ca, settings, throw)
 

@@ -32,7 +32,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .assembly import FEModel
+from .assembly import FEModel, check_element_matrices
 from .element import aerodynamic_matrices
 
 #: ARPACK's relative tolerance (eigenvalues to about 1e-11 relative) and iteration cap.
@@ -230,6 +230,7 @@ def sparse_matrices(model: FEModel) -> SparseMatrices:
 
 
 def _sparse_matrices(model: FEModel) -> SparseMatrices:
+    check_element_matrices(model)
     aero = aerodynamic_matrices(model.basis)
     nb, nm = model.n_bending, model.n_inplane
     bdofs, mdofs = model.element_free_dofs

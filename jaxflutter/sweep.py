@@ -29,6 +29,7 @@ import functools
 import hashlib
 import io
 import json
+import warnings
 from pathlib import Path
 
 import equinox as eqx
@@ -37,6 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
+from ._checks import check_finite_arrays
 from .io import atomic_write_bytes
 from .outcome import (
     Outcome,
@@ -181,6 +183,42 @@ def _save(path: Path, arrays: dict, done: int, fingerprint: str, meta: dict) -> 
     atomic_write_bytes(path, buffer.getvalue())
 
 
+def _read(path: Path) -> dict | None:
+    """All arrays of a sweep file, or None (with a warning) if it is damaged: a truncated zip,
+    a member whose CRC-32 does not match, bytes that are no .npz."""
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            return {k: np.array(f[k]) for k in f.files}
+    except Exception as error:  # whatever zipfile or NumPy make of damaged bytes
+        warnings.warn(f"out: {path} is damaged ({type(error).__name__}: {error}); it is "
+                      "ignored, the sweep starts afresh and overwrites it", RuntimeWarning,
+                      stacklevel=4)
+        return None
+
+
+def _resume(path: Path, arrays: dict, fingerprint: str) -> int:
+    """Rows already finished in the sweep file at `path`, copied into `arrays`; 0 for a damaged
+    file (`_read`); a `ValueError` for a file of another sweep or format."""
+    old = _read(path)
+    if old is None:
+        return 0
+    _check_format(path, old)
+    if not (str(old.get("fingerprint")) == fingerprint and np.array_equal(old["lam"], arrays["lam"])
+            and np.array_equal(old["yaw"], arrays["yaw"])):
+        raise ValueError(f"out: {path} holds a different sweep; remove it or choose another "
+                         "file")
+    done = int(old.get("done", -1))
+    if not (0 <= done <= arrays["lam"].size
+            and all(k in old and old[k].shape == v.shape for k, v in arrays.items())):
+        warnings.warn(f"out: {path} is damaged (its rows do not match the sweep); it is "
+                      "ignored, the sweep starts afresh and overwrites it", RuntimeWarning,
+                      stacklevel=3)
+        return 0
+    for k in arrays:
+        arrays[k] = old[k]
+    return done
+
+
 def lco_sweep(rom: ReducedModel, lams, yaws=0.0, ca=0.0,
               settings: LCOSettings = LCOSettings(), *, chunk_size: int = 256,
               out: str | Path | None = None, progress: bool = True,
@@ -213,6 +251,7 @@ def lco_sweep(rom: ReducedModel, lams, yaws=0.0, ca=0.0,
         raise ValueError("lams must be a non-empty 1-D array of dynamic pressures")
     yaws = np.broadcast_to(np.asarray(yaws, dtype=float), lams.shape).copy()
     check_lco_inputs(lams, yaws, ca)
+    check_finite_arrays("rom", rom)
     if int(chunk_size) < 1:
         raise ValueError(f"chunk_size must be positive, got {chunk_size}")
     mesh = None if devices is None else batch_mesh(devices)
@@ -228,16 +267,7 @@ def lco_sweep(rom: ReducedModel, lams, yaws=0.0, ca=0.0,
     fingerprint = _fingerprint(rom, ca, settings, inputs)
     path = None if out is None else Path(out)
     if path is not None and path.exists():
-        with np.load(path, allow_pickle=False) as old:
-            _check_format(path, old)
-            same = (str(old["fingerprint"]) == fingerprint and old["lam"].shape == lams.shape
-                    and np.array_equal(old["lam"], lams) and np.array_equal(old["yaw"], yaws))
-            if not same:
-                raise ValueError(f"out: {path} holds a different sweep; remove it or choose "
-                                 "another file")
-            done = int(old["done"])
-            for k in arrays:
-                arrays[k] = np.array(old[k])
+        done = _resume(path, arrays, fingerprint)
     with tqdm(total=total, initial=done, desc="LCO sweep", unit="λ",
               disable=not progress) as bar:
         while done < total:
@@ -261,7 +291,11 @@ def lco_sweep(rom: ReducedModel, lams, yaws=0.0, ca=0.0,
 
 def load_sweep(path: str | Path) -> tuple[SweepResult, dict]:
     """A sweep file's finished rows and its metadata (inputs, settings, C_a, outcome names).
-    A `ValueError` for a file of another format (`lco_sweep`'s `out`)."""
-    with np.load(Path(path), allow_pickle=False) as f:
-        _check_format(Path(path), f)
-        return _result(f, int(f["done"])), json.loads(str(f["meta"]))
+    A `ValueError` for a damaged file or one of another format (`lco_sweep`'s `out`)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        f = _read(Path(path))
+    if f is None:
+        raise ValueError(f"out: {path} is damaged (truncated, or its checksums do not match)")
+    _check_format(Path(path), f)
+    return _result(f, int(f["done"])), json.loads(str(f["meta"]))

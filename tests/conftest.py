@@ -14,6 +14,7 @@ if "PYTEST_XDIST_WORKER" in os.environ and hasattr(os, "sched_setaffinity"):
 import jax  # noqa: E402
 import numpy as np
 import pytest
+from hypothesis import settings
 
 import jaxflutter as jf
 from jaxflutter.cases import load_case
@@ -33,6 +34,13 @@ os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.3"
 jax.config.update("jax_compilation_cache_dir", JIT_CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.3)
 
+# Fuzzing (tests/test_fuzz.py): "ci", bounded and derandomised (the same inputs on every run,
+# so a red CI is reproducible), for `make test`; "fuzz", many random inputs, for `make fuzz`.
+# The deadline is the per-input bound that turns a hang into a failure.
+settings.register_profile("ci", max_examples=150, deadline=5000, derandomize=True,
+                          database=None, print_blob=True)
+settings.register_profile("fuzz", max_examples=4000, deadline=5000, print_blob=True)
+settings.load_profile(os.environ.get("JAXFLUTTER_FUZZ_PROFILE", "ci"))
 
 #: Seconds per test module, one core each (`pytest -n 2 --durations=0`, 2026-12-16), and per
 #: example (each example is its own unit of work). The xdist scheduler (`--dist loadgroup`,
