@@ -33,9 +33,10 @@ test-fast: lint
 test-tour: $(STAMP)
 	$(PYTEST) -m tour
 
-# Many more fuzzed inputs than `make test` runs (tests/test_fuzz.py), random on every run.
+# Many more fuzzed inputs than `make test` runs (tests/test_fuzz.py), random on every run, and
+# more kills of a sweep and of a design run (tests/test_resume.py): about half an hour.
 fuzz: $(STAMP)
-	JAXFLUTTER_FUZZ_PROFILE=fuzz $(PYTEST) -m fuzz
+	JAXFLUTTER_FUZZ_PROFILE=fuzz JAXFLUTTER_KILLS=6 $(PYTEST) -m fuzz
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py

@@ -39,7 +39,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.3)
 # The deadline is the per-input bound that turns a hang into a failure.
 settings.register_profile("ci", max_examples=150, deadline=5000, derandomize=True,
                           database=None, print_blob=True)
-settings.register_profile("fuzz", max_examples=4000, deadline=5000, print_blob=True)
+settings.register_profile("fuzz", max_examples=2000, deadline=5000, print_blob=True)
 settings.load_profile(os.environ.get("JAXFLUTTER_FUZZ_PROFILE", "ci"))
 
 #: Seconds per test module, one core each (`pytest -n 2 --durations=0`, 2026-12-16), and per

@@ -2,7 +2,8 @@
 uninterrupted result; a damaged sweep file or study cache is detected and discarded with a
 warning, never used; two processes writing one file never leave a partial one.
 
-`make test` kills the sweep `KILLS` times (default 2); `make fuzz` sets JAXFLUTTER_KILLS higher.
+`make test` kills the sweep `KILLS` times (default 2); `make fuzz` sets JAXFLUTTER_KILLS higher
+and also kills a gradient design run (each restart compiles its gradient: minutes).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import pytest
 from jaxflutter import _checkpoint, sweep
 
 KILLS = int(os.environ.get("JAXFLUTTER_KILLS", "2"))
+LONG_KILLS = "JAXFLUTTER_KILLS" in os.environ  # make fuzz
 
 #: A small sweep in chunks of one λ (each chunk written as it finishes).
 SWEEP = """
@@ -51,6 +53,7 @@ def _done(path: Path) -> int:
         return int(f["done"])
 
 
+@pytest.mark.fuzz
 def test_a_killed_sweep_resumes_to_the_uninterrupted_result(tmp_path):
     """Each kill comes at a random point of the sweep: once a random number of its rows are
     written, after a random part of a row's time more (in a chunk or while the file is
@@ -90,6 +93,77 @@ def test_a_killed_sweep_resumes_to_the_uninterrupted_result(tmp_path):
         for key in a.files:
             np.testing.assert_array_equal(a[key], b[key], err_msg=key)
     assert int(np.load(out)["done"]) == 8
+
+
+#: A short gradient layout design on the 6 x 6 panel (tests/conftest.py's `design_space_6`),
+#: checkpointed after every step; the final density saved to argv[2].
+DESIGN = """
+import sys
+import numpy as np
+import jaxflutter as jf
+from jaxflutter import design
+from jaxflutter.cases import load_case
+from jaxflutter.piezo import patch_layout
+
+mesh = (6, 6)
+panel = load_case("isotropic-ss").panel.with_mesh(mesh)
+sensors = patch_layout(mesh, jf.pzt5a(), [], [[(4, 2), (4, 3)]])
+channel = np.where(np.arange(36) % 6 < 3, 0, 1)
+channel[sensors.covered] = -1
+basis = jf.aeroelastic_modes(jf.assemble(panel), 2, 0.0)
+space = design.design_space(panel, basis, jf.pzt5a(), channel, sensors, [1000.0], 0.0, 0.01,
+                            settings=jf.LCOSettings(duration=20.0, window=2.0, samples=256))
+result = design.optimize_layout(space, 6 / 36, design.OptimizeSettings(steps=STEPS),
+                                checkpoint=sys.argv[1], progress=False)
+np.save(sys.argv[2], np.asarray(result.density))
+"""
+
+
+def _step(path: Path) -> int:
+    """Steps finished in a design checkpoint (0 if none)."""
+    if not path.exists():
+        return 0
+    return int(_checkpoint._read(path)[0]["step"])
+
+
+@pytest.mark.fuzz
+@pytest.mark.skipif(not LONG_KILLS, reason="make fuzz (JAXFLUTTER_KILLS): minutes per kill")
+def test_a_killed_design_run_resumes_to_the_uninterrupted_result(tmp_path):
+    """As the sweep: `optimize_layout` killed once a random number of steps are checkpointed,
+    plus a random part of a step; rerun on the same checkpoint; the final density equals the
+    uninterrupted run's bit for bit."""
+    steps = 8
+    script = tmp_path / "design.py"
+    script.write_text(DESIGN.replace("STEPS", str(steps)))
+
+    def start(checkpoint, result):
+        return subprocess.Popen([sys.executable, str(script), str(checkpoint), str(result)],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+    reference = start(tmp_path / "reference.ckpt", tmp_path / "reference.npy")
+    times = []
+    while reference.poll() is None:
+        if _step(tmp_path / "reference.ckpt") > len(times):
+            times.append(time.monotonic())
+        time.sleep(0.05)
+    assert reference.returncode == 0, reference.stderr.read().decode()
+    step_seconds = float(np.median(np.diff(times))) if len(times) > 2 else 1.0
+    rng = random.Random(17)
+    checkpoint, at = tmp_path / "killed.ckpt", []
+    for _ in range(KILLS):
+        target = min(_step(checkpoint) + rng.randint(1, 2), steps - 1)
+        run = start(checkpoint, tmp_path / "killed.npy")
+        while run.poll() is None and _step(checkpoint) < target:
+            time.sleep(0.05)
+        time.sleep(rng.uniform(0.0, 1.0) * step_seconds)
+        run.send_signal(signal.SIGKILL)
+        run.wait()
+        at.append(_step(checkpoint))
+    run = start(checkpoint, tmp_path / "killed.npy")
+    assert run.wait(timeout=1800) == 0, run.stderr.read().decode()
+    print(f"{KILLS} kills of the design run, after steps {at} of {steps}")
+    np.testing.assert_array_equal(np.load(tmp_path / "reference.npy"),
+                                  np.load(tmp_path / "killed.npy"))
 
 
 def _sweep_file(tmp_path) -> tuple[Path, dict, str]:
