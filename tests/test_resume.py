@@ -54,6 +54,7 @@ def _done(path: Path) -> int:
 
 
 @pytest.mark.fuzz
+@pytest.mark.slow
 def test_a_killed_sweep_resumes_to_the_uninterrupted_result(tmp_path):
     """Each kill comes at a random point of the sweep: once a random number of its rows are
     written, after a random part of a row's time more (in a chunk or while the file is
