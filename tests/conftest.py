@@ -51,6 +51,7 @@ SECONDS = {"test_control": 312, "test_design": 296, "test_refine": 224, "test_re
            "test_simulate": 58, "test_sparse": 35, "test_riccati": 34, "test_sensitivity": 33,
            "test_element": 32, "test_outcome": 25, "test_piezo": 18, "test_flutter": 17,
            "test_studies": 14, "test_modes": 10, "test_placement": 10,
+           "test_resume": 75, "test_fuzz": 45, "test_faults": 25,  # 2026-12-17, one core
            "layout_optimisation.py": 132, "yawed_flow.py": 34, "ply_tailoring.py": 24,
            "closed_loop.py": 17, "flutter_boundary.py": 14, "lco_sweep.py": 12}
 #: Modules that share a session fixture run on the same worker, so that it is built once:
