@@ -101,10 +101,18 @@ def load_tree(path: Path, key: str, like, what: str) -> tuple[dict, object] | No
         return None
 
 
+def save_json(path: Path, data: dict) -> None:
+    """A JSON checkpoint (`data` holds the run's "key"), with the checksum of its contents,
+    written atomically."""
+    data = json.loads(json.dumps(data))  # as it will read back
+    atomic_write_text(path, json.dumps({**data, "sha256": fingerprint(data)}))
+
+
 def load_json(path: Path, key: str, what: str, fields: tuple[str, ...]) -> dict | None:
-    """The JSON checkpoint at `path` for the run `key` (it must hold `fields`); None if there
-    is none, or (with a warning) if it is truncated or corrupt; a `ValueError` if it belongs
-    to another run."""
+    """The JSON checkpoint at `path` (`save_json`) for the run `key` (it must hold `fields`);
+    None if there is none, or (with a warning) if it is truncated or corrupt (not JSON, or
+    contents that do not match their checksum); a `ValueError` if it belongs to another
+    run."""
     if not path.exists():
         return None
     try:
@@ -118,6 +126,10 @@ def load_json(path: Path, key: str, what: str, fields: tuple[str, ...]) -> dict 
     if data.get("key") != key:
         raise ValueError(f"checkpoint: {path} belongs to another {what}; remove it or choose "
                          "another file")
+    checksum = data.pop("sha256", None)
+    if checksum != fingerprint(data):
+        _discard(path, "its contents do not match their checksum")
+        return None
     missing = [f for f in fields if f not in data]
     if missing:
         _discard(path, f"it lacks {', '.join(missing)}")

@@ -46,7 +46,6 @@ test (`LayoutMargin.flutters`), and `lambda_max` refuses such a boundary.
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 
 import equinox as eqx
@@ -55,7 +54,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from ._checkpoint import load_json
+from ._checkpoint import load_json, save_json
 from ._checks import check_positive, check_positive_integer
 from .control import (
     ROBUST_PHASES,
@@ -74,7 +73,6 @@ from .design import (
     design_panel_model,
     design_reduced_model,
 )
-from .io import atomic_write_bytes
 from .rom import flutters
 from .simulate import LCOSettings
 
@@ -272,10 +270,9 @@ _FIELDS = ("binary", "lam", "judged", "score", "guards", "history", "lambda_max"
 
 def _save(path, key, current, lam, judged, score, guards, history, lambda_max) -> None:
     if path is not None:
-        atomic_write_bytes(path, json.dumps({
+        save_json(path, {
             "key": key, "binary": current.astype(int).tolist(), "lam": lam, "judged": judged,
-            "score": score, "guards": guards, "history": history,
-            "lambda_max": lambda_max}).encode())
+            "score": score, "guards": guards, "history": history, "lambda_max": lambda_max})
 
 
 def _take(margin: LayoutMargin, k) -> LayoutMargin:

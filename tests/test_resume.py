@@ -263,3 +263,20 @@ def test_two_processes_writing_one_file_never_leave_a_partial_one(tmp_path):
     assert [w.returncode for w in writers] == [0, 0]
     assert [p.name for p in tmp_path.iterdir()] and not list(tmp_path.glob("*.tmp"))
     print(f"{reads} whole reads while two processes wrote")
+
+
+def test_json_checkpoint_checksum(tmp_path):
+    """The refinement's JSON checkpoint: read back when intact; an edited value or a cut file
+    is discarded with a warning; another run's is refused."""
+    path = tmp_path / "refine.json"
+    data = {"key": "run", "score": float("inf"), "binary": [0, 1, 1], "history": []}
+    _checkpoint.save_json(path, data)
+    assert _checkpoint.load_json(path, "run", "refinement", ("binary",)) == data
+    text = path.read_text()
+    for damaged in (text.replace("[0, 1, 1]", "[1, 1, 1]"), text[:-5]):
+        path.write_text(damaged)
+        with pytest.warns(RuntimeWarning, match="corrupt"):
+            assert _checkpoint.load_json(path, "run", "refinement", ("binary",)) is None
+    _checkpoint.save_json(path, {**data, "key": "another run"})
+    with pytest.raises(ValueError, match="another refinement"):
+        _checkpoint.load_json(path, "run", "refinement", ("binary",))
