@@ -502,6 +502,17 @@ def suppression_boundary(suppressed, lam_start: float, *, growth: float = BRACKE
 #: over the last WINDOW_PERIODS.
 SETTLE_PERIODS = 20.0
 WINDOW_PERIODS = 2.0
+#: `robust_lambda_max` also counts a run as suppressed where it is still above 0.01 but
+#: returning to rest: actuators unsaturated over the final window (the loop is then the
+#: stable linear LQR + EKF one) and the amplitude there at most DECAY_RATIO × that of the
+#: window before. Why: the closed loop decays by only about 11 % per LCO period (2-AEM
+#: isotropic panel, PZT5A), so after 22 periods the residual sits at 0.009–0.012 over
+#: λ = 950–1150 and the threshold alone judged the decay rate, not suppression (its λ_max moved
+#: 3.2 % with the switch-on phases); runs that fail keep a saturated LCO (ratio ≈ 1). Any
+#: decrease of the unsaturated loop is a return to rest; the margin below 1 is for the sampled
+#: maxima. λ_max (that panel, K = 8) is 2915.88 for 0.9 and 0.97 alike; 0.8, the loop's own
+#: decay over two periods near λ = 1000, gives back the threshold rule's 1016.44.
+DECAY_RATIO = 0.9
 #: Switch-on phases of the phase-robust λ_max the reports give beside the defined one
 #: (`suppression_run(switch_on_phases=…)`).
 ROBUST_PHASES = 4
@@ -724,12 +735,25 @@ class RobustLambdaMax:
     redesigned: bool
     design_lam: float | None
     points: tuple[SweepPoint, ...]
+    decay_ratio: float | None = DECAY_RATIO
 
     def to_dict(self) -> dict:
         """Plain (JSON-ready) fields; `points` as a list of dicts by field name."""
         out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         out["points"] = [p._asdict() for p in self.points]
         return out
+
+
+def _decaying(r: ClosedLoopResponse, window, v_max, ratio) -> Array:
+    """Whether a closed-loop run is returning to rest: over its final `window` (τ) the
+    actuators are not saturated (the loop is the stable linear LQR + EKF one) and the
+    amplitude at the output point is at most `ratio` × that of the window before."""
+    final = r.ts >= r.ts[-1] - window
+    before = (r.ts >= r.ts[-1] - 2 * window) & ~final
+    a_end = jnp.max(jnp.where(final, jnp.abs(r.w), 0.0))
+    a_before = jnp.max(jnp.where(before, jnp.abs(r.w), 0.0))
+    demanded = jnp.max(jnp.where(final[:, None], jnp.abs(r.voltage_demanded), 0.0))
+    return (demanded < v_max) & (a_end <= ratio * a_before)
 
 
 @eqx.filter_jit
@@ -742,6 +766,7 @@ def _switch_on_sweep(rom, lams, design_lam, yaw_deg, ca, weights, v_max, phases,
     open_loop = options.pop("open_loop", LCOSettings())
     settle = options.pop("settle_periods", SETTLE_PERIODS)
     window = options.pop("window_periods", WINDOW_PERIODS)
+    decay_ratio = options.pop("decay_ratio")
 
     def one(lam):
         gain = controller_gain(rom, lam if design_lam is None else design_lam, yaw_deg, ca,
@@ -755,8 +780,10 @@ def _switch_on_sweep(rom, lams, design_lam, yaw_deg, ca, weights, v_max, phases,
                             open_loop=open_loop, x_on=x, **options)
             # Judged panel-wide: the largest |w|/h over the output grid in the final window.
             panel = r.w_max_over_h_panel_controlled
-            judged = Outcome.where(panel < SUPPRESSED_TOLERANCE, Outcome.suppressed,
-                                   Outcome.not_suppressed)
+            passed = panel < SUPPRESSED_TOLERANCE
+            if decay_ratio is not None:
+                passed = passed | _decaying(r, window * period, v_max, decay_ratio)
+            judged = Outcome.where(passed, Outcome.suppressed, Outcome.not_suppressed)
             outcome = _after_open_loop(developed.outcome, Outcome.where(
                 is_failure(r.outcome), r.outcome, judged))
             return outcome, jnp.where(is_failure(outcome), jnp.nan, panel), r.v_peak_demanded
@@ -773,22 +800,25 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
                       phase_offset: float = 0.0, points: int = SWEEP_POINTS,
                       start: float = BRACKET_START, growth: float = SWEEP_GROWTH,
                       rtol: float = 5e-3, max_sweeps: int = 8,
+                      decay_ratio: float | None = DECAY_RATIO,
                       **run_options) -> RobustLambdaMax:
     """λ_max from sweeps, not from a bisection on one switch-on state (whose verdict near the
     boundary moves with the phase at which the controller is switched on).
 
     At every λ the controller is switched on at `phases` states of the developed open-loop
     motion (`switch_on_points`: phases over the LCO's last period, or instants over one period
-    of the most unstable linear mode where the motion is not periodic; moved by
-    `phase_offset` of their spacing) and each run is judged as in `suppression_run` but
-    panel-wide (max |w|/h over the output grid < 0.01 in the final window); a λ counts as
-    suppressed only if all are. The sweep: `points` λ from `start` × λ_cr, each `growth`
-    times the last, one vmapped solve of points × phases runs, repeated from its end until a λ
-    fails (at most `max_sweeps`). λ_max is the last suppressed λ below the first failure; the
-    pair is then refined by sweeps of `points` λ between them (the same compiled solve) until
-    they are within `rtol`. `run_options`: `samples`, `settle_periods`, `window_periods`,
-    `open_loop` (`closed_loop`'s). A ValueError if the first λ fails, if every λ up to the
-    last sweep is suppressed, or if the reduced model does not flutter at λ_max."""
+    of the most unstable linear mode where the motion is not periodic; moved by `phase_offset`
+    of their spacing) and each run is judged as in `suppression_run` but panel-wide (max |w|/h
+    over the output grid < 0.01 in the final window) or, with `decay_ratio` (default
+    `DECAY_RATIO`; None: the threshold alone), returning to rest (unsaturated over the final
+    window, amplitude at most `decay_ratio` × the window before's); a λ counts as suppressed
+    only if all are. The sweep: `points` λ from `start` × λ_cr, each `growth` times the last,
+    one vmapped solve of points × phases runs, repeated from its end until a λ fails (at most
+    `max_sweeps`). λ_max is the last suppressed λ below the first failure; the pair is then
+    refined by sweeps of `points` λ between them (the same compiled solve) until they are within
+    `rtol`. `run_options`: `samples`, `settle_periods`, `window_periods`, `open_loop`
+    (`closed_loop`'s). A ValueError if the first λ fails, if every λ up to the last sweep is
+    suppressed, or if the reduced model does not flutter at λ_max."""
     check_positive_integer("phases", phases)
     check_positive_integer("points", points)
     check_positive_integer("max_sweeps", max_sweeps)
@@ -800,7 +830,9 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
     if rom.actuation.shape[1] == 0:
         raise ValueError("the reduced model has no actuators: build it with actuator_coupling")
     design = None if design_lam is None else jnp.asarray(float(design_lam))
-    options = tuple(sorted(run_options.items()))
+    if decay_ratio is not None and not 0.0 < decay_ratio < 1.0:
+        raise ValueError(f"decay_ratio must lie in (0, 1) or be None, got {decay_ratio!r}")
+    options = tuple(sorted({**run_options, "decay_ratio": decay_ratio}.items()))
     tried: dict[float, SweepPoint] = {}
 
     def sweep(lams):
@@ -846,4 +878,4 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
     return RobustLambdaMax(lo, hi, float(lambda_cr), lo / float(lambda_cr), phases,
                            float(phase_offset), design_lam is None,
                            None if design_lam is None else float(design_lam),
-                           tuple(tried[lam] for lam in sorted(tried)))
+                           tuple(tried[lam] for lam in sorted(tried)), decay_ratio)

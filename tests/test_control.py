@@ -259,12 +259,29 @@ def test_robust_lambda_max_is_the_last_lambda_every_switch_on_state_passes(contr
                                      samples=1500, x_on=x_on)
         panel = float(single.w_max_over_h_panel_controlled)
         assert panel >= float(single.w_max_over_h_controlled) - 1e-12
-        expected = ("suppressed" if panel < control.SUPPRESSED_TOLERANCE else "not_suppressed")
+        returning = bool(control._decaying(single, 2 * period, 820.0, control.DECAY_RATIO))
+        expected = ("suppressed" if panel < control.SUPPRESSED_TOLERANCE or returning
+                    else "not_suppressed")
         assert name == (expected if bool(single.success) else single.outcome_name)
     record = json.loads(json.dumps(r.to_dict()))
     assert len(record["points"]) == len(r.points) and record["phases"] == 2
     assert all(len(p["outcomes"]) == 2 for p in record["points"])
     for kwargs, field in (({"phases": 0}, "phases"), ({"growth": 1.0}, "growth"),
-                          ({"points": 0}, "points")):
+                          ({"points": 0}, "points"), ({"decay_ratio": 1.0}, "decay_ratio")):
         with pytest.raises(ValueError, match=field):
             jf.robust_lambda_max(rom, lam_cr, v_max=820.0, ca=CA, **kwargs)
+
+
+@pytest.mark.slow
+def test_robust_lambda_max_is_stable(controlled_rom):
+    """The default λ_max (K = 8 switch-on states, the decay rule) of the 2-AEM isotropic
+    controller (PZT5A) moves by < 2 % when the switch-on states are shifted by half their
+    spacing and when λ_cr is perturbed by 1e-9 relative (measured: 2915.88, 2910.20 (−0.19 %);
+    with the threshold rule alone it was 1016.44 and 1048.68, +3.2 %)."""
+    rom = controlled_rom
+    lam_cr = jf.critical_pressure(rom, 0.0, CA)
+    base = jf.robust_lambda_max(rom, lam_cr, v_max=820.0, ca=CA).lambda_max
+    shifted = jf.robust_lambda_max(rom, lam_cr, v_max=820.0, ca=CA, phase_offset=0.5).lambda_max
+    perturbed = jf.robust_lambda_max(rom, lam_cr * (1 + 1e-9), v_max=820.0, ca=CA).lambda_max
+    print(f"robust lambda_max {base:.2f}, shifted {shifted:.2f}, perturbed {perturbed:.2f}")
+    assert abs(shifted / base - 1) < 0.02 and abs(perturbed / base - 1) < 0.02

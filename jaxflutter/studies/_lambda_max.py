@@ -123,10 +123,14 @@ class RobustLambdaMaxStudy(_Figures):
     inputs: dict
 
     def to_dict(self) -> dict:
-        return _summary(self, {}, "panel-wide W_max/h < 0.01 over the last 2 of 22 periods "
-                        "after switch-on, at every one of the switch-on states",
-                        {"switch_on_states": self.record.phases,
-                         "phase_offset": self.record.phase_offset},
+        ratio = self.record.decay_ratio
+        rule = ("panel-wide W_max/h < 0.01 over the last 2 of 22 periods after switch-on"
+                + ("" if ratio is None else f", or returning to rest there (unsaturated, "
+                   f"amplitude <= {ratio:g} x the 2 periods before)")
+                + ", at every one of the switch-on states")
+        return _summary(self, {}, rule, {"switch_on_states": self.record.phases,
+                                         "phase_offset": self.record.phase_offset,
+                                         "decay_ratio": ratio},
                         {"points": self.record.to_dict()["points"]})
 
 
