@@ -108,13 +108,8 @@ def save_json(path: Path, data: dict) -> None:
     atomic_write_text(path, json.dumps({**data, "sha256": fingerprint(data)}))
 
 
-def load_json(path: Path, key: str, what: str, fields: tuple[str, ...]) -> dict | None:
-    """The JSON checkpoint at `path` (`save_json`) for the run `key` (it must hold `fields`);
-    None if there is none, or (with a warning) if it is truncated or corrupt (not JSON, or
-    contents that do not match their checksum); a `ValueError` if it belongs to another
-    run."""
-    if not path.exists():
-        return None
+def _parse(path: Path) -> dict | None:
+    """The JSON object in `path`, or None (with a warning) if it is not one."""
     try:
         data = json.loads(path.read_bytes().decode())
     except (UnicodeDecodeError, json.JSONDecodeError):
@@ -123,14 +118,31 @@ def load_json(path: Path, key: str, what: str, fields: tuple[str, ...]) -> dict 
     if not isinstance(data, dict):
         _discard(path, "not a JSON object")
         return None
-    if data.get("key") != key:
-        raise ValueError(f"checkpoint: {path} belongs to another {what}; remove it or choose "
-                         "another file")
+    return data
+
+
+def _verified(path: Path, data: dict) -> dict | None:
+    """`data` without its checksum if that matches, else None (with a warning)."""
     checksum = data.pop("sha256", None)
     if checksum != fingerprint(data):
         _discard(path, "its contents do not match their checksum")
         return None
-    missing = [f for f in fields if f not in data]
+    return data
+
+
+def load_json(path: Path, key: str, what: str, fields: tuple[str, ...]) -> dict | None:
+    """The JSON checkpoint at `path` (`save_json`) for the run `key` (it must hold `fields`);
+    None if there is none, or (with a warning) if it is truncated or corrupt (not JSON, or
+    contents that do not match their checksum); a `ValueError` if it belongs to another
+    run."""
+    data = _parse(path) if path.exists() else None
+    if data is None:
+        return None
+    if data.get("key") != key:
+        raise ValueError(f"checkpoint: {path} belongs to another {what}; remove it or choose "
+                         "another file")
+    data = _verified(path, data)
+    missing = [] if data is None else [f for f in fields if f not in data]
     if missing:
         _discard(path, f"it lacks {', '.join(missing)}")
         return None
@@ -138,27 +150,17 @@ def load_json(path: Path, key: str, what: str, fields: tuple[str, ...]) -> dict 
 
 
 def save_result(path: Path, key, result) -> None:
-    """A cached result of a study step (JSON-able `result`, made from the inputs `key`) with the
-    checksum of its contents, written atomically."""
-    result = json.loads(json.dumps(result))  # as it will read back (tuples → lists)
-    atomic_write_text(path, json.dumps({"key": key, "sha256": fingerprint(result),
-                                        "result": result}, indent=2))
+    """A cached result of a study step (JSON-able `result`, made from the inputs `key`), with
+    the checksum of its contents, written atomically (`save_json`)."""
+    save_json(path, {"key": key, "result": result})
 
 
 def load_result(path: Path, key):
     """The result cached at `path` by `save_result` if it was made from the inputs `key`; None if
     there is none or it is another inputs' (to be recomputed), or, with a warning, if the file
     is damaged (not JSON, no checksum, contents that do not match it)."""
-    if not path.exists():
+    data = _parse(path) if path.exists() else None
+    data = None if data is None else _verified(path, data)
+    if data is None or "result" not in data:
         return None
-    try:
-        data = json.loads(path.read_bytes().decode())
-    except (UnicodeDecodeError, json.JSONDecodeError):
-        data = None
-    if not (isinstance(data, dict) and {"key", "sha256", "result"} <= set(data)
-            and fingerprint(data["result"]) == data["sha256"]):
-        warnings.warn(f"cache: {path} is damaged (truncated, or its contents do not match "
-                      "their checksum); it is ignored and recomputed", RuntimeWarning,
-                      stacklevel=2)
-        return None
-    return data["result"] if data["key"] == json.loads(json.dumps(key)) else None
+    return data["result"] if data.get("key") == json.loads(json.dumps(key)) else None

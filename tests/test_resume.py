@@ -228,7 +228,7 @@ def test_study_cache_checksum(tmp_path):
     for damaged in (text[: len(text) // 2], text.replace("1016.4", "1016.5"),
                     json.dumps({"key": key, "result": result}), ""):
         path.write_text(damaged)
-        with pytest.warns(RuntimeWarning, match="damaged"):
+        with pytest.warns(RuntimeWarning, match="corrupt"):
             assert _checkpoint.load_result(path, key) is None
 
 
