@@ -53,6 +53,27 @@ def _done(path: Path) -> int:
         return int(f["done"])
 
 
+def _seconds_per_unit(run: subprocess.Popen, progress, default: float) -> float:
+    """Run `run` to its end and return the median time between its units of work (rows, steps:
+    `progress()` counts them; compile time excluded)."""
+    times = []
+    while run.poll() is None:
+        if progress() > len(times):
+            times.append(time.monotonic())
+        time.sleep(0.01)
+    assert run.returncode == 0, run.stderr.read().decode()
+    return float(np.median(np.diff(times))) if len(times) > 2 else default
+
+
+def _kill_when(run: subprocess.Popen, progress, target: int, seconds: float, rng) -> None:
+    """SIGKILL `run` once `progress()` reaches `target`, after a random part of `seconds`."""
+    while run.poll() is None and progress() < target:
+        time.sleep(0.01)
+    time.sleep(rng.uniform(0.0, 1.0) * seconds)
+    run.send_signal(signal.SIGKILL)
+    run.wait()
+
+
 @pytest.mark.fuzz
 @pytest.mark.slow
 def test_a_killed_sweep_resumes_to_the_uninterrupted_result(tmp_path):
@@ -64,26 +85,13 @@ def test_a_killed_sweep_resumes_to_the_uninterrupted_result(tmp_path):
     script = tmp_path / "sweep.py"
     script.write_text(SWEEP)
     reference = tmp_path / "reference.npz"
-    run = _start(script, reference)
-    rows = []
-    while run.poll() is None:  # when each row is written: its time, once compiled
-        if _done(reference) > len(rows):
-            rows.append(time.monotonic())
-        time.sleep(0.01)
-    assert run.returncode == 0, run.stderr.read().decode()
-    row_seconds = float(np.median(np.diff(rows))) if len(rows) > 2 else 0.5
-
+    row_seconds = _seconds_per_unit(_start(script, reference), lambda: _done(reference), 0.5)
     rng = random.Random(20261217)
     out = tmp_path / "killed.npz"
     at = []
     for _ in range(KILLS):
         target = min(_done(out) + rng.randint(1, 3), 7)
-        run = _start(script, out)
-        while run.poll() is None and _done(out) < target:
-            time.sleep(0.01)
-        time.sleep(rng.uniform(0.0, 1.0) * row_seconds)
-        run.send_signal(signal.SIGKILL)
-        run.wait()
+        _kill_when(_start(script, out), lambda: _done(out), target, row_seconds, rng)
         at.append(_done(out))
     run = _start(script, out)
     assert run.wait(timeout=600) == 0, run.stderr.read().decode()
@@ -141,24 +149,14 @@ def test_a_killed_design_run_resumes_to_the_uninterrupted_result(tmp_path):
         return subprocess.Popen([sys.executable, str(script), str(checkpoint), str(result)],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
 
-    reference = start(tmp_path / "reference.ckpt", tmp_path / "reference.npy")
-    times = []
-    while reference.poll() is None:
-        if _step(tmp_path / "reference.ckpt") > len(times):
-            times.append(time.monotonic())
-        time.sleep(0.05)
-    assert reference.returncode == 0, reference.stderr.read().decode()
-    step_seconds = float(np.median(np.diff(times))) if len(times) > 2 else 1.0
+    step_seconds = _seconds_per_unit(start(tmp_path / "reference.ckpt", tmp_path / "reference.npy"),
+                                     lambda: _step(tmp_path / "reference.ckpt"), 1.0)
     rng = random.Random(17)
     checkpoint, at = tmp_path / "killed.ckpt", []
     for _ in range(KILLS):
         target = min(_step(checkpoint) + rng.randint(1, 2), steps - 1)
-        run = start(checkpoint, tmp_path / "killed.npy")
-        while run.poll() is None and _step(checkpoint) < target:
-            time.sleep(0.05)
-        time.sleep(rng.uniform(0.0, 1.0) * step_seconds)
-        run.send_signal(signal.SIGKILL)
-        run.wait()
+        _kill_when(start(checkpoint, tmp_path / "killed.npy"), lambda: _step(checkpoint), target,
+                   step_seconds, rng)
         at.append(_step(checkpoint))
     run = start(checkpoint, tmp_path / "killed.npy")
     assert run.wait(timeout=1800) == 0, run.stderr.read().decode()
