@@ -230,8 +230,8 @@ def load_case(name_or_path: str | Path) -> Case:
         if not path.is_file():
             raise ValueError(f"case: no such case file {key!r}")
         try:
-            data = tomllib.loads(path.read_text())
-        except tomllib.TOMLDecodeError as err:
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except (UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
             raise ValueError(f"case: {key} is not valid TOML: {err}") from None
         return case_from_dict(data)
     raise ValueError(f"case: unknown case {key!r}; presets are {sorted(CASES)}, or give a "

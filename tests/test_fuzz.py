@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import re
 import sys
 import tempfile
 from unittest import mock
@@ -71,8 +72,11 @@ def _run(argv) -> tuple[int | str, str]:
 FIELDS = ("case", "panel", "mesh", "plies", "material", "thickness", "angle", "boundary",
           "flow", "yaw", "ca", "model", "basis", "patches", "layout", "actuators", "sensors",
           "fibre_angle", "embedded_depth", "materials", "argument", "arguments", "--", "lam",
-          "area", "duration", "steps", "design", "sweep", "phases", "check", "noise", "seed",
-          "out", "checkpoint", "ramp", "swap_rounds", "devices", "objective", "E", "nu", "rho")
+          "area", "duration", "steps", "design_lam", "design_fractions", "sweep", "phases",
+          "check", "process-noise", "measurement-noise", "seed",
+          "out", "checkpoint", "ramp", "swap_rounds", "devices", "objective", "E", "nu", "rho",
+          "meshes", "actuator", "actuation_ramp", "switch_on_phases", "G", "E1", "E2", "G12",
+          "nu12")
 
 
 def _assert_clean(code, err: str, command: str) -> None:
@@ -83,7 +87,9 @@ def _assert_clean(code, err: str, command: str) -> None:
     assert len(lines) == 1 and "Traceback" not in err, err
     assert lines[0].startswith(f"jaxflutter {command}: error: "), err
     message = lines[0].split(": error: ", 1)[1]
-    assert any(f in message for f in FIELDS), err
+    # A field as a word of its own ("ca" in "can't" is none).
+    assert any(re.search(rf"(?<![A-Za-z_]){re.escape(f)}(?![A-Za-z_])", message)
+               for f in FIELDS), err
 
 
 # --- values a user (or a corrupted file) might put anywhere ----------------------------------
