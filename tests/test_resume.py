@@ -278,3 +278,17 @@ def test_json_checkpoint_checksum(tmp_path):
     _checkpoint.save_json(path, {**data, "key": "another run"})
     with pytest.raises(ValueError, match="another refinement"):
         _checkpoint.load_json(path, "run", "refinement", ("binary",))
+
+
+def test_a_killed_writers_temporary_is_removed_by_the_next_write(tmp_path):
+    """SIGKILL leaves a writer no chance to remove its temporary file; the next write of the
+    same path removes it (its PID is gone), not a live writer's (the parent's PID)."""
+    from jaxflutter.io import atomic_write_bytes
+
+    target = tmp_path / "x.bin"
+    dead = tmp_path / ".x.bin.999999999.abc.tmp"
+    live = tmp_path / f".x.bin.{os.getppid()}.abc.tmp"
+    dead.write_bytes(b"partial")
+    live.write_bytes(b"in flight")
+    atomic_write_bytes(target, b"whole")
+    assert target.read_bytes() == b"whole" and not dead.exists() and live.exists()
