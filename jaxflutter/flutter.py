@@ -23,7 +23,14 @@ How a boundary is found, and why it is not missed between scan points:
    coalescing pair (positive before, −4 Im² after) and max Re s for the onset. The full
    problem's few tracked eigenvalues come from sparse shift-invert solves
    (`jaxflutter.sparse`), or from a dense solve of every eigenvalue (`eigensolver="dense"`, the
-   reference, and what a tiny mesh gets).
+   reference, and what a tiny mesh gets). On the sparse path two cheaper solves come first,
+   each checked and replaced by the above where it fails: the onset by Newton's method on
+   the full nonlinear eigenproblem from the scan's critical eigenpair
+   (`sparse.damped_crossing`: one LU per step, 4–6 steps, against ~12 ARPACK solves), and the
+   coalescing pair at each λ of Brent's method by subspace iteration on its own 2-D
+   subspace (`sparse.coalescing_pair`: one LU and 2–4 block solves). Either way, a full
+   solve of every tracked mode just below the boundary confirms that none is unstable
+   there.
 
 The mode labels (`*_modes`) are the two in-vacuo mode numbers (1 = lowest) with the largest
 amplitudes in the mode that turns unstable at the boundary (for degenerate in-vacuo pairs, such
@@ -108,6 +115,19 @@ def _relative_real_parts(s):
 
 
 _omega_squared_batch = jax.jit(jax.vmap(omega_squared, in_axes=(None, 0)))
+
+
+@jax.jit
+def _damped_eigenpairs(form: StandardForm, lam, ca):
+    """Eigenvalues s (2n,) of the projected problem and their mode shapes on the free bending
+    DOF (nb, 2n) (jitted: inside `lambda_cr`'s JVP rule the form's arrays are tracers of
+    known values, which NumPy cannot read)."""
+    n = form.size
+    K = form.stiffness + lam * form.aero_stiffness
+    C = jnp.sqrt(lam * ca) * form.aero_damping
+    top = jnp.concatenate([jnp.zeros((n, n)), jnp.eye(n)], axis=1)
+    s, z = jnp.linalg.eig(jnp.concatenate([top, jnp.concatenate([-K, -C], axis=1)], axis=0))
+    return s, form.to_physical @ z[:n]
 _damped_batch = jax.jit(jax.vmap(damped_eigenvalues, in_axes=(None, 0, None)))
 
 
@@ -254,6 +274,10 @@ def _bracket_on_full(full: _Problem, lo, hi):
 
 def _refine_full(scan: _Problem, full: _Problem, lo, hi):
     """The boundary of the full problem near the scan bracket (lo, hi), to REFINE_RTOL."""
+    if isinstance(full, _SparseProblem) and full.damped and scan.form is not None:
+        lam = full.crossing(scan.form, lo, hi)
+        if lam is not None:
+            return lam
     target = scan.eig(hi)
     whole = full
     if hasattr(full, "near"):
@@ -275,7 +299,9 @@ def _refine_full(scan: _Problem, full: _Problem, lo, hi):
 
     flo, fhi = f(lo), f(hi)
     if (full.damped and flo < 0 < fhi) or (not full.damped and flo > 0 > fhi):
-        lam = float(optimize.brentq(f, lo, hi, xtol=1e-12, rtol=REFINE_RTOL))
+        # To 1e-10, well inside REFINE_RTOL (Brent's last steps are superlinear, so this costs
+        # one or two more solves): the dense oracle must resolve the Newton path's value.
+        lam = float(optimize.brentq(f, lo, hi, xtol=1e-12, rtol=1e-3 * REFINE_RTOL))
     else:
         lo, hi = _bisect(full, lo, hi)
         lam = 0.5 * (lo + hi)
@@ -335,6 +361,8 @@ class _SparseProblem(_Problem):
         # Both members of each conjugate pair (damped) and a margin, so that the n_track lowest
         # are among those found.
         self.k = min((2 * n_track + 6) if damped else (n_track + 4), size - 2)
+        self.critical_s = None  # the onset's eigenvalue, where `crossing` found it
+        self.last_near = None
 
     def eig(self, lam):
         if self.damped:
@@ -345,8 +373,31 @@ class _SparseProblem(_Problem):
         return self._select(vals)
 
     def near(self, target) -> _NearProblem:
-        """The same problem watching only the few eigenvalues nearest `target` (s or ω²)."""
-        return _NearProblem(self, target)
+        """The same problem watching only the few eigenvalues nearest `target` (s or ω²); the
+        last one made is kept as `last_near`."""
+        self.last_near = _NearProblem(self, target)
+        return self.last_near
+
+    def crossing(self, form: StandardForm, lo, hi) -> float | None:
+        """The damped onset by Newton's method on the full problem (`sparse.damped_crossing`)
+        from the scan projection's critical eigenpair at `hi`; None (the caller brackets
+        instead) where it does not converge or not to an onset of the scan's mode within 10 %
+        of the bracket, or where another tracked mode is unstable just below it. The crossing
+        eigenvalue is kept as `critical_s`."""
+        w, v = (np.asarray(x) for x in _damped_eigenpairs(form, float(hi), self.ca))
+        k = int(np.argmax(np.where(w.imag > 0, w.real, -np.inf)))
+        phi = v[:, k]
+        found = sparse.damped_crossing(self.matrices, self.yaw, self.ca, hi, w[k], phi)
+        if found is None:
+            return None
+        lam, s, _, ds_dlam = found
+        if not (0.9 * lo <= lam <= 1.1 * hi and ds_dlam.real > 0
+                and abs(s.imag - w[k].imag) <= 0.05 * abs(w[k].imag)):
+            return None
+        if self.unstable(self.eig(lam * (1 - 4 * REFINE_RTOL))):
+            return None
+        self.critical_s = s
+        return lam
 
 
 class _NearProblem(_Problem):
@@ -361,6 +412,7 @@ class _NearProblem(_Problem):
         # the real ω² where the pair coalesces.
         self.shift = complex(0.0, abs(target.imag)) if problem.damped else float(target.real)
         self._vectors = None  # the last solve's: the next, at a nearby λ, starts from them
+        self._pair = None  # the coalescing pair's subspace, likewise
 
     def eig(self, lam):
         p = self.problem
@@ -369,6 +421,13 @@ class _NearProblem(_Problem):
                 p.matrices, float(lam), p.yaw, p.ca, _NEAR_COUNT, shift=self.shift,
                 start=self._vectors)
         else:
+            # The coalescing pair alone, by subspace iteration (a few solves), where it
+            # converges; else ARPACK's few eigenvalues nearest the pair.
+            pair = sparse.coalescing_pair(p.matrices, float(lam), p.yaw, self.shift,
+                                          self._pair)
+            if pair is not None:
+                vals, self._pair = pair
+                return vals
             vals, self._vectors = sparse.undamped_modes(
                 p.matrices, float(lam), p.yaw, _NEAR_COUNT, shift=self.shift,
                 start=self._vectors)
@@ -437,7 +496,8 @@ class _Searches:
         return _SparseProblem(self.matrices, self.yaw, damped, ca, self.n_track)
 
     def boundary(self, damped: bool, ca: float):
-        """(λ of the boundary on the full problem, the scan form that bracketed it)."""
+        """(λ of the boundary on the full problem, the scan form that bracketed it, the full
+        problem that refined it)."""
         n_scan = self.n_scan
         full = self.full(damped, ca)
         while True:
@@ -445,7 +505,7 @@ class _Searches:
             scan = _Problem(form, damped, ca, self.n_track)
             lo, hi = _scan_bracket(scan)
             try:
-                return _refine_full(scan, full, lo, hi), form
+                return _refine_full(scan, full, lo, hi), form, full
             except _NotConfirmed as err:
                 if n_scan >= self.model.n_bending:
                     raise RuntimeError(f"the full FE problem does not confirm the boundary "
@@ -454,8 +514,9 @@ class _Searches:
 
 
 def _coalescence(searches: _Searches):
-    lam_c, scan_form = searches.boundary(False, 0.0)
-    mu = searches.full(False, 0.0).eig(lam_c * (1 + 2 * REFINE_RTOL))
+    lam_c, scan_form, full = searches.boundary(False, 0.0)
+    # The pair just past λ_c, from the refinement's own few-eigenvalue problem where it had one.
+    mu = (getattr(full, "last_near", None) or full).eig(lam_c * (1 + 2 * REFINE_RTOL))
     pair = mu[np.argsort(-np.abs(mu.imag))[:2]]
     omega_c = math.sqrt(float(np.mean(pair.real)))
     s_c = 1j * np.sqrt(pair[0])
@@ -509,9 +570,11 @@ def flutter_boundary(model: FEModel, yaw_deg: float = 0.0, ca: float = 0.0, *,
     lam_c, omega_c, labels = _cached_coalescence(searches, n_modes, n_scan_modes, eigensolver)
 
     # Damped onset.
-    lam_cr, scan_form = searches.boundary(True, float(ca))
-    s = searches.full(True, float(ca)).eig(lam_cr * (1 + 2 * REFINE_RTOL))  # tracked only
-    s_cr = s[np.argmax(s.real)]
+    lam_cr, scan_form, full = searches.boundary(True, float(ca))
+    s_cr = getattr(full, "critical_s", None)  # where Newton's method found it
+    if s_cr is None:
+        s = full.eig(lam_cr)  # tracked only: the critical one is the least damped
+        s_cr = s[np.argmax(s.real)]
     omega_cr = float(abs(s_cr.imag))
     cr_labels = _boundary_mode_labels(scan_form, lam_cr * (1 + 1e-6), float(ca), True, s_cr)
 

@@ -86,7 +86,7 @@ def critical_eigenpair(model: FEModel, yaw_deg: float = 0.0, ca: float = 0.0):
     tracked); Newton's method on Re s(λ) = 0 then polishes λ_cr."""
     yaw, ca = float(yaw_deg), float(ca)
     searches = flutter._Searches(model, yaw, 12, 24, "sparse")
-    lam, _ = searches.boundary(True, ca)
+    lam, _, _ = searches.boundary(True, ca)
     sm = searches.matrices if searches.matrices is not None else sparse.sparse_matrices(model)
     s_all = searches.full(True, ca).eig(lam)
     s = s_all[np.argmax(s_all.real)]

@@ -363,3 +363,93 @@ def damped_eigenvalues(sm: SparseMatrices, lam: float, yaw_deg: float, ca: float
     z[nb:] *= omega_r
     order = np.argsort(s.imag)
     return s[order], z[:, order]
+
+
+#: Newton iterations of `damped_crossing`, and its tolerance (relative, on λ and on s).
+_CROSSING_ITERATIONS = 12
+_CROSSING_RTOL = 1e-11
+
+
+def damped_crossing(sm: SparseMatrices, yaw_deg: float, ca: float, lam: float, s: complex,
+                    phi: np.ndarray):
+    """The point where a damped aeroelastic eigenvalue crosses the imaginary axis, by Newton's
+    method on the nonlinear eigenproblem itself: (λ, s = iω, φ) with Q(s, λ) φ = 0 and
+    cᴴ φ = 1, Q = s² M_b + s √(λ C_a) G̃ + K_L + λ Ã_a, from a guess (λ, s, φ (nb,)) near it
+    (the scan projection's critical eigenpair). Each step is one sparse LU of Q(s, λ) and two
+    solves (the bordered Newton system eliminated through Q⁻¹ Q φ = φ: the step is inverse
+    iteration with an eigenvalue update), and converges quadratically; one step past
+    convergence gives ∂s/∂λ at the solution.
+
+    Returns (λ (–), s (rad/s, Re s = 0), φ (nb,), ∂s/∂λ (rad/s)), or None where the iteration
+    does not converge within `_CROSSING_ITERATIONS` steps (the caller falls back to a bracketing
+    search). ∂s/∂λ (from the last step's solves) says in which direction the mode crosses."""
+    lam, s = float(lam), complex(0.0, complex(s).imag)
+    phi = np.asarray(phi, dtype=complex)
+    c = phi / np.vdot(phi, phi)  # cᴴ φ = 1
+    K = sm.bending.astype(complex)
+    A, G, M = sm.aero_stiffness(yaw_deg), sm.aero_damping, sm.mass
+    converged = False
+    for _ in range(_CROSSING_ITERATIONS):
+        if not lam > 0:
+            return None
+        g = math.sqrt(lam * ca)
+        try:
+            fact = sm.factorise(K + lam * A + (s * g) * G + s**2 * M)
+        except ValueError:  # Q exactly singular: (λ, s) is the crossing
+            return None
+        gphi = G @ phi
+        x_s = fact.solve(g * gphi + 2 * s * (M @ phi))  # Q⁻¹ ∂Q/∂s φ
+        x_lam = fact.solve(A @ phi + (0.5 * s * math.sqrt(ca / lam)) * gphi)  # Q⁻¹ ∂Q/∂λ φ
+        alpha, beta = np.vdot(c, x_s), np.vdot(c, x_lam)
+        # φ + δφ = −x_s δs − x_λ δλ with cᴴ(φ + δφ) = 1 and δs = −Re s + i y (Re s → 0):
+        # i α y + β δλ = −1 + α Re s, two real equations for (y, δλ).
+        rhs = -1.0 + alpha * s.real
+        y, dlam = np.linalg.solve([[-alpha.imag, beta.real], [alpha.real, beta.imag]],
+                                  [rhs.real, rhs.imag])
+        ds = complex(-s.real, y)
+        phi = -x_s * ds - x_lam * dlam
+        phi /= np.vdot(c, phi)
+        s, lam = complex(0.0, s.imag + y), lam + dlam
+        if converged:
+            # Q was factorised at the solution, so Q⁻¹ ≈ φ ψᵀ/(ε ψᵀφ) up to O(ε) terms:
+            # x_s ∝ ψᵀ ∂Q/∂s φ and x_λ ∝ ψᵀ ∂Q/∂λ φ, and ∂s/∂λ = −ψᵀ∂Q/∂λ φ / ψᵀ∂Q/∂s φ = −β/α.
+            return lam, s, phi, complex(-beta / alpha)
+        # One more step once converged: its solves give ∂s/∂λ at the solution (from the step
+        # before, Q⁻¹ is the one of the previous iterate, off by the square root of the error).
+        converged = abs(dlam) <= _CROSSING_RTOL * abs(lam) and abs(y) <= _CROSSING_RTOL * abs(s)
+    return None
+
+
+#: Subspace iterations of `coalescing_pair`, and its tolerance on the relative residual.
+_PAIR_ITERATIONS = 12
+_PAIR_RTOL = 1e-9
+
+
+def coalescing_pair(sm: SparseMatrices, lam: float, yaw_deg: float, shift: float, start=None):
+    """The two undamped aeroelastic eigenvalues μ = ω² nearest `shift` (rad²/s²; where a pair
+    coalesces) and their real invariant subspace, by subspace iteration with one sparse LU of
+    K_L + λ Ã_a − σ M_b: near a coalescence the pair sits much closer to σ than any other
+    eigenvalue, so each iteration gains digits, and a start from a nearby λ's subspace
+    (`start`, (nb, 2)) needs only a few. Real arithmetic throughout: past the coalescence the
+    pair is complex and the subspace is its real 2-D invariant one.
+
+    Returns (μ (2,) sorted by real part, subspace (nb, 2), M_b-orthonormal), or None where the
+    residual ‖(K_L + λÃ) X − M_b X R‖ does not fall below `_PAIR_RTOL` ‖(K_L + λÃ) X‖ within
+    `_PAIR_ITERATIONS` (the caller falls back to ARPACK)."""
+    A = float(lam) * sm.aero_stiffness(yaw_deg)
+    fact = sm.factorise(sm.bending + A - float(shift) * sm.mass)
+    X = (np.random.default_rng(0).standard_normal((sm.n_bending, 2)) if start is None
+         else np.asarray(start, dtype=float))
+    for _ in range(_PAIR_ITERATIONS):
+        # Orthonormal first (a shift next to one of the pair makes the two columns nearly
+        # parallel), then M-orthonormal: X ← X L⁻ᵀ with Xᵀ M X = L Lᵀ.
+        X = np.linalg.qr(fact.solve(sm.mass @ X))[0]
+        MX = sm.mass @ X
+        L = np.linalg.cholesky(X.T @ MX)
+        X, MX = np.linalg.solve(L, X.T).T, np.linalg.solve(L, MX.T).T
+        KX = sm.stiffness_product(X) + A @ X
+        R = X.T @ KX  # Xᵀ M X = I
+        if np.linalg.norm(KX - MX @ R) <= _PAIR_RTOL * np.linalg.norm(KX):
+            mu = np.linalg.eigvals(R).astype(complex)
+            return mu[np.argsort(mu.real)], X
+    return None

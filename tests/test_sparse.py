@@ -73,6 +73,52 @@ def test_damped_eigenvalues_match_the_dense_solve(model):
     np.testing.assert_allclose(z[nb:], z[:nb] * s, rtol=1e-8, atol=1e-10 * np.abs(z).max())
 
 
+def test_damped_crossing_is_the_dense_onset(model, composite_case):
+    """Newton's method on the full problem, from a guess 3 % off in λ and 2 % in ω: at the λ it
+    returns, the dense spectrum has an eigenvalue on the imaginary axis at its s, and its ∂s/∂λ
+    is the dense eigenvalue's central difference."""
+    sm, ca, yaw = sparse.sparse_matrices(model), float(composite_case.ca), 30.0
+    lam_cr = jf.flutter_boundary(model, yaw, ca, eigensolver="dense").lambda_cr
+    s_dense = np.asarray(jf.aeroelastic_eigenvalues(model, lam_cr, yaw, ca))
+    s0 = s_dense[np.argmax(s_dense.real)]
+    K = np.asarray(model.linear_stiffness + lam_cr * model.d110 / model.a**3
+                   * aerodynamic_influence(model, yaw))
+    C = np.sqrt(lam_cr * ca) * np.asarray(model.d110 / (model.omega0 * model.a**4)
+                                         * model.damping)
+    phi0 = scipy.linalg.null_space(K + s0 * C + s0**2 * np.asarray(model.mass), rcond=1e-6)[:, 0]
+    phi0 = phi0 + 0.05 * np.random.default_rng(1).standard_normal(phi0.shape)
+    lam, s, phi, ds_dlam = sparse.damped_crossing(sm, yaw, ca, 1.03 * lam_cr, 1.02 * s0, phi0)
+    assert s.real == 0.0 and lam == pytest.approx(lam_cr, rel=1e-8)
+    s_at = np.asarray(jf.aeroelastic_eigenvalues(model, lam, yaw, ca))
+    nearest = s_at[np.argmin(np.abs(s_at - s))]
+    assert abs(nearest - s) < 1e-9 * abs(s)
+    h = 1e-6 * lam  # s(λ) curves sharply here (a near-coalescence): a small step
+    fd = [np.asarray(jf.aeroelastic_eigenvalues(model, lam + d, yaw, ca)) for d in (h, -h)]
+    fd = [v[np.argmin(np.abs(v - s))] for v in fd]
+    assert ds_dlam == pytest.approx((fd[0] - fd[1]) / (2 * h), rel=1e-5)
+    assert sparse.damped_crossing(sm, yaw, ca, 1.03 * lam_cr, 1.02 * s0, phi0)[0] == lam
+
+
+def test_coalescing_pair_is_the_dense_pair(model):
+    """Subspace iteration for the two ω² nearest a shift, before and after they coalesce."""
+    sm = sparse.sparse_matrices(model)
+    lam_c = jf.lambda_coalescence(model, 30.0, eigensolver="dense")
+    K = np.asarray(model.linear_stiffness)
+    A = np.asarray(model.d110 / model.a**3 * aerodynamic_influence(model, 30.0))
+    M = np.asarray(model.mass)
+    past = scipy.linalg.eigvals(K + 1.001 * lam_c * A, M)
+    shift = float(past[np.argmax(np.abs(past.imag))].real)  # where the pair meets
+    for lam in (0.999 * lam_c, 1.001 * lam_c):
+        ev = scipy.linalg.eigvals(K + lam * A, M)
+        pair = ev[np.argsort(np.abs(ev - shift))[:2]]
+        mu, X = sparse.coalescing_pair(sm, lam, 30.0, shift)
+        np.testing.assert_allclose(np.sort_complex(mu), np.sort_complex(pair), rtol=1e-8)
+        np.testing.assert_allclose(X.T @ M @ X, np.eye(2), atol=1e-10)
+        # X spans an invariant subspace: (K + λA) X = M X R.
+        R = X.T @ (K + lam * A) @ X
+        assert np.linalg.norm((K + lam * A) @ X - M @ X @ R) < 1e-8 * np.linalg.norm(K @ X)
+
+
 def test_aeroelastic_basis_matches_the_dense_basis(isotropic_8, isotropic_8_coalescence):
     """The basis from the sparse solve equals the dense one (right and left, up to sign)."""
     lam0 = 0.9 * isotropic_8_coalescence
@@ -102,6 +148,23 @@ def test_flutter_boundaries_match_the_dense_solve(which, yaw, request, composite
     for name in ("lambda_coalescence", "coalescence_omega_rad_s", "lambda_cr",
                  "cr_omega_rad_s"):
         assert getattr(fast, name) == pytest.approx(getattr(reference, name), rel=1e-8), name
+
+
+def test_bracketing_fallbacks_give_the_same_boundaries(composite_8, composite_case,
+                                                       monkeypatch):
+    """Where Newton's method or the pair's subspace iteration does not converge, the refinement
+    falls back to ARPACK and Brent's method, with the same result."""
+    ca = float(composite_case.ca)
+    fast = jf.flutter_boundary(composite_8, 30.0, ca)
+    sparse.clear_caches()
+    monkeypatch.setattr(sparse, "damped_crossing", lambda *args: None)
+    monkeypatch.setattr(sparse, "coalescing_pair", lambda *args: None)
+    slow = jf.flutter_boundary(composite_8, 30.0, ca)
+    sparse.clear_caches()
+    for name in ("lambda_coalescence", "coalescence_omega_rad_s", "lambda_cr",
+                 "cr_omega_rad_s"):
+        assert getattr(slow, name) == pytest.approx(getattr(fast, name), rel=1e-8), name
+    assert (slow.coalescence_modes, slow.cr_modes) == (fast.coalescence_modes, fast.cr_modes)
 
 
 def test_unknown_eigensolver_is_an_error(isotropic_8):
