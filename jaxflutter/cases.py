@@ -6,7 +6,13 @@ Presets (in, lbf, s):
   Λ = 0°, C_a = 0.01.
 - `composite-clamped`: clamped [−40/40/−40] graphite-epoxy, 30 × 24 × 0.048 in (three
   0.016 in plies), 12 × 12 mesh, Λ = 0°, C_a = 0.01.
-- `composite-clamped-yaw`: as `composite-clamped` at Λ = 60°.
+- `composite-clamped-yaw`: as `composite-clamped` at Λ = −60° in our convention (Λ from x toward
+  y, `docs/conventions.md`). The paper fixes no sign; it reports λ_cr = 480 at "60°", above its
+  λ_cr at 0°, which is the trend of our −60° (bare 12 × 12: 342.6 at −60°, 248.5 at 0°,
+  174.8 at +60°; with the embedded MFC layout 483.1 at −60°): the paper's Λ is our −Λ.
+
+The composite presets' patches are embedded (`default_layout`), the isotropic one's bonded, as
+the paper's ("bonded on isotropic plates and embedded into composite plates").
 
 Each case also names its reduced-order basis (`Case.basis`, see `jaxflutter.rom.parse_basis`),
 as in the paper: 2 AEMs for `isotropic-ss`, 6 AEMs for `composite-clamped`, and 7 AEMs from
@@ -61,13 +67,24 @@ from .rom import parse_basis
 
 #: Basis of a case file without a `[model]` table.
 DEFAULT_BASIS = "aem:6"
+#: Depth (in) of the composite presets' embedded patch layers below each face: 0, the layers
+#: form the outer 0.009 in of each face in place of host material. Why: the paper gives the
+#: patched composite as 30 × 24 × 0.048 in (the thickness is kept) and no cover ply, and
+#: embedding anywhere deeper than 0.015 in does not fit two 0.009 in layers; 0 also gives the
+#: largest moment arm. It is not fitted to the paper's λ_cr: with it (12 × 12, default layouts)
+#: λ_cr is 289.1 with PZT5A (paper 243) and 232.2 with MFC (paper 275) at Λ = 0, 483.1 with MFC
+#: at −60° (paper 480); at 0.007 in (on the outer/middle ply interface) 154.5 and 223.6; bonded
+#: (+37 % thickness) 360.9 and 305.7; bare 248.5.
+COMPOSITE_EMBEDDED_DEPTH = 0.0
 #: The paper's 7-AEM basis for yawed flow (Λ = 0, 22.5, 45, 67.5, 90°).
 MULTI_YAW_BASIS = "aem:2@0,2@90,1@22.5,1@45,1@67.5"
 
 
 class Case(eqx.Module):
     """A named panel in a given flow: yaw angle `yaw` (degrees) and damping coefficient `ca`;
-    `basis` the reduced-order basis its nonlinear studies use."""
+    `basis` the reduced-order basis its nonlinear studies use; `patch_depth` how the patches
+    that studies lay on it are mounted (None: bonded on the faces; a depth (in): embedded that
+    far below each face, `jaxflutter.piezo`)."""
 
     name: str = eqx.field(static=True)
     panel: Panel
@@ -75,9 +92,10 @@ class Case(eqx.Module):
     ca: Float[Array, ""]
     basis: str = eqx.field(static=True)
     patches: str | None = eqx.field(static=True)
+    patch_depth: float | None = eqx.field(static=True)
 
     def __init__(self, name: str, panel: Panel, yaw=0.0, ca=0.0, basis: str = DEFAULT_BASIS,
-                 patches: dict | None = None):
+                 patches: dict | None = None, patch_depth: float | None = None):
         check_finite("flow.yaw", yaw)
         check_nonnegative("flow.ca", ca)
         self.name = name
@@ -90,6 +108,10 @@ class Case(eqx.Module):
 
             layout_from_dict(patches, panel.mesh, "pzt5a")
         self.patches = None if patches is None else json.dumps(patches, sort_keys=True)
+        if patch_depth is not None:
+            check_nonnegative("patches.embedded_depth", patch_depth)
+            patch_depth = float(patch_depth)
+        self.patch_depth = patch_depth
 
     def replace(self, *, mesh=None, yaw=None, ca=None, basis=None) -> Case:
         """A copy with another mesh, yaw, C_a or basis."""
@@ -97,7 +119,7 @@ class Case(eqx.Module):
         patches = None if self.patches is None else json.loads(self.patches)
         return Case(self.name, panel, self.yaw if yaw is None else yaw,
                     self.ca if ca is None else ca, self.basis if basis is None else basis,
-                    patches)
+                    patches, self.patch_depth)
 
     @property
     def mirror_symmetric(self) -> bool:
@@ -127,13 +149,14 @@ def _isotropic_ss() -> Case:
 def _composite(yaw: float, name: str, basis: str) -> Case:
     ge = material("graphite_epoxy")
     lam = Laminate([Ply(ge, 0.016, -40.0), Ply(ge, 0.016, 40.0), Ply(ge, 0.016, -40.0)])
-    return Case(name, Panel(30.0, 24.0, lam, "clamped", (12, 12)), yaw, 0.01, basis)
+    return Case(name, Panel(30.0, 24.0, lam, "clamped", (12, 12)), yaw, 0.01, basis,
+                patch_depth=COMPOSITE_EMBEDDED_DEPTH)
 
 
 CASES = {
     "isotropic-ss": _isotropic_ss,
     "composite-clamped": lambda: _composite(0.0, "composite-clamped", "aem:6"),
-    "composite-clamped-yaw": lambda: _composite(60.0, "composite-clamped-yaw", MULTI_YAW_BASIS),
+    "composite-clamped-yaw": lambda: _composite(-60.0, "composite-clamped-yaw", MULTI_YAW_BASIS),
 }
 
 
@@ -216,8 +239,11 @@ def case_from_dict(data: dict) -> Case:
     patches = data.get("patches")
     if patches is not None and not isinstance(patches, dict):
         raise ValueError("patches must be a table (see jaxflutter.piezo.layout_from_dict)")
+    # Studies that lay their own patches (placement) mount them as the case's are.
+    depth = None if patches is None else patches.get("embedded_depth")
+    depth = None if depth is None else file_number("patches.embedded_depth", depth)
     return Case(str(data.get("name", "case")), p, file_number("flow.yaw", flow.get("yaw", 0.0)),
-                file_number("flow.ca", flow.get("ca", 0.0)), basis, patches)
+                file_number("flow.ca", flow.get("ca", 0.0)), basis, patches, depth)
 
 
 def load_case(name_or_path: str | Path) -> Case:
@@ -270,6 +296,8 @@ def default_layout(case: Case, actuator: str = "pzt5a"):
       144 elements (15.3 %) for `isotropic-ss`. The composite presets add j = 4 to both sensor
       groups (25 elements, 17.4 %).
     - `actuator`: "pzt5a" or "mfc" (fibres along x).
+    - Mounted as `case.patch_depth` says: bonded on the faces of `isotropic-ss`, embedded
+      in the composite presets at `COMPOSITE_EMBEDDED_DEPTH` below each face.
     """
     from .materials import material
     from .piezo import patch_layout
@@ -283,4 +311,5 @@ def default_layout(case: Case, actuator: str = "pzt5a"):
                  [(i, j) for i in (8, 9) for j in range(4, 8)]]
     rows = (5, 6) if case.name == "isotropic-ss" else (4, 5, 6)
     sensors = [[(3, j) for j in rows], [(i, j) for i in (10, 11) for j in rows]]
-    return patch_layout(case.panel.mesh, material(actuator), actuators, sensors)
+    return patch_layout(case.panel.mesh, material(actuator), actuators, sensors,
+                        embedded_depth=case.patch_depth)

@@ -11,7 +11,7 @@
   `composite-clamped` at Λ = 0 (6 AEMs) and Λ = 60° (the 7-AEM multi-yaw basis) against a
   converged NM basis (25 lowest modes) across λ; the control study of all the paper's cases
   and, beyond the paper, gradient-designed actuator layouts against the NFCG/NKFEG ones
-  (`DESIGN_ROWS`: `isotropic-ss` and the composite at Λ = 0 and 60°).
+  (`DESIGN_ROWS`: `isotropic-ss` at Λ = 0 and 60°, the composite at Λ = 0 and −60°).
 
 Everything is written to `summary.md`, `summary.json` and PNG figures in the output folder.
 """
@@ -273,8 +273,8 @@ PAPER_CONTROL = {
 }
 #: The rows of the control study: (case, actuator, yaw override, basis override, in default
 #: mode). The yawed case runs at both signs of Λ (DESIGN.md: the paper fixes neither; its
-#: λ_cr = 480 with patches matches our Λ = −60°), the isotropic one also on 6 AEMs (the 2-AEM
-#: λ_max against a converged basis).
+#: λ_cr = 480 with patches matches our Λ = −60°, the preset's), the isotropic one also on
+#: 6 AEMs (the 2-AEM λ_max against a converged basis).
 CONTROL_ROWS = (
     ("isotropic-ss", "pzt5a", None, None, True),
     ("isotropic-ss", "pzt5a", None, "aem:6", False),
@@ -494,7 +494,7 @@ DESIGN_ROWS = (
     ("isotropic-ss", "pzt5a", None),
     ("isotropic-ss", "pzt5a", 60.0),
     ("composite-clamped", "mfc", None),
-    ("composite-clamped-yaw", "mfc", 60.0),
+    ("composite-clamped-yaw", "mfc", -60.0),
 )
 #: Adam steps of each design run.
 DESIGN_STEPS = 15

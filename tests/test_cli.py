@@ -116,7 +116,7 @@ def test_presets_are_the_papers_panels():
     assert (float(iso.panel.a), float(iso.panel.b), float(iso.panel.laminate.thickness)) == \
         (28.0, 28.0, 0.054)
     comp = load_case("composite-clamped-yaw")
-    assert comp.panel.boundary == "clamped" and float(comp.yaw) == 60.0
+    assert comp.panel.boundary == "clamped" and float(comp.yaw) == -60.0
     assert [float(p.angle) for p in comp.panel.laminate.plies] == [-40.0, 40.0, -40.0]
     assert abs(float(comp.panel.laminate.thickness) - 0.048) < 1e-15
 

@@ -37,6 +37,23 @@ def test_moment_per_volt_by_hand():
     assert abs(float(turned[2])) < 1e-10 * abs(float(turned[0]))
 
 
+def test_composite_presets_embed_their_patches():
+    """As the paper's: bonded on the isotropic panel, embedded in the composites (the layers
+    form the outer 0.009 in of each face, so the patched mass per area is the host's with
+    0.018 in of graphite-epoxy replaced by PZT5A); placement lays its patches the same way."""
+    iso, comp = load_case("isotropic-ss"), load_case("composite-clamped")
+    assert iso.patch_depth is None and default_layout(iso).embedded_depth is None
+    assert comp.patch_depth == 0.0 and load_case("composite-clamped-yaw").patch_depth == 0.0
+    layout = default_layout(comp, "pzt5a")
+    assert layout.embedded_depth == 0.0
+    _, mass = piezo.patched_element_properties(comp.panel, layout)
+    host = comp.panel.laminate
+    rho_ge = host.plies[0].material.rho
+    np.testing.assert_allclose(mass[layout.covered],
+                               host.mass_per_area + 2 * 0.009 * (7.10e-4 - rho_ge))
+    assert comp.replace(yaw=10.0).patch_depth == 0.0
+
+
 def test_default_layout_covers_22_elements(patched):
     case, layout, model = patched
     assert int(layout.covered.sum()) == 22

@@ -59,8 +59,10 @@ def placement_study(case: Case, actuator: str, area: float, lam: float | None = 
         raise ValueError(f"design lambda must be positive, got {lam!r}")
     rom = reduced_model(model, modal_basis(model, case.basis, yaw))
     piezo_material = material(actuator)
-    nfcg = np.asarray(nfcg_map(model, rom, piezo_material, lam, yaw, ca))
-    nkfeg = np.asarray(nkfeg_map(model, rom, piezo_material, lam, yaw, ca))
-    layout, _ = layout_from_maps(case.panel.mesh, piezo_material, nfcg, nkfeg, area, symmetric)
+    depth = case.patch_depth
+    nfcg = np.asarray(nfcg_map(model, rom, piezo_material, lam, yaw, ca, embedded_depth=depth))
+    nkfeg = np.asarray(nkfeg_map(model, rom, piezo_material, lam, yaw, ca, embedded_depth=depth))
+    layout, _ = layout_from_maps(case.panel.mesh, piezo_material, nfcg, nkfeg, area, symmetric,
+                                 embedded_depth=depth)
     return PlacementStudy(case.name, float(lam), layout, nfcg, nkfeg, bool(symmetric),
                           case.inputs())
