@@ -418,7 +418,7 @@ def _severity(outcome: Outcome) -> Array:
 
 
 class LambdaMaxRun(NamedTuple):
-    """One closed-loop run of `lambda_max`'s bracketing and bisection."""
+    """One closed-loop run of `lambda_max`'s bracketing and bisection (W_max/h panel-wide)."""
 
     lam: float
     suppressed: bool
@@ -498,14 +498,14 @@ def suppression_boundary(suppressed, lam_start: float, *, growth: float = BRACKE
 
 
 #: The λ_max suppression rule (DESIGN.md): after switch-on the loop runs SETTLE_PERIODS +
-#: WINDOW_PERIODS periods of the developed open-loop LCO, and is suppressed if W_max/h < 0.01
-#: over the last WINDOW_PERIODS.
+#: WINDOW_PERIODS periods of the developed open-loop LCO, and is suppressed if the panel-wide
+#: W_max/h < 0.01 over the last WINDOW_PERIODS, or if it is returning to rest (DECAY_RATIO).
 SETTLE_PERIODS = 20.0
 WINDOW_PERIODS = 2.0
-#: `robust_lambda_max` also counts a run as suppressed where it is still above 0.01 but
-#: returning to rest: actuators unsaturated over the final window (the loop is then the
-#: stable linear LQR + EKF one) and the amplitude there at most DECAY_RATIO × that of the
-#: window before. Why: the closed loop decays by only about 11 % per LCO period (2-AEM
+#: `suppression_run` and `robust_lambda_max` count a run as suppressed also where it is still
+#: above 0.01 but returning to rest: actuators unsaturated over the final window (the loop
+#: is then the stable linear LQR + EKF one) and the amplitude there at most DECAY_RATIO ×
+#: that of the window before. Why: the closed loop decays by only about 11 % per LCO period (2-AEM
 #: isotropic panel, PZT5A), so after 22 periods the residual sits at 0.009–0.012 over
 #: λ = 950–1150 and the threshold alone judged the decay rate, not suppression (its λ_max moved
 #: 3.2 % with the switch-on phases); runs that fail keep a saturated LCO (ratio ≈ 1). Any
@@ -548,10 +548,14 @@ def suppression_run(rom: ReducedModel, gain, lam, yaw_deg=0.0, ca=0.0, *, v_max,
                     settle_periods: float = SETTLE_PERIODS,
                     window_periods: float = WINDOW_PERIODS, samples: int = 4000,
                     open_loop: LCOSettings = LCOSettings(),
-                    switch_on_phases: int = 1) -> ClosedLoopResponse:
+                    switch_on_phases: int = 1,
+                    decay_ratio: float | None = DECAY_RATIO) -> ClosedLoopResponse:
     """One λ_max test: develop the open-loop LCO, switch on, run `settle_periods` +
-    `window_periods` LCO periods and judge the last `window_periods` (`closed_loop`); the
-    switch-on states and the period are `switch_on_points`'.
+    `window_periods` LCO periods and judge the last `window_periods`: suppressed where the
+    panel-wide W_max/h (the output grid's maximum) is below `SUPPRESSED_TOLERANCE` there or,
+    with `decay_ratio` (default `DECAY_RATIO`; None: the threshold alone), the loop is
+    returning to rest (`_decaying`); the switch-on states and the period are
+    `switch_on_points`'.
     `switch_on_phases` k > 1: switch on at k phases of the developed LCO, evenly spaced over
     its last period (the states at the window's end and j/k periods before it, nearest
     sample), all runs vmapped; suppressed only if every one is, and the response returned is
@@ -563,31 +567,51 @@ def suppression_run(rom: ReducedModel, gain, lam, yaw_deg=0.0, ca=0.0, *, v_max,
     check_finite_arrays("rom", rom)
     check_positive_integer("switch_on_phases", switch_on_phases)
     check_positive("v_max", v_max)
+    _check_decay_ratio(decay_ratio)
     return _suppression_run(rom, gain, *_floats(lam, yaw_deg, ca, v_max),
                             _weights_fields(weights), settle_periods, window_periods, samples,
-                            open_loop, switch_on_phases)
+                            open_loop, switch_on_phases, decay_ratio)
+
+
+def _check_decay_ratio(decay_ratio) -> None:
+    if decay_ratio is not None and not 0.0 < decay_ratio < 1.0:
+        raise ValueError(f"decay_ratio must lie in (0, 1) or be None, got {decay_ratio!r}")
+
+
+def _judged(r: ClosedLoopResponse, window, v_max, decay_ratio) -> ClosedLoopResponse:
+    """`r` with its verdict made by the λ_max rule: panel-wide W_max/h below
+    `SUPPRESSED_TOLERANCE` over the final `window` (τ), or (with `decay_ratio`) returning to
+    rest (`_decaying`); a failed run keeps its failure."""
+    passed = r.w_max_over_h_panel_controlled < SUPPRESSED_TOLERANCE
+    if decay_ratio is not None:
+        passed = passed | _decaying(r, window, v_max, decay_ratio)
+    judged = Outcome.where(passed, Outcome.suppressed, Outcome.not_suppressed)
+    outcome = Outcome.where(is_failure(r.outcome), r.outcome, judged)
+    return eqx.tree_at(lambda c: (c.suppressed, c.success, c.outcome), r,
+                       (*_flags(outcome), outcome))
 
 
 @eqx.filter_jit
 def _suppression_run(rom, gain, lam, yaw_deg, ca, v_max, weights, settle_periods,
-                     window_periods, samples, open_loop, switch_on_phases):
+                     window_periods, samples, open_loop, switch_on_phases, decay_ratio):
     weights = ControlWeights(*weights)
     developed, period, x_on = switch_on_points(rom, lam, yaw_deg, ca, open_loop,
                                                switch_on_phases)
 
     def run(x):
-        return closed_loop(rom, gain, lam, yaw_deg, ca, v_max=v_max, weights=weights,
-                           duration=(settle_periods + window_periods) * period,
-                           settle_window=window_periods * period, samples=samples,
-                           open_loop=open_loop, x_on=x)
+        r = closed_loop(rom, gain, lam, yaw_deg, ca, v_max=v_max, weights=weights,
+                        duration=(settle_periods + window_periods) * period,
+                        settle_window=window_periods * period, samples=samples,
+                        open_loop=open_loop, x_on=x)
+        return _judged(r, window_periods * period, v_max, decay_ratio)
 
     if switch_on_phases == 1:  # the defined λ_max test: one run, no batch axis
         r = run(x_on[0])
     else:
         runs = jax.vmap(run)(x_on)
         severity = _severity(runs.outcome)
-        amplitude = jnp.where(jnp.isnan(runs.w_max_over_h_controlled), jnp.inf,
-                              runs.w_max_over_h_controlled)
+        amplitude = jnp.where(jnp.isnan(runs.w_max_over_h_panel_controlled), jnp.inf,
+                              runs.w_max_over_h_panel_controlled)
         worst = jnp.argmax(jnp.where(severity == jnp.max(severity), amplitude, -jnp.inf))
         r = jax.tree_util.tree_map(lambda a: a[worst], runs)
         r = eqx.tree_at(lambda c: c.v_peak_demanded, r, jnp.max(runs.v_peak_demanded))
@@ -649,8 +673,9 @@ def lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float, yaw_deg: fl
                rtol: float = 5e-3,
                check_points: int = 0, **run_options) -> LambdaMax:
     """λ_max (DESIGN.md): at each λ, develop the open-loop LCO, switch LQR + EKF on, clip at
-    `v_max`, and call the run suppressed if W_max/h < 0.01 over the last `WINDOW_PERIODS`
-    after `SETTLE_PERIODS` LCO periods (and the solver finished; `suppression_run`). The
+    `v_max`, and call the run suppressed if the panel-wide W_max/h < 0.01 over the last
+    `WINDOW_PERIODS` after `SETTLE_PERIODS` LCO periods or it is returning to rest (and the
+    solver finished; `suppression_run`). The
     controller is redesigned at each λ, or fixed at `design_lam` if given. Bracketing from
     `start` × λ_cr upward by ×1.25, then bisection to `rtol`; with `check_points` > 0 the
     boundary is checked by a vectorised sweep (`suppression_sweep`) at that many λ evenly from
@@ -668,7 +693,7 @@ def lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float, yaw_deg: fl
         r = suppression_run(rom, gain, lam_a, yaw_deg, ca, v_max=v_max, weights=weights,
                                  **run_options)
         ok = bool(r.suppressed)
-        runs.append(LambdaMaxRun(float(lam), ok, float(r.w_max_over_h_controlled),
+        runs.append(LambdaMaxRun(float(lam), ok, float(r.w_max_over_h_panel_controlled),
                                  float(r.v_peak_demanded), outcome_name(r.outcome)))
         return ok
 
@@ -778,14 +803,9 @@ def _switch_on_sweep(rom, lams, design_lam, yaw_deg, ca, weights, v_max, phases,
             r = closed_loop(rom, gain, lam, yaw_deg, ca, v_max=v_max, weights=weights,
                             duration=(settle + window) * period, settle_window=window * period,
                             open_loop=open_loop, x_on=x, **options)
-            # Judged panel-wide: the largest |w|/h over the output grid in the final window.
+            r = _judged(r, window * period, v_max, decay_ratio)
+            outcome = _after_open_loop(developed.outcome, r.outcome)
             panel = r.w_max_over_h_panel_controlled
-            passed = panel < SUPPRESSED_TOLERANCE
-            if decay_ratio is not None:
-                passed = passed | _decaying(r, window * period, v_max, decay_ratio)
-            judged = Outcome.where(passed, Outcome.suppressed, Outcome.not_suppressed)
-            outcome = _after_open_loop(developed.outcome, Outcome.where(
-                is_failure(r.outcome), r.outcome, judged))
             return outcome, jnp.where(is_failure(outcome), jnp.nan, panel), r.v_peak_demanded
 
         return jax.vmap(run)(x_on)
@@ -830,8 +850,7 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
     if rom.actuation.shape[1] == 0:
         raise ValueError("the reduced model has no actuators: build it with actuator_coupling")
     design = None if design_lam is None else jnp.asarray(float(design_lam))
-    if decay_ratio is not None and not 0.0 < decay_ratio < 1.0:
-        raise ValueError(f"decay_ratio must lie in (0, 1) or be None, got {decay_ratio!r}")
+    _check_decay_ratio(decay_ratio)
     options = tuple(sorted({**run_options, "decay_ratio": decay_ratio}.items()))
     tried: dict[float, SweepPoint] = {}
 

@@ -124,8 +124,8 @@ class LayoutMargin(eqx.Module):
     """The λ_max test of a batch of layouts at one λ (arrays over the batch): `suppressed`,
     `success`, `flutters` whether the layout's reduced model flutters there (linear open loop
     unstable; if not, the test is void: it counts as neither a success nor suppressed),
-    `w_max_over_h_controlled` the worst switch-on phase's W_max/h over the judged window,
-    `v_peak_demanded` the largest demanded voltage."""
+    `w_max_over_h_controlled` the worst switch-on phase's panel-wide W_max/h over the judged
+    window, `v_peak_demanded` the largest demanded voltage."""
 
     suppressed: jax.Array
     success: jax.Array
@@ -149,7 +149,7 @@ def _margin_run(rom, lam, yaw, ca, reference, v_max, phases, settings) -> Layout
                         open_loop=settings, switch_on_phases=phases)
     unstable = flutters(rom, lam, yaw, ca)
     return LayoutMargin(r.suppressed & unstable, r.success & unstable, unstable,
-                        r.w_max_over_h_controlled, r.v_peak_demanded)
+                        r.w_max_over_h_panel_controlled, r.v_peak_demanded)
 
 
 def _margin_function(space: DesignSpace, phases: int, settings: LCOSettings, basis_of=None):

@@ -134,7 +134,7 @@ def test_refinement_keeps_area_channels_and_a_better_score(space, refined):
     r = control.suppression_run(rom, gain, LAM, 0.0, space.ca, v_max=space.v_max,
                                 weights=space.reference, open_loop=SETTINGS, switch_on_phases=2)
     np.testing.assert_allclose(float(margin.w_max_over_h_controlled[0]),  # two assemblies
-                               float(r.w_max_over_h_controlled), rtol=1e-6)
+                               float(r.w_max_over_h_panel_controlled), rtol=1e-6)
     assert bool(margin.suppressed[0]) == bool(r.suppressed)
 
 
