@@ -35,6 +35,7 @@ apply unchanged.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 from typing import NamedTuple
 
@@ -60,7 +61,7 @@ from .outcome import (
     outcome_name,
     raise_failures,
 )
-from .riccati import lqr_gain
+from .riccati import lqr_gain, lqr_gain_and_status
 from .rom import ReducedModel, flutters
 from .simulate import LCOSettings, Trajectory, _floats, lco_response
 
@@ -125,6 +126,16 @@ def controller_gain(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0,
 def _controller_gain(rom, lam, yaw_deg, ca, weights):
     Q, R = lqr_weights(rom, ControlWeights(*weights))
     return lqr_gain(rom.linear_state_matrix(lam, yaw_deg, ca), rom.input_matrix(), Q, R)
+
+
+def _gain_or_none(rom, lam, yaw_deg, ca, weights: ControlWeights):
+    """(K, ok) for a sweep that redesigns per λ (traced): a λ without a stabilising gain is
+    that sweep point's `not_stabilisable`, not an error for the whole batch; K is zeroed
+    there so the (void) run stays finite."""
+    Q, R = lqr_weights(rom, weights)
+    K, ok = lqr_gain_and_status(rom.linear_state_matrix(lam, yaw_deg, ca), rom.input_matrix(),
+                                Q, R)
+    return jnp.where(ok, K, 0.0), ok
 
 
 def kalman_weights(rom: ReducedModel, weights: ControlWeights = ControlWeights()):
@@ -224,10 +235,16 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
                 open_loop: LCOSettings = LCOSettings(), smooth: bool = False,
                 x_on: Float[Array, " 2n"] | None = None,
                 noise: ClosedLoopNoise | None = None, solver=None,
-                fixed_step: bool | float = False) -> ClosedLoopResponse:
+                fixed_step: bool | float = False,
+                plant: ReducedModel | None = None) -> ClosedLoopResponse:
     """Develop the LCO open loop (`open_loop` settings), switch the LQR + EKF controller on and
     run `duration` (τ) closed loop; `x_on` overrides the switch-on state (e.g. a stored one for
     gradient studies); `noise` adds seeded process and measurement noise from switch-on.
+    `plant`: the panel the controller acts on, where it is not `rom` (a truth plant: a larger
+    basis of the same patched FE model, `check_truth_plant`). The LQR gain and the EKF stay on
+    `rom`, as designed; the open loop, the sensors' charges and every measure are the plant's
+    (`q`, `q_dot` in its coordinates, `q_estimate` in `rom`'s, `estimation_error` on the
+    panel's deflection).
     `solver`: a diffrax solver, default `Dopri8` (fastest forward). The high-gain LQR makes the
     loop stiff (closed-loop poles near −3e4 in τ on the 12 × 12 isotropic panel), and the
     adaptive controller then steps at the explicit stability limit, where the error control
@@ -252,63 +269,91 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
         check_positive("fixed_step", fixed_step)
     if fixed_step and noise is not None:
         raise ValueError("fixed_step: not available with noise (the noise grid sets steps)")
+    if plant is not None:
+        check_truth_plant(rom, plant)
     return _closed_loop(rom, gain, *_floats(lam, yaw_deg, ca, v_max), _weights_fields(weights),
                         duration, settle_window, samples, open_loop, smooth, x_on, noise,
-                        solver, fixed_step)
+                        solver, fixed_step, plant)
+
+
+def check_truth_plant(rom: ReducedModel, plant: ReducedModel) -> None:
+    """A ValueError unless `plant` can stand for the panel `rom` was designed on: the same
+    actuator channels and sensors, time and length scales (ω0, h) and output grid."""
+    check_finite_arrays("plant", plant)
+    for name, ours, theirs in (("actuator channels", rom.actuation.shape[1],
+                                plant.actuation.shape[1]),
+                               ("sensors", rom.sensing.shape[0], plant.sensing.shape[0]),
+                               ("output grid points", rom.panel_output.shape[0],
+                                plant.panel_output.shape[0])):
+        if ours != theirs:
+            raise ValueError(f"plant: {theirs} {name}, the reduced model has {ours}: build "
+                             "both from the same patched FE model")
+    for name in ("omega0", "h"):
+        if isinstance(getattr(plant, name), jax.core.Tracer):
+            continue  # under a trace: checked by the caller's eager call
+        a, b = float(getattr(rom, name)), float(getattr(plant, name))
+        if abs(a - b) > 1e-12 * abs(a):
+            raise ValueError(f"plant: {name} = {b:g}, the reduced model's is {a:g}: build both "
+                             "from the same FE model")
 
 
 @eqx.filter_jit
 def _closed_loop(rom, gain, lam, yaw_deg, ca, v_max, weights, duration, settle_window,
-                 samples, open_loop, smooth, x_on, noise, solver, fixed_step):
+                 samples, open_loop, smooth, x_on, noise, solver, fixed_step, truth=None):
     weights = ControlWeights(*weights)
-    n = rom.size
+    truth = rom if truth is None else truth
+    n, n_plant = rom.size, truth.size
     open_outcome = None
     if x_on is None:
-        developed = lco_response(rom, lam, yaw_deg, ca, open_loop)
+        developed = lco_response(truth, lam, yaw_deg, ca, open_loop)
         x_on = jnp.concatenate([developed.window.q[-1], developed.window.q_dot[-1]])
         w_open = developed.w_max_over_h
         open_outcome = developed.outcome
     else:
         w_open = jnp.nan
-    C = rom.output_matrix()
+    C, C_plant = rom.output_matrix(), truth.output_matrix()
     Q_e, R_e = kalman_weights(rom, weights)
     R_e_inv = jnp.linalg.inv(R_e)
     m = 2 * n
 
     matrices = rom.flight_matrices(lam, yaw_deg, ca)
+    plant_matrices = truth.flight_matrices(lam, yaw_deg, ca)
+
+    def model(x, u):  # the controller's model (the EKF's prediction)
+        return rom.derivative_at(matrices, x, u)
 
     def plant(x, u):
-        return rom.derivative_at(matrices, x, u)
+        return truth.derivative_at(plant_matrices, x, u)
 
     controller = diffrax.PIDController(rtol=open_loop.rtol, atol=open_loop.atol,
                                        norm=optx.max_norm)
     if noise is None:
         def disturbance(t):
-            return jnp.zeros(n), jnp.zeros(C.shape[0])
+            return jnp.zeros(n_plant), jnp.zeros(C.shape[0])
     else:
-        noise_ts, noise_values = noise.samples(duration, n, R_e)
+        noise_ts, noise_values = noise.samples(duration, n_plant, R_e)
         path = diffrax.LinearInterpolation(noise_ts, noise_values)
         controller = diffrax.ClipStepSizeController(controller, step_ts=noise_ts)
 
         def disturbance(t):
             d = path.evaluate(t)
-            return d[:n], d[n:]
+            return d[:n_plant], d[n_plant:]
 
     def field(t, y, args):
         x, xh, P = y
         u = _saturate(-gain @ xh, v_max, smooth)
-        F = jax.jacfwd(plant)(xh, u)
+        F = jax.jacfwd(model)(xh, u)
         K_e = P @ C.T @ R_e_inv
         w_p, w_m = disturbance(t)
-        dx = plant(x, u) + jnp.concatenate([jnp.zeros(n), w_p])
-        dxh = plant(xh, u) + K_e @ (C @ x + w_m - C @ xh)
+        dx = plant(x, u) + jnp.concatenate([jnp.zeros(n_plant), w_p])
+        dxh = model(xh, u) + K_e @ (C_plant @ x + w_m - C @ xh)
         dP = F @ P + P @ F.T - K_e @ C @ P + Q_e
         return dx, dxh, 0.5 * (dP + dP.T)
 
     def diverging(t, y, args, **kwargs):  # stop a run that blows up instead of crawling on
         x, xh, _ = y
         bound = open_loop.divergence_bound
-        return (jnp.max(jnp.abs(x[:n])) > bound) | (jnp.max(jnp.abs(xh[:n])) > bound)
+        return (jnp.max(jnp.abs(x[:n_plant])) > bound) | (jnp.max(jnp.abs(xh[:n])) > bound)
 
     y0 = (x_on, jnp.zeros(m), weights.p0 * jnp.eye(m))
     ts = jnp.linspace(0.0, duration, samples)
@@ -332,15 +377,20 @@ def _closed_loop(rom, gain, lam, yaw_deg, ca, v_max, weights, duration, settle_w
     x, xh, _ = sol.ys
     demanded = -xh @ gain.T
     applied = _saturate(demanded, v_max, smooth)
-    w = x[:, :n] @ rom.output[0]
+    w = x[:, :n_plant] @ truth.output[0]
     settle = ts >= duration - settle_window
     controlled = jnp.max(jnp.where(settle, jnp.abs(w), 0.0))
     # By sample (as the LCO's measure): the (T, grid) deflections at once would cost memory
     # per vmapped run.
-    panel_t = jax.lax.map(lambda q: jnp.max(jnp.abs(rom.panel_output @ q)), x[:, :n],
+    panel_t = jax.lax.map(lambda q: jnp.max(jnp.abs(truth.panel_output @ q)), x[:, :n_plant],
                           batch_size=64)
     panel = jnp.max(jnp.where(settle, panel_t, 0.0))
-    err = jnp.linalg.norm(x[-1] - xh[-1]) / jnp.maximum(jnp.linalg.norm(x[-1]), 1e-300)
+    if truth is rom:
+        err = jnp.linalg.norm(x[-1] - xh[-1]) / jnp.maximum(jnp.linalg.norm(x[-1]), 1e-300)
+    else:  # different coordinates: compare the deflections over the output grid
+        deflection = truth.panel_output @ x[-1, :n_plant]
+        err = (jnp.linalg.norm(deflection - rom.panel_output @ xh[-1, :n])
+               / jnp.maximum(jnp.linalg.norm(deflection), 1e-300))
     finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(xh))
     judged = Outcome.where(controlled < SUPPRESSED_TOLERANCE, Outcome.suppressed,
                            Outcome.not_suppressed)
@@ -352,7 +402,8 @@ def _closed_loop(rom, gain, lam, yaw_deg, ca, v_max, weights, duration, settle_w
         outcome = _after_open_loop(open_outcome, outcome)
     suppressed, success = _flags(outcome)
     return ClosedLoopResponse(
-        ts=ts, q=x[:, :n], q_dot=x[:, n:], q_estimate=xh[:, :n], voltage_demanded=demanded,
+        ts=ts, q=x[:, :n_plant], q_dot=x[:, n_plant:], q_estimate=xh[:, :n],
+        voltage_demanded=demanded,
         voltage_applied=applied, w=w, w_max_over_h_open_loop=w_open,
         w_max_over_h_controlled=controlled, w_max_over_h_panel_controlled=panel,
         v_peak=jnp.max(jnp.abs(applied)),
@@ -783,10 +834,12 @@ def _decaying(r: ClosedLoopResponse, window, v_max, ratio) -> Array:
 
 @eqx.filter_jit
 def _switch_on_sweep(rom, lams, design_lam, yaw_deg, ca, weights, v_max, phases, offset,
-                     run_options):
+                     run_options, plant=None):
     """Outcomes (m, phases), controlled W/h and demanded peaks of the closed loop switched on
-    at `phases` states of the developed open loop, at every λ of `lams` (one vmapped solve)."""
+    at `phases` states of the developed open loop (of `plant`, default `rom`), at every λ of
+    `lams` (one vmapped solve)."""
     weights = ControlWeights(*weights)
+    truth = rom if plant is None else plant
     options = dict(run_options)
     open_loop = options.pop("open_loop", LCOSettings())
     settle = options.pop("settle_periods", SETTLE_PERIODS)
@@ -794,17 +847,18 @@ def _switch_on_sweep(rom, lams, design_lam, yaw_deg, ca, weights, v_max, phases,
     decay_ratio = options.pop("decay_ratio")
 
     def one(lam):
-        gain = controller_gain(rom, lam if design_lam is None else design_lam, yaw_deg, ca,
-                               weights)
-        developed, period, x_on = switch_on_points(rom, lam, yaw_deg, ca, open_loop, phases,
+        gain, stabilisable = _gain_or_none(rom, lam if design_lam is None else design_lam,
+                                           yaw_deg, ca, weights)
+        developed, period, x_on = switch_on_points(truth, lam, yaw_deg, ca, open_loop, phases,
                                                    offset)
 
         def run(x):
             r = closed_loop(rom, gain, lam, yaw_deg, ca, v_max=v_max, weights=weights,
                             duration=(settle + window) * period, settle_window=window * period,
-                            open_loop=open_loop, x_on=x, **options)
+                            open_loop=open_loop, x_on=x, plant=plant, **options)
             r = _judged(r, window * period, v_max, decay_ratio)
-            outcome = _after_open_loop(developed.outcome, r.outcome)
+            outcome = Outcome.where(stabilisable, _after_open_loop(developed.outcome, r.outcome),
+                                    Outcome.not_stabilisable)
             panel = r.w_max_over_h_panel_controlled
             return outcome, jnp.where(is_failure(outcome), jnp.nan, panel), r.v_peak_demanded
 
@@ -821,6 +875,7 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
                       start: float = BRACKET_START, growth: float = SWEEP_GROWTH,
                       rtol: float = 5e-3, max_sweeps: int = 8,
                       decay_ratio: float | None = DECAY_RATIO,
+                      plant: ReducedModel | None = None,
                       **run_options) -> RobustLambdaMax:
     """λ_max from sweeps, not from a bisection on one switch-on state (whose verdict near the
     boundary moves with the phase at which the controller is switched on).
@@ -837,8 +892,10 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
     `max_sweeps`). λ_max is the last suppressed λ below the first failure; the pair is then
     refined by sweeps of `points` λ between them (the same compiled solve) until they are within
     `rtol`. `run_options`: `samples`, `settle_periods`, `window_periods`, `open_loop`
-    (`closed_loop`'s). A ValueError if the first λ fails, if every λ up to the last sweep is
-    suppressed, or if the reduced model does not flutter at λ_max."""
+    (`closed_loop`'s). `plant`: a truth plant the controller designed on `rom` acts on
+    (`closed_loop`): the open-loop motion, the switch-on states and every verdict are its own.
+    A ValueError if the first λ fails, if every λ up to the last sweep is suppressed, or if the
+    plant does not flutter at λ_max."""
     check_positive_integer("phases", phases)
     check_positive_integer("points", points)
     check_positive_integer("max_sweeps", max_sweeps)
@@ -849,6 +906,8 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
         raise ValueError(f"growth must exceed 1, got {growth!r}")
     if rom.actuation.shape[1] == 0:
         raise ValueError("the reduced model has no actuators: build it with actuator_coupling")
+    if plant is not None:
+        check_truth_plant(rom, plant)
     design = None if design_lam is None else jnp.asarray(float(design_lam))
     _check_decay_ratio(decay_ratio)
     options = tuple(sorted({**run_options, "decay_ratio": decay_ratio}.items()))
@@ -857,7 +916,7 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
     def sweep(lams):
         outcome, w, v = _switch_on_sweep(rom, jnp.asarray(lams), design, *_floats(yaw_deg, ca),
                                          _weights_fields(weights), *_floats(v_max), phases,
-                                         float(phase_offset), options)
+                                         float(phase_offset), options, plant)
         names = np.asarray(outcome_name(outcome), dtype=object).reshape(len(lams), phases)
         w, v = np.asarray(w), np.asarray(v)
         for k, lam in enumerate(lams):
@@ -885,12 +944,15 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
         raise ValueError(f"suppressed at every λ up to {max(tried):g} "
                          f"({max(tried) / lambda_cr:.3g} lambda_cr): raise max_sweeps")
     if lo is None:
+        outcomes = collections.Counter(tried[min(tried)].outcomes)
         raise ValueError(f"not suppressed at every switch-on state even at {start:g} x "
-                         f"lambda_cr = {first:g}")
+                         f"lambda_cr = {first:g} (outcomes there: "
+                         + ", ".join(f"{name} x {k}" for name, k in sorted(outcomes.items()))
+                         + ")")
     while hi - lo > rtol * lo:
         sweep(lo * (hi / lo) ** (np.arange(1, points + 1) / (points + 1)))
         lo, hi = bracket()
-    if not bool(flutters(rom, lo, yaw_deg, ca)):
+    if not bool(flutters(rom if plant is None else plant, lo, yaw_deg, ca)):
         raise ValueError(f"the reduced model does not flutter at lambda_max = {lo:g} (the FE "
                          f"model's lambda_cr = {lambda_cr:g}): its basis misses the flutter "
                          "mode; choose a larger basis")

@@ -6,8 +6,9 @@ An LCO run (`jaxflutter.simulate`) ends `flat`, `lco` or `not_periodic` when it 
 inside the divergence bound; a closed-loop run (`jaxflutter.control`) ends `suppressed` or
 `not_suppressed`. Any run can end `diverged`, `max_steps_reached` or `solver_failed` (the
 failures, `is_failure`); a closed loop whose open loop diverged before switch-on ends
-`open_loop_diverged`, and a fixed-step closed loop whose step amplifies a damped mode
-`step_unstable`.
+`open_loop_diverged`, a fixed-step closed loop whose step amplifies a damped mode
+`step_unstable`, and a λ at which no LQR gain stabilises the linear model (a sweep that
+redesigns the controller per λ) `not_stabilisable`.
 """
 
 from __future__ import annotations
@@ -36,13 +37,15 @@ class Outcome(eqx.Enumeration):
     # Last, so that the indices stored in files before it was added keep their meaning.
     step_unstable = ("the fixed step left the solver's stability region for a damped mode of "
                      "the loop: the computed response is not the ODE's; use a smaller step")
+    not_stabilisable = ("no controller: (A, B) is not stabilisable at this λ (an unstable mode "
+                        "the actuators cannot reach), so the LCO cannot be suppressed")
 
 
 # Index order (equinox numbers the items in the order of the class body).
 _NAMES = tuple(Outcome._name_to_item)
 _MESSAGES = tuple(Outcome[getattr(Outcome, name)] for name in _NAMES)
 _FAILURES = ("diverged", "max_steps_reached", "solver_failed", "open_loop_diverged",
-             "step_unstable")
+             "step_unstable", "not_stabilisable")
 
 
 def outcome_index(outcome: Outcome) -> Int[Array, "..."]:
@@ -76,7 +79,7 @@ def outcome_name(outcome) -> str | list[str]:
 
 def is_failure(outcome: Outcome) -> Bool[Array, "..."]:
     """Whether `outcome` (any batch shape) is a failure: diverged, max_steps_reached,
-    solver_failed, open_loop_diverged or step_unstable."""
+    solver_failed, open_loop_diverged, step_unstable or not_stabilisable."""
     failed = jnp.zeros(jnp.shape(outcome_index(outcome)), dtype=bool)
     for name in _FAILURES:
         failed = failed | (outcome == getattr(Outcome, name))

@@ -119,6 +119,20 @@ def _check_matrices(A, B, Q, R):
             raise ValueError(f"{name} has shape {got}, expected {want}")
 
 
+def lqr_gain_and_status(A: Float[Array, "n n"], B: Float[Array, "n k"], Q: Float[Array, "n n"],
+                        R: Float[Array, "k k"]) -> tuple[Float[Array, "k n"], Array]:
+    """(K, ok): `lqr_gain` without raising, for a batch in which some (A, B) may not be
+    stabilisable; `ok` is False there (and K is not a stabilising gain)."""
+    A, B, Q, R = (jnp.asarray(v, dtype=float) for v in (A, B, Q, R))
+    _check_matrices(A, B, Q, R)
+    concrete = not any(isinstance(v, jax.core.Tracer) for v in (A, B, Q, R))
+    if concrete and np.any(np.linalg.eigvalsh(0.5 * np.asarray(R + R.T)) <= 0):
+        raise ValueError("R must be symmetric positive definite")
+    P = solve_continuous_are(A, B, Q, R)
+    K = jnp.linalg.solve(R, B.T @ P)
+    return K, jnp.all(jnp.isfinite(K)) & closed_loop_is_stable(A, B, K)
+
+
 def lqr_gain(A: Float[Array, "n n"], B: Float[Array, "n k"], Q: Float[Array, "n n"],
              R: Float[Array, "k k"]) -> Float[Array, "k n"]:
     """The LQR gain K = R⁻¹ Bᵀ P minimising ∫ (xᵀ Q x + uᵀ R u) dt for ẋ = A x + B u,
@@ -128,13 +142,8 @@ def lqr_gain(A: Float[Array, "n n"], B: Float[Array, "n k"], Q: Float[Array, "n 
     stabilisable — no stabilising Riccati solution exists — or R is not positive definite.
     """
     A, B, Q, R = (jnp.asarray(v, dtype=float) for v in (A, B, Q, R))
-    _check_matrices(A, B, Q, R)
+    K, ok = lqr_gain_and_status(A, B, Q, R)
     concrete = not any(isinstance(v, jax.core.Tracer) for v in (A, B, Q, R))
-    if concrete and np.any(np.linalg.eigvalsh(0.5 * np.asarray(R + R.T)) <= 0):
-        raise ValueError("R must be symmetric positive definite")
-    P = solve_continuous_are(A, B, Q, R)
-    K = jnp.linalg.solve(R, B.T @ P)
-    ok = jnp.all(jnp.isfinite(K)) & closed_loop_is_stable(A, B, K)
     if concrete:
         if not bool(ok):
             raise ValueError("(A, B) is not stabilisable: the Riccati equation has no "

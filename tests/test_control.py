@@ -4,6 +4,7 @@ suppressing the LCO of `isotropic-ss` at λ = 1400 (paper Fig. 5)."""
 import dataclasses
 import json
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -266,6 +267,11 @@ def test_robust_lambda_max_is_the_last_lambda_every_switch_on_state_passes(contr
     record = json.loads(json.dumps(r.to_dict()))
     assert len(record["points"]) == len(r.points) and record["phases"] == 2
     assert all(len(p["outcomes"]) == 2 for p in record["points"])
+    # Actuators that reach no mode: no stabilising gain, each run's outcome says so.
+    deaf = eqx.tree_at(lambda m: m.actuation, rom, jnp.zeros_like(rom.actuation))
+    with pytest.raises(ValueError, match=r"outcomes there: not_stabilisable x 2\)"):
+        jf.robust_lambda_max(deaf, lam_cr, v_max=820.0, ca=CA, phases=2, points=6,
+                             growth=1.25, rtol=0.05, samples=1500)
     for kwargs, field in (({"phases": 0}, "phases"), ({"growth": 1.0}, "growth"),
                           ({"points": 0}, "points"), ({"decay_ratio": 1.0}, "decay_ratio")):
         with pytest.raises(ValueError, match=field):
@@ -285,3 +291,39 @@ def test_robust_lambda_max_is_stable(controlled_rom):
     perturbed = jf.robust_lambda_max(rom, lam_cr * (1 + 1e-9), v_max=820.0, ca=CA).lambda_max
     print(f"robust lambda_max {base:.2f}, shifted {shifted:.2f}, perturbed {perturbed:.2f}")
     assert abs(shifted / base - 1) < 0.02 and abs(perturbed / base - 1) < 0.02
+
+
+def test_truth_plant_is_the_panel_the_controller_acts_on(controlled_rom, patched):
+    """`plant=`: the controller stays on its 2-AEM model; the open loop, the sensors' charges
+    and the measures are the plant's (the paper's 6 × 1 NMs). With no control the plant runs
+    as its own LCO."""
+    from jaxflutter.piezo import actuator_coupling, sensor_coupling
+
+    rom = controlled_rom
+    _, layout, model = patched
+    twin = jf.reduced_model(model, rom.basis, actuator_coupling=actuator_coupling(model, layout),
+                            sensor_coupling=sensor_coupling(model, layout))
+    gain = control.controller_gain(rom, 1400.0, 0.0, CA)
+    options = dict(v_max=820.0, duration=8.0, settle_window=2.0, samples=800)
+    own = control.closed_loop(rom, gain, 1400.0, 0.0, CA, **options)
+    same = control.closed_loop(rom, gain, 1400.0, 0.0, CA, plant=twin, **options)
+    np.testing.assert_allclose(np.asarray(same.q), np.asarray(own.q), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(same.voltage_demanded),
+                               np.asarray(own.voltage_demanded), rtol=1e-9, atol=1e-9)
+
+    truth = jf.reduced_model(model, jf.modal_basis(model, "nm:6x1"),
+                             actuator_coupling=actuator_coupling(model, layout),
+                             sensor_coupling=sensor_coupling(model, layout))
+    zero = jnp.zeros_like(gain)
+    r = control.closed_loop(rom, zero, 1000.0, 0.0, CA, plant=truth, **options)
+    lco_truth = jf.lco_response(truth, 1000.0, 0.0, CA)
+    lco_design = jf.lco_response(rom, 1000.0, 0.0, CA)
+    assert r.q.shape[1] == 6 and r.q_estimate.shape[1] == 2
+    np.testing.assert_allclose(float(r.w_max_over_h_open_loop), float(lco_truth.w_max_over_h),
+                               rtol=1e-9)
+    np.testing.assert_allclose(float(r.w_max_over_h_controlled),  # the output point's
+                               float(lco_truth.w_max_over_h), rtol=2e-3)
+    assert abs(float(lco_design.w_max_over_h) / float(lco_truth.w_max_over_h) - 1) > 0.01
+    bare = jf.reduced_model(model, rom.basis)
+    with pytest.raises(ValueError, match="plant: 0 actuator channels"):
+        control.closed_loop(rom, gain, 1000.0, 0.0, CA, plant=bare, **options)
