@@ -113,7 +113,8 @@ def _patched(case, layout, actuator, patched, lambda_cr) -> tuple[PatchedModel, 
 class RobustLambdaMaxStudy(_Figures):
     """λ_max of the case named `case` judged at K switch-on states per λ on sweeps
     (`jaxflutter.control.robust_lambda_max`): `record` (every λ tried with its pass rate and
-    each run's outcome), `lambda_cr` (FE, patches on), `weights` and the case's `inputs`."""
+    each run's outcome), `lambda_cr` (FE, patches on), `weights` and the case's `inputs`;
+    `plant_basis` the basis of the truth plant the controller acted on (None: its own)."""
 
     case: str
     patched: PatchedModel
@@ -121,6 +122,7 @@ class RobustLambdaMaxStudy(_Figures):
     lambda_cr: float
     weights: ControlWeights
     inputs: dict
+    plant_basis: str | None = None
 
     def to_dict(self) -> dict:
         ratio = self.record.decay_ratio
@@ -130,7 +132,8 @@ class RobustLambdaMaxStudy(_Figures):
                 + ", at every one of the switch-on states")
         return _summary(self, {}, rule, {"switch_on_states": self.record.phases,
                                          "phase_offset": self.record.phase_offset,
-                                         "decay_ratio": ratio},
+                                         "decay_ratio": ratio,
+                                         "plant": self.plant_basis or "the design model"},
                         {"points": self.record.to_dict()["points"]})
 
 
@@ -138,15 +141,20 @@ def robust_lambda_max_study(case: Case, layout: PatchLayout | None = None, *,
                             actuator: str = "pzt5a", weights: ControlWeights = ControlWeights(),
                             design_lam: float | None = None, phases: int = SWEEP_PHASES,
                             phase_offset: float = 0.0, patched: PatchedModel | None = None,
-                            lambda_cr: float | None = None) -> RobustLambdaMaxStudy:
+                            lambda_cr: float | None = None,
+                            plant_basis: str | None = None) -> RobustLambdaMaxStudy:
     """λ_cr with the patches of `layout` on and λ_max judged at `phases` switch-on states per λ
     (`jaxflutter.control.robust_lambda_max`, refined to `BISECTION_RTOL`); otherwise as
-    `lambda_max_study`."""
+    `lambda_max_study`. `plant_basis` (e.g. "nm:8x1,3"): the controller, designed on the case's
+    basis as the paper does, acts on a truth plant, the patched panel in that basis."""
     _check_design_lam(design_lam)
     patched, lambda_cr = _patched(case, layout, actuator, patched, lambda_cr)
+    plant = (None if plant_basis is None
+             else patched.reduced_model(plant_basis, float(case.yaw)))
     record = robust_lambda_max(patched.rom, lambda_cr,
                                v_max=float(patched.layout.material.v_max),
                                yaw_deg=float(case.yaw), ca=float(case.ca), weights=weights,
                                design_lam=design_lam, phases=phases, phase_offset=phase_offset,
-                               rtol=BISECTION_RTOL)
-    return RobustLambdaMaxStudy(case.name, patched, record, lambda_cr, weights, case.inputs())
+                               rtol=BISECTION_RTOL, plant=plant)
+    return RobustLambdaMaxStudy(case.name, patched, record, lambda_cr, weights, case.inputs(),
+                                plant_basis)

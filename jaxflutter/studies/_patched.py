@@ -38,6 +38,18 @@ class PatchedModel(eqx.Module):
         """λ_cr of the patched panel at the case's yaw and C_a (FE, `flutter_boundary`)."""
         return flutter_boundary(self.model, float(case.yaw), float(case.ca)).lambda_cr
 
+    def reduced_model(self, basis: str, yaw_deg: float) -> ReducedModel:
+        """The patched panel in another basis (`jaxflutter.rom.parse_basis`) at `yaw_deg`,
+        with the layout's couplings: e.g. a truth plant for the controller `rom` designs."""
+        return _patched_rom(self.model, self.layout, basis, yaw_deg)
+
+
+def _patched_rom(model: FEModel, layout: PatchLayout, basis: str, yaw_deg: float
+                 ) -> ReducedModel:
+    return reduced_model(model, modal_basis(model, basis, yaw_deg),
+                         actuator_coupling=actuator_coupling(model, layout),
+                         sensor_coupling=sensor_coupling(model, layout))
+
 
 def patched_reduced_model(case: Case, layout: PatchLayout | None = None,
                           actuator: str = "pzt5a") -> PatchedModel:
@@ -50,7 +62,4 @@ def patched_reduced_model(case: Case, layout: PatchLayout | None = None,
         raise ValueError(f"layout: defined on a {layout.mesh} mesh, the case has "
                          f"{case.panel.mesh}")
     model = assemble_with_patches(case.panel, layout)
-    basis = modal_basis(model, case.basis, float(case.yaw))
-    rom = reduced_model(model, basis, actuator_coupling=actuator_coupling(model, layout),
-                        sensor_coupling=sensor_coupling(model, layout))
-    return PatchedModel(layout, model, rom)
+    return PatchedModel(layout, model, _patched_rom(model, layout, case.basis, float(case.yaw)))
