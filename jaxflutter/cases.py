@@ -16,7 +16,7 @@ the paper's ("bonded on isotropic plates and embedded into composite plates").
 
 Each case also names its reduced-order basis (`Case.basis`, see `jaxflutter.rom.parse_basis`),
 as in the paper: 2 AEMs for `isotropic-ss`, 6 AEMs for `composite-clamped`, and 7 AEMs from
-Λ = 0, 22.5, 45, 67.5, 90° for `composite-clamped-yaw`.
+Λ = 0, −22.5, −45, −67.5, −90° for `composite-clamped-yaw` (the paper's 0…90°, in our sign).
 
 A case file (TOML):
 
@@ -76,8 +76,17 @@ DEFAULT_BASIS = "aem:6"
 #: at −60° (paper 480); at 0.007 in (on the outer/middle ply interface) 154.5 and 223.6; bonded
 #: (+37 % thickness) 360.9 and 305.7; bare 248.5.
 COMPOSITE_EMBEDDED_DEPTH = 0.0
-#: The paper's 7-AEM basis for yawed flow (Λ = 0, 22.5, 45, 67.5, 90°).
-MULTI_YAW_BASIS = "aem:2@0,2@90,1@22.5,1@45,1@67.5"
+
+
+def multi_yaw_basis(yaw_deg: float) -> str:
+    """The paper's 7-AEM basis for yawed flow (2 AEMs at Λ = 0 and 90°, 1 at 22.5, 45, 67.5°),
+    on the side of `yaw_deg`'s sign (the paper's Λ is our −Λ, `composite-clamped-yaw`)."""
+    s = "-" if float(yaw_deg) < 0 else ""
+    return f"aem:2@0,2@{s}90,1@{s}22.5,1@{s}45,1@{s}67.5"
+
+
+#: The basis of the yawed preset (Λ = −60°): `multi_yaw_basis` at negative yaws.
+MULTI_YAW_BASIS = multi_yaw_basis(-60.0)
 
 
 class Case(eqx.Module):

@@ -1,7 +1,8 @@
 """`jaxflutter reproduce`: the paper's study on the built-in cases → a folder with a summary.
 
 - Linear: the first six in-vacuo frequencies and both flutter boundaries of the three cases
-  (and the composite at Λ = −60°, not in quick), beside the paper's numbers where it gives them.
+  (and the composite at Λ = +60°, the yawed preset's other sign, not in quick), beside the
+  paper's numbers where it gives them.
 - Nonlinear, `isotropic-ss` (paper Figs. 1–3, Table 1): W_max/h vs λ from 550 to 1400 with
   2 AEMs, the paper's 6 × 1 NMs, 6 AEMs and a converged NM basis (the 8 lowest modes of the
   y-half-wave families n = 1 and 3, within 0.5 % of 24 modes with n = 5 added; not in
@@ -27,7 +28,7 @@ from tqdm import tqdm
 
 from ._checkpoint import load_result, save_result
 from .assembly import assemble
-from .cases import CASES, MULTI_YAW_BASIS, load_case
+from .cases import CASES, load_case, multi_yaw_basis
 from .control import ROBUST_PHASES
 from .io import atomic_write_text, read_layout, write_layout
 from .outcome import Outcome, outcome_name
@@ -235,7 +236,7 @@ def _composite_lco_study(out: Path, quick: bool) -> tuple[dict, list[str]]:
     data, lines = {}, ["", "## composite-clamped: LCO amplitude, AEMs vs a converged NM basis",
                        ""]
     settings = LCOSettings()
-    for yaw, spec in ((0.0, "aem:6"), (60.0, MULTI_YAW_BASIS)):
+    for yaw, spec in ((0.0, "aem:6"), (-60.0, multi_yaw_basis(-60.0))):
         case = load_case("composite-clamped").replace(yaw=yaw)
         if quick:
             case = case.replace(mesh=(8, 8))
@@ -315,7 +316,7 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
         case = case.replace(yaw=yaw)
     if basis is not None:
         case = case.replace(basis=basis)
-    elif case.basis == MULTI_YAW_BASIS:
+    elif case.basis in (multi_yaw_basis(60.0), multi_yaw_basis(-60.0)):
         case = case.replace(basis=PATCHED_YAW_BASIS)
     tag = _control_tag(name, actuator, yaw, basis)
     key = {"case": case.inputs(), "actuator": actuator, "area": area,
@@ -356,9 +357,11 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
     return result
 
 
-#: The basis of the yaw-robustness check (paper Fig. 13): the paper's multi-yaw AEM set, as its
-#: span on the patched panel (`span_basis`: one of its seven directions is dependent there).
-ROBUSTNESS_BASIS = MULTI_YAW_BASIS.replace("aem:", "span:", 1)
+def _robustness_basis(yaw_deg: float) -> str:
+    """The basis of the yaw-robustness check (paper Fig. 13): the paper's multi-yaw AEM set on
+    the side of `yaw_deg`, as its span on the patched panel (`span_basis`: one of its seven
+    directions is dependent there)."""
+    return multi_yaw_basis(yaw_deg).replace("aem:", "span:", 1)
 
 
 #: c_R of the Fig. 13 check besides the default (`ControlWeights`): the paper gives no weight
@@ -370,7 +373,7 @@ ROBUSTNESS_C_R = (1e-3, 1e-2)
 def _yaw_robustness(out: Path, layout_file: Path, yaw_design: float, yaw_test: float,
                     lam: float = 600.0) -> dict:
     """Paper Fig. 13: the layout designed at `yaw_design` at `yaw_test` and λ = 600, on one
-    basis for both yaws (`ROBUSTNESS_BASIS`), with the LQR/EKF controller designed at
+    basis for both yaws (`_robustness_basis`), with the LQR/EKF controller designed at
     `yaw_design` and kept unchanged (the headline), and — to separate the gain from the
     layout — redesigned at `yaw_test`; and the unchanged controller at its own yaw; with the
     default weights (the headline) and with each c_R of `ROBUSTNESS_C_R`. Each run also
@@ -380,7 +383,8 @@ def _yaw_robustness(out: Path, layout_file: Path, yaw_design: float, yaw_test: f
     from .control import ControlWeights, closed_loop, controller_gain
     from .plotting import plot_control
 
-    case = load_case("composite-clamped-yaw").replace(yaw=yaw_design, basis=ROBUSTNESS_BASIS)
+    case = load_case("composite-clamped-yaw").replace(yaw=yaw_design,
+                                                      basis=_robustness_basis(yaw_design))
     patched = patched_reduced_model(case, read_layout(layout_file, case.panel.mesh, "mfc"))
     layout, rom = patched.layout, patched.rom
     v_max = float(layout.material.v_max)
@@ -411,7 +415,7 @@ def _yaw_robustness(out: Path, layout_file: Path, yaw_design: float, yaw_test: f
         by_weight[weights.c_r] = runs
     runs = by_weight[ControlWeights().c_r]
     return {"lam": lam, "yaw_design": yaw_design, "yaw_test": yaw_test,
-            "basis": ROBUSTNESS_BASIS, "basis_size": rom.size, **runs["unchanged"],
+            "basis": case.basis, "basis_size": rom.size, **runs["unchanged"],
             "runs": runs, "runs_by_c_r": {f"{c:g}": v for c, v in by_weight.items()}}
 
 
@@ -538,7 +542,7 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
         case = load_case(name)
         if yaw is not None:
             case = case.replace(yaw=yaw)
-        if case.basis == MULTI_YAW_BASIS:
+        if case.basis in (multi_yaw_basis(60.0), multi_yaw_basis(-60.0)):
             case = case.replace(basis=PATCHED_YAW_BASIS)
         tag = _design_tag(name, actuator, yaw, ramp, swaps)
         area = PAPER_CONTROL[(name, actuator)][0]
@@ -624,7 +628,7 @@ def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False,
     rows = []
     runs = [(name, None) for name in CASES]
     if not quick:  # the other sign of the yawed case (DESIGN.md: show both signs once)
-        runs.append(("composite-clamped-yaw", -60.0))
+        runs.append(("composite-clamped-yaw", 60.0))
     for name, yaw in tqdm(runs, desc="flutter boundaries", unit="case"):
         case = load_case(name)
         if quick:
