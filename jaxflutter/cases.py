@@ -123,8 +123,12 @@ class Case(eqx.Module):
         self.patch_depth = patch_depth
 
     def replace(self, *, mesh=None, yaw=None, ca=None, basis=None) -> Case:
-        """A copy with another mesh, yaw, C_a or basis."""
+        """A copy with another mesh, yaw, C_a or basis. A multi-yaw basis (`multi_yaw_basis`)
+        follows a new yaw to its side unless `basis` is given."""
         panel = self.panel if mesh is None else self.panel.with_mesh(mesh)
+        if (basis is None and yaw is not None
+                and self.basis in (multi_yaw_basis(1.0), multi_yaw_basis(-1.0))):
+            basis = multi_yaw_basis(float(yaw))
         patches = None if self.patches is None else json.loads(self.patches)
         return Case(self.name, panel, self.yaw if yaw is None else yaw,
                     self.ca if ca is None else ca, self.basis if basis is None else basis,
