@@ -149,6 +149,54 @@ def kalman_weights(rom: ReducedModel, weights: ControlWeights = ControlWeights()
     return weights.c_e * jnp.eye(C.shape[1]), R_e
 
 
+def kalman_gain(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0,
+                weights: ControlWeights = ControlWeights()) -> Float[Array, "2n s"]:
+    """The steady-state Kalman–Bucy gain L = P Cᵀ R_e⁻¹ of eq. 39's weights on the linear model
+    at `lam` (P from the filter's algebraic Riccati equation, the dual of the LQR one): the gain
+    the EKF's converges to near rest. A ValueError if (A, C) is not detectable."""
+    check_finite_arrays("rom", rom)
+    gain, ok = _kalman_gain(rom, *_floats(lam, yaw_deg, ca), _weights_fields(weights))
+    if not bool(ok):
+        raise ValueError("(A, C) is not detectable: an unstable mode the sensors do not see")
+    return gain
+
+
+@eqx.filter_jit
+def _kalman_gain(rom, lam, yaw_deg, ca, weights):
+    Q_e, R_e = kalman_weights(rom, ControlWeights(*weights))
+    dual, ok = lqr_gain_and_status(rom.linear_state_matrix(lam, yaw_deg, ca).T,
+                                   rom.output_matrix().T, Q_e, R_e)
+    return dual.T, ok
+
+
+def closed_loop_spectrum(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
+                         ca=0.0, *, weights: ControlWeights = ControlWeights(),
+                         plant: ReducedModel | None = None) -> Array:
+    """Eigenvalues (2m + 2n,), complex, largest real part first, of the LQR + Kalman loop
+    linearised about rest: plant x' = A_p x − B_p K x̂, estimate x̂' = A x̂ − B K x̂ +
+    L (C_p x − C x̂), with `gain` K and the steady-state `kalman_gain` L designed on `rom`, and
+    the truth `plant` (default `rom`: then, by the separation principle, the eigenvalues of
+    A − B K and of A − L C). Near rest the voltage is below V_max, so the clip is inactive.
+    A positive real part (per unit τ) means the loop cannot return to rest at `lam`: the
+    saturated loop then settles on a motion of its own, however small the LCO it starts from
+    (spillover, where the plant is not the design model)."""
+    if plant is not None:
+        check_truth_plant(rom, plant)
+    L = kalman_gain(rom, lam, yaw_deg, ca, weights)
+    return _closed_loop_spectrum(rom, jnp.asarray(gain, dtype=float), L,
+                                 *_floats(lam, yaw_deg, ca), rom if plant is None else plant)
+
+
+@eqx.filter_jit
+def _closed_loop_spectrum(rom, gain, L, lam, yaw_deg, ca, plant):
+    A, B, C = rom.linear_state_matrix(lam, yaw_deg, ca), rom.input_matrix(), rom.output_matrix()
+    loop = jnp.block([
+        [plant.linear_state_matrix(lam, yaw_deg, ca), -plant.input_matrix() @ gain],
+        [L @ plant.output_matrix(), A - B @ gain - L @ C]])
+    eigenvalues = jnp.linalg.eigvals(loop)
+    return eigenvalues[jnp.argsort(-eigenvalues.real)]
+
+
 class ClosedLoopNoise(eqx.Module):
     """Seeded process and measurement noise for `closed_loop` (module docstring): `seed` (int)
     or a `jax.random` key, `process` σ_p ≥ 0 (modal acceleration, per √τ), `measurement`

@@ -327,3 +327,52 @@ def test_truth_plant_is_the_panel_the_controller_acts_on(controlled_rom, patched
     bare = jf.reduced_model(model, rom.basis)
     with pytest.raises(ValueError, match="plant: 0 actuator channels"):
         control.closed_loop(rom, gain, 1000.0, 0.0, CA, plant=bare, **options)
+
+
+def _sorted(eigenvalues):
+    eigenvalues = np.asarray(eigenvalues)
+    return eigenvalues[np.lexsort((eigenvalues.imag, np.round(eigenvalues.real, 6)))]
+
+
+def test_closed_loop_spectrum_separates_on_the_design_model_and_adds_uncoupled_modes(
+        controlled_rom, patched):
+    """The steady Kalman gain equals SciPy's; on its own model the loop's eigenvalues are
+    those of A − B K and A − L C (separation principle); a truth plant that adds modes the
+    patches neither drive nor sense and the flow does not couple (the y-antisymmetric family
+    under the y-symmetric layout) adds exactly their open-loop eigenvalues."""
+    import scipy.linalg
+
+    from jaxflutter.piezo import actuator_coupling, sensor_coupling
+
+    rom, lam = controlled_rom, 1400.0
+    _, layout, model = patched
+    gain = control.controller_gain(rom, lam, 0.0, CA)
+    L = np.asarray(control.kalman_gain(rom, lam, 0.0, CA))
+    A, B, C = (np.asarray(m) for m in (rom.linear_state_matrix(lam, 0.0, CA),
+                                        rom.input_matrix(), rom.output_matrix()))
+    Q_e, R_e = (np.asarray(m) for m in control.kalman_weights(rom))
+    P = scipy.linalg.solve_continuous_are(A.T, C.T, Q_e, R_e)
+    np.testing.assert_allclose(L, P @ C.T @ np.linalg.inv(R_e), rtol=1e-8,
+                               atol=1e-10 * np.abs(L).max())
+    own = control.closed_loop_spectrum(rom, gain, lam, 0.0, CA)
+    assert np.all(np.diff(np.asarray(own).real) <= 0)  # largest real part first
+    separated = np.concatenate([np.linalg.eigvals(A - B @ np.asarray(gain)),
+                                np.linalg.eigvals(A - L @ C)])
+    scale = np.abs(separated).max()
+    np.testing.assert_allclose(_sorted(own), _sorted(separated), rtol=0, atol=1e-9 * scale)
+    assert np.asarray(own).real.max() < 0  # the design model is stabilised at 1400
+
+    antisymmetric = jf.natural_mode_basis(model, 3, families=(2,))
+    truth = jf.reduced_model(model, jf.combine_bases(model, [rom.basis, antisymmetric]),
+                             actuator_coupling=actuator_coupling(model, layout),
+                             sensor_coupling=sensor_coupling(model, layout))
+    assert np.abs(np.asarray(truth.input_matrix())[[2, 3, 4, 7, 8, 9]]).max() < 1e-9
+    extra = np.asarray(truth.linear_state_matrix(lam, 0.0, CA))[np.ix_([2, 3, 4, 7, 8, 9],
+                                                                      [2, 3, 4, 7, 8, 9])]
+    with_extra = control.closed_loop_spectrum(rom, gain, lam, 0.0, CA, plant=truth)
+    np.testing.assert_allclose(_sorted(with_extra),
+                               _sorted(np.concatenate([separated, np.linalg.eigvals(extra)])),
+                               rtol=0, atol=1e-9 * scale)
+    with pytest.raises(ValueError, match="plant: 0 actuator channels"):
+        control.closed_loop_spectrum(rom, gain, lam, 0.0, CA,
+                                     plant=jf.reduced_model(model, rom.basis))
