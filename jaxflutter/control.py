@@ -197,6 +197,16 @@ def _closed_loop_spectrum(rom, gain, L, lam, yaw_deg, ca, plant):
     return eigenvalues[jnp.argsort(-eigenvalues.real)]
 
 
+@eqx.filter_jit
+def _rest_growth(rom, plant, lam, design_lam, yaw_deg, ca, weights):
+    """The leading real part of `closed_loop_spectrum` at `lam` with the gain designed at
+    `design_lam`, NaN where either Riccati equation has no stabilising solution."""
+    gain, stabilisable = _gain_or_none(rom, design_lam, yaw_deg, ca, ControlWeights(*weights))
+    L, detectable = _kalman_gain(rom, lam, yaw_deg, ca, weights)
+    growth = _closed_loop_spectrum(rom, gain, L, lam, yaw_deg, ca, plant)[0].real
+    return jnp.where(stabilisable & detectable, growth, jnp.nan)
+
+
 class ClosedLoopNoise(eqx.Module):
     """Seeded process and measurement noise for `closed_loop` (module docstring): `seed` (int)
     or a `jax.random` key, `process` σ_p ≥ 0 (modal acceleration, per √τ), `measurement`
@@ -832,14 +842,18 @@ SWEEP_GROWTH = 1.05
 
 class SweepPoint(NamedTuple):
     """One λ of `robust_lambda_max`'s sweeps: the fraction of its switch-on runs suppressed, the
-    worst controlled W/h over the panel (NaN if a run failed), the largest demanded peak V, and
-    each run's outcome name."""
+    worst controlled W/h over the panel (NaN if a run failed), the largest demanded peak V,
+    each run's outcome name, and `rest_growth`: the largest real part (per unit τ) of the loop
+    linearised about rest on the plant the runs used (`closed_loop_spectrum`; NaN where no
+    stabilising LQR gain or Kalman gain exists). A positive value means no run can return to
+    rest at that λ, whatever its switch-on state."""
 
     lam: float
     pass_rate: float
     w_max_over_h_panel_controlled: float
     v_peak_demanded: float
     outcomes: tuple[str, ...]
+    rest_growth: float = float("nan")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -971,7 +985,12 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
             passed = names[k] == "suppressed"
             tried[float(lam)] = SweepPoint(float(lam), float(passed.mean()),
                                            float(np.max(w[k])), float(np.max(v[k])),
-                                           tuple(names[k]))
+                                           tuple(names[k]), rest_growth(float(lam)))
+
+    def rest_growth(lam):
+        return float(_rest_growth(rom, rom if plant is None else plant,
+                                  *_floats(lam, lam if design_lam is None else design_lam,
+                                           yaw_deg, ca), _weights_fields(weights)))
 
     def bracket():
         lams = sorted(tried)

@@ -251,9 +251,13 @@ def test_robust_lambda_max_is_the_last_lambda_every_switch_on_state_passes(contr
     rates = {p.lam: p.pass_rate for p in r.points}
     assert all(rate == 1.0 for lam, rate in rates.items() if lam <= r.lambda_max)
     assert rates[r.lambda_fail] < 1.0
+    # Suppressed means returned to rest: the loop linearised there is stable.
+    assert all(p.rest_growth < 0 for p in r.points if p.lam <= r.lambda_max)
     fail = next(p for p in r.points if p.lam == r.lambda_fail)
-    developed, period, states = control.switch_on_points(rom, r.lambda_fail, 0.0, CA, phases=2)
     gain = control.controller_gain(rom, r.lambda_fail, 0.0, CA)
+    np.testing.assert_allclose(fail.rest_growth, float(control.closed_loop_spectrum(
+        rom, gain, r.lambda_fail, 0.0, CA)[0].real), rtol=1e-9)
+    developed, period, states = control.switch_on_points(rom, r.lambda_fail, 0.0, CA, phases=2)
     for x_on, name in zip(states, fail.outcomes):
         single = control.closed_loop(rom, gain, r.lambda_fail, 0.0, CA, v_max=820.0,
                                      duration=22 * period, settle_window=2 * period,
@@ -266,7 +270,7 @@ def test_robust_lambda_max_is_the_last_lambda_every_switch_on_state_passes(contr
         assert name == (expected if bool(single.success) else single.outcome_name)
     record = json.loads(json.dumps(r.to_dict()))
     assert len(record["points"]) == len(r.points) and record["phases"] == 2
-    assert all(len(p["outcomes"]) == 2 for p in record["points"])
+    assert all(len(p["outcomes"]) == 2 and "rest_growth" in p for p in record["points"])
     # Actuators that reach no mode: no stabilising gain, each run's outcome says so.
     deaf = eqx.tree_at(lambda m: m.actuation, rom, jnp.zeros_like(rom.actuation))
     with pytest.raises(ValueError, match=r"outcomes there: not_stabilisable x 2\)"):
