@@ -176,8 +176,11 @@ def _cmd_control(args) -> int:
 
 def _cmd_lambda_max(args) -> int:
     case, lam = _case(args), _parse_float("--design-lam", args.design_lam)
+    if args.plant is not None and not args.sweep:
+        raise ValueError("--plant: judge on a truth plant with --sweep K")
     study = (studies.robust_lambda_max_study(case, _layout(args, case), actuator=args.actuator,
-                                             design_lam=lam, phases=args.sweep) if args.sweep
+                                             design_lam=lam, phases=args.sweep,
+                                             plant_basis=args.plant) if args.sweep
              else studies.lambda_max_study(case, _layout(args, case), actuator=args.actuator,
                                            design_lam=lam, check_points=args.check,
                                            switch_on_phases=args.phases))
@@ -300,6 +303,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("lambda-max", "maximum flutter-free lambda with control", _cmd_lambda_max)
     actuator(p)
     p.add_argument("--sweep", type=int, default=0, help="K switch-on states per lambda, swept")
+    p.add_argument("--plant", help="with --sweep: the truth plant's basis (e.g. aem:12); the "
+                   "controller stays on the case's basis")
     p.add_argument("--design-lam", help="fix the controller at this lambda")
     p.add_argument("--check", type=int, default=0, help="check by a sweep of N lambda")
     p.add_argument("--phases", type=int, default=1, help="suppressed at each of K phases")

@@ -61,7 +61,7 @@ from .outcome import (
     outcome_name,
     raise_failures,
 )
-from .riccati import lqr_gain, lqr_gain_and_status
+from .riccati import lqr_gain_and_status
 from .rom import ReducedModel, flutters
 from .simulate import LCOSettings, Trajectory, _floats, lco_response
 
@@ -115,17 +115,25 @@ def lqr_weights(rom: ReducedModel, weights: ControlWeights = ControlWeights()):
 def controller_gain(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0,
                     weights: ControlWeights = ControlWeights()) -> Float[Array, "k 2n"]:
     """The LQR gain K (volts per unit state) designed on the linear model at `lam`; compiled
-    once per model shape and weights."""
+    once per model shape and weights. A ValueError if no stabilising gain exists (an unstable
+    mode the actuators cannot reach); under a trace, an equinox runtime error."""
     check_finite_arrays("rom", rom)
     if rom.actuation.shape[1] == 0:
         raise ValueError("the reduced model has no actuators: build it with actuator_coupling")
-    return _controller_gain(rom, *_floats(lam, yaw_deg, ca), _weights_fields(weights))
+    gain, ok = _controller_gain(rom, *_floats(lam, yaw_deg, ca), _weights_fields(weights))
+    if isinstance(ok, jax.core.Tracer):
+        return eqx.error_if(gain, ~ok, "(A, B) is not stabilisable: no stabilising gain")
+    if not bool(ok):
+        raise ValueError(f"(A, B) is not stabilisable at lam = {float(lam):g}: an unstable "
+                         "mode the actuators cannot reach")
+    return gain
 
 
 @eqx.filter_jit
 def _controller_gain(rom, lam, yaw_deg, ca, weights):
     Q, R = lqr_weights(rom, ControlWeights(*weights))
-    return lqr_gain(rom.linear_state_matrix(lam, yaw_deg, ca), rom.input_matrix(), Q, R)
+    return lqr_gain_and_status(rom.linear_state_matrix(lam, yaw_deg, ca), rom.input_matrix(),
+                               Q, R)
 
 
 def _gain_or_none(rom, lam, yaw_deg, ca, weights: ControlWeights):
@@ -1011,11 +1019,13 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
         raise ValueError(f"suppressed at every λ up to {max(tried):g} "
                          f"({max(tried) / lambda_cr:.3g} lambda_cr): raise max_sweeps")
     if lo is None:
-        outcomes = collections.Counter(tried[min(tried)].outcomes)
+        point = tried[min(tried)]
+        outcomes = collections.Counter(point.outcomes)
         raise ValueError(f"not suppressed at every switch-on state even at {start:g} x "
                          f"lambda_cr = {first:g} (outcomes there: "
                          + ", ".join(f"{name} x {k}" for name, k in sorted(outcomes.items()))
-                         + ")")
+                         + f"; the loop linearised about rest grows at {point.rest_growth:.3g} "
+                         "per unit tau)")
     while hi - lo > rtol * lo:
         sweep(lo * (hi / lo) ** (np.arange(1, points + 1) / (points + 1)))
         lo, hi = bracket()

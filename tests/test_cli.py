@@ -247,13 +247,20 @@ def test_lambda_max_sweep_json_and_pass_rate_figure(tmp_path, capsys, monkeypatc
     monkeypatch.setattr(_lambda_max, "robust_lambda_max", stub)
     figure = tmp_path / "pass.png"
     assert cli.main(["lambda-max", "isotropic-ss", "--actuator", "pzt5a", "--sweep", "3",
-                     "--json", "--plot", str(figure)]) == 0
+                     "--plant", "aem:3", "--json", "--plot", str(figure)]) == 0
     r = json.loads(capsys.readouterr().out)
     assert seen["phases"] == 3 and r["lambda_cr"] == seen["lambda_cr"]
+    assert seen["plant"].size == 3 and r["choices"]["plant"] == "aem:3"
     assert r["lambda_max"] == 700.0 and r["choices"]["switch_on_states"] == 3
     assert [p["pass_rate"] for p in r["points"]] == [1.0, 2 / 3]
     assert r["points"][1]["outcomes"][1] == "not_suppressed"
     assert figure.stat().st_size > 0 and r["plot"] == str(figure)
+
+
+def test_truth_plant_needs_the_sweep(capsys):
+    assert cli.main(["lambda-max", "isotropic-ss", "--actuator", "pzt5a", "--plant", "aem:12"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--plant" in err and len(err.splitlines()) == 1
 
 
 @pytest.mark.parametrize("extra, field", [

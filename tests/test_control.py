@@ -273,7 +273,8 @@ def test_robust_lambda_max_is_the_last_lambda_every_switch_on_state_passes(contr
     assert all(len(p["outcomes"]) == 2 and "rest_growth" in p for p in record["points"])
     # Actuators that reach no mode: no stabilising gain, each run's outcome says so.
     deaf = eqx.tree_at(lambda m: m.actuation, rom, jnp.zeros_like(rom.actuation))
-    with pytest.raises(ValueError, match=r"outcomes there: not_stabilisable x 2\)"):
+    with pytest.raises(ValueError,
+                       match=r"outcomes there: not_stabilisable x 2; .* grows at nan"):
         jf.robust_lambda_max(deaf, lam_cr, v_max=820.0, ca=CA, phases=2, points=6,
                              growth=1.25, rtol=0.05, samples=1500)
     for kwargs, field in (({"phases": 0}, "phases"), ({"growth": 1.0}, "growth"),

@@ -87,7 +87,7 @@ def test_an_actuator_set_that_cannot_reach_the_flutter_mode_is_a_clear_error(aem
     coupling) cannot stabilise it: no stabilising Riccati solution, an error that says so."""
     rom = eqx.tree_at(lambda r: r.actuation, aem2_8, jnp.zeros((aem2_8.size, 1)))
     lam = 1.5 * jf.critical_pressure(aem2_8, 0.0, 0.01)
-    with pytest.raises(Exception, match="stabilisable"):
+    with pytest.raises(ValueError, match="not stabilisable at lam"):
         control.controller_gain(rom, lam, 0.0, 0.01)
 
 
