@@ -381,3 +381,31 @@ def test_closed_loop_spectrum_separates_on_the_design_model_and_adds_uncoupled_m
     with pytest.raises(ValueError, match="plant: 0 actuator channels"):
         control.closed_loop_spectrum(rom, gain, lam, 0.0, CA,
                                      plant=jf.reduced_model(model, rom.basis))
+
+
+def test_spillover_study_linearises_the_loop_on_design_model_and_truth_plant(controlled_rom,
+                                                                             patched):
+    """`spillover_study`: the rest growth on the design model (stabilised: negative) and on a
+    6-AEM truth plant of the same patched panel, each the leading real part of
+    `closed_loop_spectrum`; the 2-AEM controller with the default weights destabilises the
+    rest state of the 6-AEM plant at 1.2 λ_cr (measured +19.7 per τ at λ = 700)."""
+    from jaxflutter.piezo import actuator_coupling, sensor_coupling
+
+    case, layout, model = patched
+    lam_cr, prebuilt = 586.36, jf.studies.PatchedModel(layout, model, controlled_rom)
+    study = jf.studies.spillover_study(case, patched=prebuilt, lambda_cr=lam_cr,
+                                       plants=("aem:6",), fractions=(1.2, 2.0))
+    assert all(g < 0 for g in study.rest_growth["aem:2"])
+    assert study.limit("aem:2") == 2.0 and study.limit("aem:6") is None
+    truth = jf.reduced_model(model, jf.modal_basis(model, "aem:6"),
+                             actuator_coupling=actuator_coupling(model, layout),
+                             sensor_coupling=sensor_coupling(model, layout))
+    lam = 1.2 * lam_cr
+    gain = control.controller_gain(controlled_rom, lam, 0.0, CA)
+    direct = control.closed_loop_spectrum(controlled_rom, gain, lam, 0.0, CA, plant=truth)
+    np.testing.assert_allclose(study.rest_growth["aem:6"][0], float(direct[0].real), rtol=1e-9)
+    assert study.rest_growth["aem:6"][0] > 10
+    record = json.loads(json.dumps(study.to_dict()))
+    assert record["limits"] == {"aem:2": 2.0, "aem:6": None}
+    with pytest.raises(ValueError, match="fractions"):
+        jf.studies.spillover_study(case, patched=prebuilt, lambda_cr=lam_cr, fractions=(0.0,))

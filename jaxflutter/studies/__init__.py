@@ -9,7 +9,8 @@ and writes files only where a checkpoint path is given.
 - `patched_reduced_model`: a case with a layout on — FE model and reduced model.
 - `control_study`: one LQR + EKF suppression run at one λ.
 - `lambda_max_study`: the maximum flutter-free dynamic pressure with control;
-  `robust_lambda_max_study` judges it at K switch-on states per λ on sweeps.
+  `robust_lambda_max_study` judges it at K switch-on states per λ on sweeps;
+  `spillover_study` linearises the loop about rest on truth plants (spillover).
 - `compare_layouts`: gradient-designed actuator layouts against the gain-norm layout.
 """
 
@@ -27,8 +28,10 @@ from ._flutter import flutter_study as flutter_study
 from ._flutter import richardson_estimate as richardson_estimate
 from ._lambda_max import LambdaMaxStudy as LambdaMaxStudy
 from ._lambda_max import RobustLambdaMaxStudy as RobustLambdaMaxStudy
+from ._lambda_max import SpilloverStudy as SpilloverStudy
 from ._lambda_max import lambda_max_study as lambda_max_study
 from ._lambda_max import robust_lambda_max_study as robust_lambda_max_study
+from ._lambda_max import spillover_study as spillover_study
 from ._lco import LCOStudy as LCOStudy
 from ._lco import lco_study as lco_study
 from ._patched import ACTUATORS as ACTUATORS

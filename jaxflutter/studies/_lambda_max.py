@@ -11,6 +11,8 @@ from ..control import (
     ControlWeights,
     LambdaMax,
     RobustLambdaMax,
+    closed_loop_spectrum,
+    controller_gain,
     lambda_max,
     robust_lambda_max,
 )
@@ -158,3 +160,75 @@ def robust_lambda_max_study(case: Case, layout: PatchLayout | None = None, *,
                                rtol=BISECTION_RTOL, plant=plant)
     return RobustLambdaMaxStudy(case.name, patched, record, lambda_cr, weights, case.inputs(),
                                 plant_basis)
+
+
+#: Truth plants of `spillover_study` (AEMs at the case's λ0 and yaw, on the patched panel).
+SPILLOVER_PLANTS = ("aem:12", "aem:16", "aem:24")
+#: λ/λ_cr at which `spillover_study` linearises the loop.
+SPILLOVER_FRACTIONS = (0.5, 1.0, 1.1, 1.5, 2.0, 3.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class SpilloverStudy:
+    """The LQR + Kalman loop designed on the case's basis, linearised about rest
+    (`jaxflutter.control.closed_loop_spectrum`), on the design model and on truth plants:
+    `rest_growth[basis]` the largest real part (per unit τ) at each λ = fraction × `lambda_cr`
+    (NaN where the design model has no stabilising LQR gain); positive: no run can return to
+    rest there. `basis` the design basis; `plants` the truth plants' bases."""
+
+    case: str
+    basis: str
+    lambda_cr: float
+    fractions: tuple[float, ...]
+    plants: tuple[str, ...]
+    rest_growth: dict
+    weights: ControlWeights
+    inputs: dict
+
+    def limit(self, plant: str) -> float | None:
+        """The largest fraction, from the first, up to which the rest state is stable on
+        `plant` (the basis, or the design `basis`); None if it is not stable at the first."""
+        last = None
+        for fraction, growth in zip(self.fractions, self.rest_growth[plant]):
+            if not growth < 0:
+                break
+            last = fraction
+        return last
+
+    def to_dict(self) -> dict:
+        return {"case": self.case, "basis": self.basis, "lambda_cr": self.lambda_cr,
+                "fractions": list(self.fractions), "plants": list(self.plants),
+                "rest_growth": {k: list(v) for k, v in self.rest_growth.items()},
+                "limits": {k: self.limit(k) for k in self.rest_growth},
+                "weights": dataclasses.asdict(self.weights), "inputs": self.inputs}
+
+
+def spillover_study(case: Case, layout: PatchLayout | None = None, *, actuator: str = "pzt5a",
+                    plants: tuple[str, ...] = SPILLOVER_PLANTS,
+                    fractions: tuple[float, ...] = SPILLOVER_FRACTIONS,
+                    weights: ControlWeights = ControlWeights(),
+                    patched: PatchedModel | None = None,
+                    lambda_cr: float | None = None) -> SpilloverStudy:
+    """Spillover of the controller designed on `case`'s basis (LQR at each λ, the steady
+    Kalman gain): the growth rate of its loop linearised about rest on the design model and
+    on truth plants in the bases `plants` of the same patched panel (`SpilloverStudy`)."""
+    if not fractions or any(not f > 0 for f in fractions):
+        raise ValueError(f"fractions must be positive, got {fractions!r}")
+    patched, lambda_cr = _patched(case, layout, actuator, patched, lambda_cr)
+    yaw, ca = float(case.yaw), float(case.ca)
+    truth = {basis: patched.reduced_model(basis, yaw) for basis in plants}
+    growth = {key: [] for key in (case.basis, *plants)}
+    for fraction in fractions:
+        lam = fraction * lambda_cr
+        try:
+            gain = controller_gain(patched.rom, lam, yaw, ca, weights)
+        except ValueError:  # an unstable mode the actuators cannot reach
+            for values in growth.values():
+                values.append(float("nan"))
+            continue
+        for key in growth:
+            spectrum = closed_loop_spectrum(patched.rom, gain, lam, yaw, ca, weights=weights,
+                                            plant=truth.get(key))
+            growth[key].append(float(spectrum[0].real))
+    return SpilloverStudy(case.name, case.basis, float(lambda_cr), tuple(map(float, fractions)),
+                          tuple(plants), growth, weights, case.inputs())
