@@ -47,7 +47,9 @@ from .studies import (
     lambda_max_study,
     patched_reduced_model,
     placement_study,
+    spillover_study,
 )
+from .studies._lambda_max import SPILLOVER_FRACTIONS, SPILLOVER_PLANTS
 from .sweep import lco_sweep
 
 #: The paper's bare-panel figures (λ_cr of the bare isotropic panel; the composite λ_cr values
@@ -305,7 +307,8 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
                   basis: str | None = None) -> dict:
     """Placement at `area` → layout file and maps; λ_max with the controller redesigned at each
     λ (checked by a sweep), phase-robust (`ROBUST_PHASES` switch-on phases) and with one fixed
-    at that λ_max; the suppression history at λ_max.
+    at that λ_max; the suppression history at λ_max; the spillover of the controller onto
+    truth plants (`spillover_study`).
     `yaw`, `basis` override the case's. The result is written to `<tag>.json` and reused by a
     rerun with the same inputs (nothing computed is lost when a long `--all` run is
     interrupted)."""
@@ -320,7 +323,9 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
         case = case.replace(basis=PATCHED_YAW_BASIS)
     tag = _control_tag(name, actuator, yaw, basis)
     key = {"case": case.inputs(), "actuator": actuator, "area": area,
-           "check_points": CHECK_POINTS, "robust_phases": ROBUST_PHASES}
+           "check_points": CHECK_POINTS, "robust_phases": ROBUST_PHASES,
+           "spillover": {"plants": list(SPILLOVER_PLANTS),
+                         "fractions": list(SPILLOVER_FRACTIONS)}}
     saved = out / f"{tag}.json"
     cached = load_result(saved, key)
     if cached is not None:
@@ -342,6 +347,7 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
                                  design_lam=redesigned.lambda_max).to_dict()
     except ValueError as err:  # the fixed gain fails already at the bracket start
         fixed = {"error": str(err)}
+    spillover = spillover_study(case, patched=patched, lambda_cr=lambda_cr).to_dict()
     run = control_study(case, redesigned.lambda_max, patched=patched)
     history = run.to_dict()
     plot_control(run.response, run.v_max, out / f"{tag}_suppression.png",
@@ -350,6 +356,7 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
     result = {"placement": {k: placement[k] for k in ("design_lam", "area_fraction", "elements",
                                                       "symmetric", "layout")},
               "redesigned": redesigned.to_dict(), "robust": robust.to_dict(), "fixed": fixed,
+              "spillover": spillover,
               "history": {k: history[k] for k in ("lam", "w_max_over_h_open_loop",
                                                   "w_max_over_h_controlled", "v_peak",
                                                   "v_peak_demanded", "status")}}
@@ -464,6 +471,23 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
               "λ_max failing or one above it passing): the closed loop near the boundary "
               "depends on the switch-on state. Figures: `<tag>_placement.png` (maps and "
               "layout), `<tag>_suppression.png` (the run at λ_max, as paper Fig. 5)."]
+    lines += ["", "### Spillover: the same controllers on truth plants", "",
+              "The controller of each row (LQR at each λ and the steady Kalman gain, on the "
+              "row's basis) with its loop linearised about rest, on the design model and on "
+              "truth plants of the same patched panel (more AEMs at the same λ0 and yaw): the "
+              "largest real part of the loop's eigenvalues per unit τ "
+              "(`jaxflutter.closed_loop_spectrum`); positive: the rest state is unstable, so "
+              "no run can return to it, whatever the saturation does further out. — : no "
+              "stabilising LQR gain on the design model.", "",
+              "| case | actuator | plant | " + " | ".join(f"{f:g} λ_cr" for f in
+                                                        SPILLOVER_FRACTIONS) + " |",
+              "| --- | --- | --- |" + " --- |" * len(SPILLOVER_FRACTIONS)]
+    for name, actuator, yaw, basis, _ in rows:
+        spill = data[_control_tag(name, actuator, yaw, basis)]["spillover"]
+        for plant, growth in spill["rest_growth"].items():
+            label = f"{plant} (design)" if plant == spill["basis"] else plant
+            lines.append(f"| {name} | {actuator} | {label} | " + " | ".join(
+                "—" if not np.isfinite(g) else f"{g:+.3g}" for g in growth) + " |")
     if all_cases:
         for yaw_design, yaw_test in ((60.0, 15.0), (-60.0, -15.0)):
             tag = _control_tag("composite-clamped-yaw", "mfc", yaw_design)

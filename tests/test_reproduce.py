@@ -72,3 +72,36 @@ def test_design_table_from_stubbed_runs(tmp_path, monkeypatch):
     assert all(r.count("|") == rows[0].count("|") for r in rows)
     again, _ = reproduce._design_study(tmp_path)  # cached: no new runs
     assert len(calls) == len(rows) and again == data
+
+
+def test_control_table_lists_spillover_from_stubbed_cases(tmp_path, monkeypatch):
+    """The control study's tables (default mode: hours of runs, never whole in the suite) from
+    stubbed cases: one λ_max row per case and, per case, a spillover row for the design model
+    and each truth plant, with — where the design model has no stabilising gain."""
+    from jaxflutter import reproduce
+
+    fractions = reproduce.SPILLOVER_FRACTIONS
+
+    def fake(out, name, actuator, area, yaw=None, basis=None):
+        design = "aem:2" if name == "isotropic-ss" else "aem:6"
+        growth = {design: [-1.0] * len(fractions),
+                  **{p: [25.0] * (len(fractions) - 1) + [float("nan")]
+                     for p in reproduce.SPILLOVER_PLANTS}}
+        return {"placement": {"area_fraction": area},
+                "redesigned": {"inputs": {"yaw": 0.0 if yaw is None else yaw, "basis": design},
+                               "lambda_cr": 500.0, "lambda_max": 1500.0, "ratio": 3.0,
+                               "consistent": True, "lambda_max_conservative": None},
+                "robust": {"lambda_max": 1400.0}, "fixed": {"error": "fails at 1.1"},
+                "spillover": {"basis": design, "rest_growth": growth}}
+
+    monkeypatch.setattr(reproduce, "_control_case", fake)
+    data, lines = reproduce._control_study(tmp_path, False)
+    start = lines.index("### Spillover: the same controllers on truth plants")
+    rows = [line for line in lines[start:] if line.startswith("| ") and "---" not in line][1:]
+    cases = [r for r in reproduce.CONTROL_ROWS if r[4]]
+    assert len(rows) == len(cases) * (1 + len(reproduce.SPILLOVER_PLANTS))
+    assert sum("(design) | " + " | ".join(["-1"] * len(fractions)) in r for r in rows) == len(
+        cases)
+    assert sum(r.endswith("+25 | — |") for r in rows) == len(cases) * len(
+        reproduce.SPILLOVER_PLANTS)
+    assert all(r.count("|") == rows[0].count("|") for r in rows)
