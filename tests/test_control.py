@@ -409,3 +409,34 @@ def test_spillover_study_linearises_the_loop_on_design_model_and_truth_plant(con
     assert record["limits"] == {"aem:2": 2.0, "aem:6": None}
     with pytest.raises(ValueError, match="fractions"):
         jf.studies.spillover_study(case, patched=prebuilt, lambda_cr=lam_cr, fractions=(0.0,))
+
+
+def test_rest_growth_is_the_simulated_closed_loop_growth_on_a_truth_plant(controlled_rom,
+                                                                          patched):
+    """The 2-AEM controller (c_R = 1, c_e = 1e-3, ε = 1) on a 16-AEM truth plant at
+    1.1 λ_cr: the EKF loop simulated from a state far below any nonlinearity (1e-200, with an
+    absolute tolerance below it) grows at the leading real part of `closed_loop_spectrum`
+    once the filter's covariance has settled (measured 5.0042 against 5.0070 per τ)."""
+    from jaxflutter.piezo import actuator_coupling, sensor_coupling
+
+    rom = controlled_rom
+    _, layout, model = patched
+    truth = jf.reduced_model(model, jf.modal_basis(model, "aem:16"),
+                             actuator_coupling=actuator_coupling(model, layout),
+                             sensor_coupling=sensor_coupling(model, layout))
+    weights = control.ControlWeights(c_r=1.0, c_e=1e-3, r_e_regularisation=1.0)
+    lam = 1.1 * 586.36
+    gain = control.controller_gain(rom, lam, 0.0, CA, weights)
+    growth = float(control.closed_loop_spectrum(rom, gain, lam, 0.0, CA, weights=weights,
+                                                plant=truth)[0].real)
+    assert growth > 1  # the rest state is unstable on the truth plant, not on the design model
+    assert float(control.closed_loop_spectrum(rom, gain, lam, 0.0, CA,
+                                              weights=weights)[0].real) < 0
+    r = control.closed_loop(rom, gain, lam, 0.0, CA, v_max=820.0, weights=weights,
+                            x_on=jnp.zeros(2 * truth.size).at[0].set(1e-200), duration=16.0,
+                            settle_window=1.0, samples=801, plant=truth,
+                            open_loop=jf.LCOSettings(atol=1e-250))
+    ts, q = np.asarray(r.ts), np.asarray(r.q)
+    late = ts >= 8.0
+    slope = np.polyfit(ts[late], np.log(np.max(np.abs(q[late]), axis=1)), 1)[0]
+    np.testing.assert_allclose(slope, growth, rtol=0.02)
