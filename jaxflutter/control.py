@@ -83,7 +83,9 @@ class ControlWeights:
     the order of the signal itself; c_e = 1e3 makes the filter converge from X̂ = 0 to < 1 %
     within about three LCO cycles at λ = 800 (c_e = 1: some 25 cycles) while the loop at
     λ = 1400 is flat (W/h < 0.01) after about 8 cycles; c_e = 1e4 converges faster still but
-    makes the demanded voltage ten times larger and the suppression four times slower."""
+    makes the demanded voltage ten times larger and the suppression four times slower.
+    These reasons are the design model's: on a truth plant with more AEMs the loop's rest
+    state spills over into the unmodelled modes (`jaxflutter.studies.spillover_study`)."""
 
     c_q: float = 1.0
     c_r: float = 1e-4
