@@ -163,9 +163,12 @@ def kalman_gain(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0,
                 weights: ControlWeights = ControlWeights()) -> Float[Array, "2n s"]:
     """The steady-state Kalman–Bucy gain L = P Cᵀ R_e⁻¹ of eq. 39's weights on the linear model
     at `lam` (P from the filter's algebraic Riccati equation, the dual of the LQR one): the gain
-    the EKF's converges to near rest. A ValueError if (A, C) is not detectable."""
+    the EKF converges to near rest. A ValueError if (A, C) is not detectable; under a trace,
+    an equinox runtime error."""
     check_finite_arrays("rom", rom)
     gain, ok = _kalman_gain(rom, *_floats(lam, yaw_deg, ca), _weights_fields(weights))
+    if isinstance(ok, jax.core.Tracer):
+        return eqx.error_if(gain, ~ok, "(A, C) is not detectable")
     if not bool(ok):
         raise ValueError("(A, C) is not detectable: an unstable mode the sensors do not see")
     return gain
