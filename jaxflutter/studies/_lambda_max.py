@@ -173,8 +173,8 @@ class SpilloverStudy:
     """The LQR + Kalman loop designed on the case's basis, linearised about rest
     (`jaxflutter.control.closed_loop_spectrum`), on the design model and on truth plants:
     `rest_growth[basis]` the largest real part (per unit τ) at each λ = fraction × `lambda_cr`
-    (NaN where the design model has no stabilising LQR gain); positive: no run can return to
-    rest there. `basis` the design basis; `plants` the truth plants' bases."""
+    (NaN where the design model has no stabilising LQR or Kalman gain); positive: no run can
+    return to rest there. `basis` the design basis; `plants` the truth plants' bases."""
 
     case: str
     basis: str
@@ -222,13 +222,12 @@ def spillover_study(case: Case, layout: PatchLayout | None = None, *, actuator: 
         lam = fraction * lambda_cr
         try:
             gain = controller_gain(patched.rom, lam, yaw, ca, weights)
-        except ValueError:  # an unstable mode the actuators cannot reach
-            for values in growth.values():
-                values.append(float("nan"))
-            continue
-        for key in growth:
-            spectrum = closed_loop_spectrum(patched.rom, gain, lam, yaw, ca, weights=weights,
-                                            plant=truth.get(key))
-            growth[key].append(float(spectrum[0].real))
+            values = [float(closed_loop_spectrum(patched.rom, gain, lam, yaw, ca,
+                                                 weights=weights, plant=truth.get(key))[0].real)
+                      for key in growth]
+        except ValueError:  # no stabilising LQR (or Kalman) gain on the design model
+            values = [float("nan")] * len(growth)
+        for key, value in zip(growth, values):
+            growth[key].append(value)
     return SpilloverStudy(case.name, case.basis, float(lambda_cr), tuple(map(float, fractions)),
                           tuple(plants), growth, weights, case.inputs())
