@@ -112,7 +112,9 @@ def test_coalescing_pair_is_the_dense_pair(model):
         ev = scipy.linalg.eigvals(K + lam * A, M)
         pair = ev[np.argsort(np.abs(ev - shift))[:2]]
         mu, X = sparse.coalescing_pair(sm, lam, 30.0, shift)
-        np.testing.assert_allclose(np.sort_complex(mu), np.sort_complex(pair), rtol=1e-8)
+        # By imaginary part first: a conjugate pair's real parts agree only to round-off.
+        order = [np.lexsort((v.real, v.imag)) for v in (np.asarray(mu), pair)]
+        np.testing.assert_allclose(np.asarray(mu)[order[0]], pair[order[1]], rtol=1e-8)
         np.testing.assert_allclose(X.T @ M @ X, np.eye(2), atol=1e-10)
         # X spans an invariant subspace: (K + λA) X = M X R.
         R = X.T @ (K + lam * A) @ X
