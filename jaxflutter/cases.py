@@ -85,6 +85,11 @@ def multi_yaw_basis(yaw_deg: float) -> str:
     return f"aem:2@0,2@{s}90,1@{s}22.5,1@{s}45,1@{s}67.5"
 
 
+def is_multi_yaw_basis(basis: str) -> bool:
+    """Whether `basis` is `multi_yaw_basis` on either side."""
+    return str(basis) in (multi_yaw_basis(1.0), multi_yaw_basis(-1.0))
+
+
 #: The basis of the yawed preset (Λ = −60°): `multi_yaw_basis` at negative yaws.
 MULTI_YAW_BASIS = multi_yaw_basis(-60.0)
 
@@ -126,8 +131,7 @@ class Case(eqx.Module):
         """A copy with another mesh, yaw, C_a or basis. A multi-yaw basis (`multi_yaw_basis`)
         follows a new yaw to its side unless `basis` is given."""
         panel = self.panel if mesh is None else self.panel.with_mesh(mesh)
-        if (basis is None and yaw is not None
-                and self.basis in (multi_yaw_basis(1.0), multi_yaw_basis(-1.0))):
+        if basis is None and yaw is not None and is_multi_yaw_basis(self.basis):
             basis = multi_yaw_basis(float(yaw))
         patches = None if self.patches is None else json.loads(self.patches)
         return Case(self.name, panel, self.yaw if yaw is None else yaw,

@@ -28,7 +28,7 @@ from tqdm import tqdm
 
 from ._checkpoint import load_result, save_result
 from .assembly import assemble
-from .cases import CASES, load_case, multi_yaw_basis
+from .cases import CASES, is_multi_yaw_basis, load_case, multi_yaw_basis
 from .control import ROBUST_PHASES
 from .io import atomic_write_text, read_layout, write_layout
 from .outcome import Outcome, outcome_name
@@ -41,6 +41,8 @@ from .rom import (
 )
 from .simulate import LCOSettings, lco_transient, limit_cycle
 from .studies import (
+    SPILLOVER_FRACTIONS,
+    SPILLOVER_PLANTS,
     compare_layouts,
     control_study,
     flutter_study,
@@ -49,7 +51,6 @@ from .studies import (
     placement_study,
     spillover_study,
 )
-from .studies._lambda_max import SPILLOVER_FRACTIONS, SPILLOVER_PLANTS
 from .sweep import lco_sweep
 
 #: The paper's bare-panel figures (λ_cr of the bare isotropic panel; the composite λ_cr values
@@ -319,7 +320,7 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
         case = case.replace(yaw=yaw)
     if basis is not None:
         case = case.replace(basis=basis)
-    elif case.basis in (multi_yaw_basis(60.0), multi_yaw_basis(-60.0)):
+    elif is_multi_yaw_basis(case.basis):
         case = case.replace(basis=PATCHED_YAW_BASIS)
     tag = _control_tag(name, actuator, yaw, basis)
     key = {"case": case.inputs(), "actuator": actuator, "area": area,
@@ -478,7 +479,7 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
               "largest real part of the loop's eigenvalues per unit τ "
               "(`jaxflutter.closed_loop_spectrum`); positive: the rest state is unstable, so "
               "no run can return to it, whatever the saturation does further out. — : no "
-              "stabilising LQR gain on the design model.", "",
+              "stabilising LQR or Kalman gain on the design model.", "",
               "| case | actuator | plant | " + " | ".join(f"{f:g} λ_cr" for f in
                                                         SPILLOVER_FRACTIONS) + " |",
               "| --- | --- | --- |" + " --- |" * len(SPILLOVER_FRACTIONS)]
@@ -566,7 +567,7 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
         case = load_case(name)
         if yaw is not None:
             case = case.replace(yaw=yaw)
-        if case.basis in (multi_yaw_basis(60.0), multi_yaw_basis(-60.0)):
+        if is_multi_yaw_basis(case.basis):
             case = case.replace(basis=PATCHED_YAW_BASIS)
         tag = _design_tag(name, actuator, yaw, ramp, swaps)
         area = PAPER_CONTROL[(name, actuator)][0]
