@@ -44,8 +44,11 @@ def check_nonnegative(name: str, value) -> None:
 def check_finite_arrays(name: str, tree) -> None:
     """Every concrete floating-point array in `tree` (a model) finite: a model whose tensors
     hold NaN or inf (a failed projection, a damaged file, an edit) is refused before a solve,
-    which would only end in `max_steps_reached` with NaN measures. Tracers are skipped."""
+    which would only end in `max_steps_reached` with NaN measures. Tracers are skipped, and a
+    basis's `yaw`, where NaN marks modes of no single flight state (`span_basis`)."""
     for path, leaf in jax.tree_util.tree_leaves_with_path(tree):
+        if jax.tree_util.keystr(path).endswith("basis.yaw"):
+            continue
         if (isinstance(leaf, jax.Array | np.ndarray) and not isinstance(leaf, jax.core.Tracer)
                 and np.issubdtype(leaf.dtype, np.inexact)
                 and not np.all(np.isfinite(np.asarray(leaf)))):

@@ -39,6 +39,7 @@ of the projected condensed von Kármán force (`jaxflutter.nonlinear.modal_stiff
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import re
 
@@ -442,6 +443,16 @@ def modal_basis(model: FEModel, spec: str | BasisSpec, yaw_deg: float = 0.0,
 
 # --- the reduced model --------------------------------------------------------------------------
 
+
+@functools.cache
+def cubic_monomials(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(i, j, k, orderings): the m = n(n+1)(n+2)/6 distinct cubic monomials q_i q_j q_k of n
+    coordinates, i ≤ j ≤ k, and how many orderings (s, t, u) each stands for (1, 3 or 6)."""
+    i, j, k = np.array([(i, j, k) for i in range(n) for j in range(i, n)
+                        for k in range(j, n)], dtype=np.int32).reshape(-1, 3).T
+    orderings = np.where((i == j) & (j == k), 1.0, np.where((i < j) & (j < k), 6.0, 3.0))
+    return i, j, k, orderings
+
 #: Default output point as fractions of (a, b) (DESIGN.md: W_max/h at (0.75 a, 0.5 b)).
 DEFAULT_OUTPUT_POINT = (0.75, 0.5)
 
@@ -484,26 +495,45 @@ class ReducedModel(eqx.Module):
         t = jnp.deg2rad(yaw_deg)
         return self.stiffness + lam * (jnp.cos(t) * self.aero_x + jnp.sin(t) * self.aero_y)
 
-    def nonlinear_force(self, q: Float[Array, " n"]) -> Float[Array, " n"]:
-        """Q(q̂, q̂) + C(q̂, q̂, q̂)."""
-        n = self.size
-        # One index at a time, as matrix-vector products: faster in a solver's loop on CPU than
-        # the three-operand einsum (with `flight_matrices`, a 6-AEM LCO run 6.2 → 4.5 s).
-        t = (self.cubic.reshape(-1, n) @ q).reshape(n, n, n) + self.quadratic
-        return (t.reshape(-1, n) @ q).reshape(n, n) @ q
+    def packed_cubic(self) -> Float[Array, "n m"]:
+        """The cubic tensor on the m = n(n+1)(n+2)/6 distinct monomials q̂_i q̂_j q̂_k, i ≤ j ≤ k
+        (`cubic_monomials`): column (i, j, k) sums the tensor's entries over the monomial's
+        orderings, so C(q̂, q̂, q̂) = `packed_cubic() @ monomials`. n m entries against n⁴
+        (24 modes: 5.3× fewer), formed once per solve (`flight_matrices`)."""
+        c = self.cubic
+        symmetric = sum(c.transpose(0, *order) for order in
+                        ((1, 2, 3), (1, 3, 2), (2, 1, 3), (2, 3, 1), (3, 1, 2), (3, 2, 1))) / 6
+        i, j, k, orderings = cubic_monomials(self.size)
+        return symmetric[:, i, j, k] * orderings[None, :]
 
-    def flight_matrices(self, lam, yaw_deg, ca) -> tuple[Float[Array, "n n"], Float[Array, "n n"]]:
-        """(K + λ A(Λ), √(λ C_a) G): the linear stiffness and damping at one flight condition,
-        formed once per solve (outside the solver's loop) for `derivative_at`."""
-        return self.linear_stiffness(lam, yaw_deg), jnp.sqrt(lam * ca) * self.damping
+    def nonlinear_force(self, q: Float[Array, " n"],
+                        packed_cubic: Float[Array, "n m"] | None = None) -> Float[Array, " n"]:
+        """Q(q̂, q̂) + C(q̂, q̂, q̂); `packed_cubic` (`packed_cubic()`) where the caller formed it
+        once for many calls."""
+        n = self.size
+        if packed_cubic is None:
+            packed_cubic = self.packed_cubic()
+        i, j, k, _ = cubic_monomials(n)
+        # Matrix-vector products, one index at a time: faster in a solver's loop on CPU than a
+        # three-operand einsum.
+        quadratic = (self.quadratic.reshape(-1, n) @ q).reshape(n, n) @ q
+        return quadratic + packed_cubic @ (q[i] * q[j] * q[k])
+
+    def flight_matrices(self, lam, yaw_deg, ca) -> tuple[Float[Array, "n n"], Float[Array, "n n"],
+                                                         Float[Array, "n m"]]:
+        """(K + λ A(Λ), √(λ C_a) G, `packed_cubic()`): the linear stiffness and damping at one
+        flight condition and the cubic force's operator, formed once per solve (outside the
+        solver's loop) for `derivative_at`; the last does not depend on the flight condition."""
+        return (self.linear_stiffness(lam, yaw_deg), jnp.sqrt(lam * ca) * self.damping,
+                self.packed_cubic())
 
     def derivative_at(self, matrices, x: Float[Array, " 2n"], voltage=None) -> Float[Array, " 2n"]:
         """dX/dτ of the state X = (q̂, q̂') at the flight condition whose `flight_matrices` are
         `matrices`, open loop or with actuator `voltage` (k,) in V."""
-        stiffness, damping = matrices
+        stiffness, damping, packed_cubic = matrices
         n = self.size
         q, p = x[:n], x[n:]
-        acc = -(damping @ p + stiffness @ q + self.nonlinear_force(q))
+        acc = -(damping @ p + stiffness @ q + self.nonlinear_force(q, packed_cubic))
         if voltage is not None:
             acc = acc + self.actuation @ voltage
         return jnp.concatenate([p, acc])

@@ -126,8 +126,10 @@ def _solve(rom: ReducedModel, x0: Float[Array, "B 2n"], ts: Float[Array, " T"], 
     n = rom.size
     bound = settings.divergence_bound
     # Each member's linear matrices once, not at every stage of every step.
-    matrices = jax.vmap(rom.flight_matrices, in_axes=(0, 0, None))(lams, yaws, ca)
-    field = jax.vmap(rom.derivative_at)
+    # The cubic operator does not depend on the flight condition: one for all members.
+    matrices = jax.vmap(rom.flight_matrices, in_axes=(0, 0, None),
+                        out_axes=(0, 0, None))(lams, yaws, ca)
+    field = jax.vmap(rom.derivative_at, in_axes=((0, 0, None), 0))
 
     def vector_field(t, x, matrices):
         alive = jnp.max(jnp.abs(x[:, :n]), axis=1) < bound

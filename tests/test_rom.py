@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import jaxflutter as jf
+from jaxflutter._checks import check_finite_arrays
 from jaxflutter.nonlinear import condensed_force
 from jaxflutter.rom import BasisSpec, half_wave_numbers
 
@@ -117,6 +118,9 @@ def test_span_basis_keeps_the_span_and_drops_dependent_directions(composite_8):
     nm = jf.natural_mode_basis(m, 5)
     np.testing.assert_allclose(jf.span_basis(m, [nm]).frequencies_rad_s, nm.frequencies_rad_s,
                                rtol=1e-9)
+    # Its modes have no yaw (NaN), which the models' input checks accept.
+    assert np.all(np.isnan(np.asarray(span.yaw)))
+    check_finite_arrays("rom", jf.reduced_model(m, span))
 
 
 def test_deflection_matrix_interpolates_exactly(isotropic_8):
@@ -159,6 +163,24 @@ def test_reduced_force_equals_the_projected_fe_force(which, aem2_8, request):
     fe = m_inv @ (L.T @ condensed_force(model, h * R @ q)) / (h * w0**2)
     reduced = rom.stiffness @ q + rom.nonlinear_force(q)
     np.testing.assert_allclose(reduced, fe, rtol=1e-9, atol=1e-9 * float(jnp.max(jnp.abs(fe))))
+
+
+def test_packed_cubic_force_is_the_full_contraction(aem2_8):
+    """The force on the distinct monomials equals the n⁴ contraction, for any tensor (one not
+    symmetric in its trailing indices too: only its symmetric part acts)."""
+    n = 5
+    rng = np.random.default_rng(3)
+    rom = eqx.tree_at(lambda r: (r.stiffness, r.quadratic, r.cubic), aem2_8,
+                      (jnp.eye(n), jnp.asarray(rng.normal(size=(n, n, n))),
+                       jnp.asarray(rng.normal(size=(n, n, n, n)))))
+    i, j, k, orderings = jf.rom.cubic_monomials(n)
+    assert len(i) == n * (n + 1) * (n + 2) // 6 and orderings.sum() == n**3
+    q = jnp.asarray(rng.normal(size=n))
+    full = (jnp.einsum("rstu,s,t,u->r", rom.cubic, q, q, q)
+            + jnp.einsum("rst,s,t->r", rom.quadratic, q, q))
+    np.testing.assert_allclose(rom.nonlinear_force(q), full, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(rom.nonlinear_force(q, rom.packed_cubic()), full, rtol=1e-13,
+                               atol=1e-13)
 
 
 def test_reduced_model_critical_pressure_tracks_the_fe_boundary(isotropic_8, aem2_8):
