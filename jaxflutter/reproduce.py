@@ -29,7 +29,8 @@ from tqdm import tqdm
 from ._checkpoint import load_result, save_result
 from .assembly import assemble
 from .cases import CASES, is_multi_yaw_basis, load_case, multi_yaw_basis
-from .control import ROBUST_PHASES
+from .control import BRACKET_START, ROBUST_PHASES, SWEEP_GROWTH, SWEEP_PHASES, SWEEP_POINTS
+from .flutter import flutter_boundary
 from .io import atomic_write_text, read_layout, write_layout
 from .outcome import Outcome, outcome_name
 from .rom import (
@@ -49,6 +50,7 @@ from .studies import (
     lambda_max_study,
     patched_reduced_model,
     placement_study,
+    robust_lambda_max_study,
     spillover_study,
 )
 from .sweep import lco_sweep
@@ -293,6 +295,9 @@ CONTROL_ROWS = (
 PATCHED_YAW_BASIS = "aem:7"
 #: Points of the vectorised check of each bisected λ_max.
 CHECK_POINTS = 8
+#: The truth plant of the control study's robust λ_max: 12 AEMs of the patched panel at the
+#: case's λ0 and yaw (their FE λ_cr within 5e-5 of the FE model's, docs/conventions.md).
+TRUTH_PLANT = SPILLOVER_PLANTS[0]
 
 
 def _control_tag(name, actuator, yaw=None, basis=None) -> str:
@@ -306,14 +311,16 @@ def _control_tag(name, actuator, yaw=None, basis=None) -> str:
 
 def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float | None = None,
                   basis: str | None = None) -> dict:
-    """Placement at `area` → layout file and maps; λ_max with the controller redesigned at each
-    λ (checked by a sweep), phase-robust (`ROBUST_PHASES` switch-on phases) and with one fixed
-    at that λ_max; the suppression history at λ_max; the spillover of the controller onto
-    truth plants (`spillover_study`).
+    """Placement at `area` → layout file and maps; λ_cr bare and patched; λ_max with the
+    controller redesigned at each λ: by the paper's procedure (bracketing and bisection from
+    one switch-on phase, checked by a sweep), robust (`robust_lambda_max_study`: sweeps with
+    `SWEEP_PHASES` switch-on states per λ) on the design model and on the truth plant
+    `TRUTH_PLANT`, and with one gain fixed at the paper-procedure λ_max; the suppression
+    history there; the spillover of the controller onto truth plants (`spillover_study`).
     `yaw`, `basis` override the case's. The result is written to `<tag>.json` and reused by a
     rerun with the same inputs (nothing computed is lost when a long `--all` run is
     interrupted)."""
-    from .plotting import plot_control, plot_placement
+    from .plotting import plot_control, plot_pass_rate, plot_placement
 
     case = load_case(name)
     if yaw is not None:
@@ -324,7 +331,8 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
         case = case.replace(basis=PATCHED_YAW_BASIS)
     tag = _control_tag(name, actuator, yaw, basis)
     key = {"case": case.inputs(), "actuator": actuator, "area": area,
-           "check_points": CHECK_POINTS, "robust_phases": ROBUST_PHASES,
+           "check_points": CHECK_POINTS, "sweep_phases": SWEEP_PHASES,
+           "truth_plant": TRUTH_PLANT,
            "spillover": {"plants": list(SPILLOVER_PLANTS),
                          "fractions": list(SPILLOVER_FRACTIONS)}}
     saved = out / f"{tag}.json"
@@ -337,12 +345,22 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
     plot_placement(case.panel.mesh, placed.nfcg, placed.nkfeg, placed.layout,
                    out / f"{tag}_placement.png",
                    f"{case.name}, {actuator}, design λ = {placed.design_lam:.0f}")
+    bare = flutter_boundary(assemble(case.panel), float(case.yaw), float(case.ca)).lambda_cr
     patched = patched_reduced_model(case, placed.layout)
     lambda_cr = patched.lambda_cr(case)
     redesigned = lambda_max_study(case, patched=patched, lambda_cr=lambda_cr,
                                   check_points=CHECK_POINTS)
-    robust = lambda_max_study(case, patched=patched, lambda_cr=lambda_cr,
-                              switch_on_phases=ROBUST_PHASES)
+    robust = {}
+    for plant, suffix in ((None, "design"), (TRUTH_PLANT, "truth")):
+        try:
+            study = robust_lambda_max_study(case, patched=patched, lambda_cr=lambda_cr,
+                                            plant_basis=plant)
+        except ValueError as err:  # e.g. not suppressed at every state at the first λ
+            robust[suffix] = {"error": str(err), "plant": plant or "the design model"}
+            continue
+        robust[suffix] = study.to_dict()
+        plot_pass_rate(study.record, out / f"{tag}_pass_rate_{suffix}.png",
+                       f"{case.name}, {actuator}, plant: {plant or case.basis}")
     try:
         fixed = lambda_max_study(case, patched=patched, lambda_cr=lambda_cr,
                                  design_lam=redesigned.lambda_max).to_dict()
@@ -356,8 +374,9 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
     placement = placed.to_dict()
     result = {"placement": {k: placement[k] for k in ("design_lam", "area_fraction", "elements",
                                                       "symmetric", "layout")},
-              "redesigned": redesigned.to_dict(), "robust": robust.to_dict(), "fixed": fixed,
-              "spillover": spillover,
+              "lambda_cr_bare": float(bare),
+              "redesigned": redesigned.to_dict(), "robust": robust["design"],
+              "truth": robust["truth"], "fixed": fixed, "spillover": spillover,
               "history": {k: history[k] for k in ("lam", "w_max_over_h_open_loop",
                                                   "w_max_over_h_controlled", "v_peak",
                                                   "v_peak_demanded", "status")}}
@@ -381,50 +400,57 @@ ROBUSTNESS_C_R = (1e-3, 1e-2)
 def _yaw_robustness(out: Path, layout_file: Path, yaw_design: float, yaw_test: float,
                     lam: float = 600.0) -> dict:
     """Paper Fig. 13: the layout designed at `yaw_design` at `yaw_test` and λ = 600, on one
-    basis for both yaws (`_robustness_basis`), with the LQR/EKF controller designed at
-    `yaw_design` and kept unchanged (the headline), and — to separate the gain from the
-    layout — redesigned at `yaw_test`; and the unchanged controller at its own yaw; with the
-    default weights (the headline) and with each c_R of `ROBUSTNESS_C_R`. Each run also
-    reports the largest real part of the linearised closed loop's eigenvalues,
-    eig(A(λ, yaw) − B K) (positive: no saturation or observer explains a failure — the gain
-    itself leaves a flutter mode unstable; the EKF's poles are apart by separation)."""
-    from .control import ControlWeights, closed_loop, controller_gain
+    basis for both yaws (`_robustness_basis`), with the LQR gain designed at `yaw_design` and
+    kept unchanged (the headline; the EKF's model is at the yaw it runs at), and — to separate
+    the gain from the layout — redesigned at `yaw_test`; and the unchanged controller at its
+    own yaw; with the default weights (the headline) and with each c_R of `ROBUSTNESS_C_R`.
+    Each run is made on the design model and on the truth plant `TRUTH_PLANT` at the yaw it
+    runs at, and reports the largest real part of its loop linearised about rest
+    (`closed_loop_spectrum`: LQR + steady Kalman gain; positive: no saturation explains a
+    failure, the linear loop itself is unstable)."""
+    from .control import ControlWeights, closed_loop, closed_loop_spectrum, controller_gain
     from .plotting import plot_control
 
     case = load_case("composite-clamped-yaw").replace(yaw=yaw_design,
                                                       basis=_robustness_basis(yaw_design))
     patched = patched_reduced_model(case, read_layout(layout_file, case.panel.mesh, "mfc"))
     layout, rom = patched.layout, patched.rom
-    v_max = float(layout.material.v_max)
+    truth = {y: patched.reduced_model(TRUTH_PLANT, y) for y in (yaw_design, yaw_test)}
+    v_max, ca = float(layout.material.v_max), float(case.ca)
+
+    def run(gain, run_yaw, weights, plant):
+        r = closed_loop(rom, gain, lam, run_yaw, ca, v_max=v_max, weights=weights, plant=plant)
+        try:
+            growth = float(closed_loop_spectrum(rom, gain, lam, run_yaw, ca, weights=weights,
+                                                plant=plant)[0].real)
+        except ValueError:  # no stabilising Kalman gain at this yaw
+            growth = float("nan")
+        return r, {"status": r.outcome_name,
+                   "w_max_over_h_open_loop": float(r.w_max_over_h_open_loop),
+                   "w_max_over_h_controlled": float(r.w_max_over_h_controlled),
+                   "v_peak": float(r.v_peak), "v_peak_demanded": float(r.v_peak_demanded),
+                   "linear_max_real": growth}
+
     by_weight = {}
     for weights in (ControlWeights(), *(ControlWeights(c_r=c) for c in ROBUSTNESS_C_R)):
-        gains = {y: controller_gain(rom, lam, y, float(case.ca), weights)
-                 for y in (yaw_design, yaw_test)}
+        gains = {y: controller_gain(rom, lam, y, ca, weights) for y in (yaw_design, yaw_test)}
         runs = {}
         for key, gain_yaw, run_yaw in (("unchanged", yaw_design, yaw_test),
                                        ("redesigned", yaw_test, yaw_test),
                                        ("at_design_yaw", yaw_design, yaw_design)):
-            gain = gains[gain_yaw]
-            r = closed_loop(rom, gain, lam, run_yaw, float(case.ca), v_max=v_max,
-                            weights=weights)
-            linear = np.linalg.eigvals(np.asarray(rom.linear_state_matrix(lam, run_yaw, case.ca)
-                                                  - rom.input_matrix() @ gain))
-            status = r.outcome_name
-            runs[key] = {"gain_yaw": gain_yaw, "yaw": run_yaw, "status": status,
-                         "w_max_over_h_open_loop": float(r.w_max_over_h_open_loop),
-                         "w_max_over_h_controlled": float(r.w_max_over_h_controlled),
-                         "v_peak": float(r.v_peak),
-                         "v_peak_demanded": float(r.v_peak_demanded),
-                         "linear_max_real": float(linear.real.max())}
+            r, runs[key] = run(gains[gain_yaw], run_yaw, weights, None)
+            runs[key]["gain_yaw"], runs[key]["yaw"] = gain_yaw, run_yaw
+            _, runs[key]["truth_plant"] = run(gains[gain_yaw], run_yaw, weights, truth[run_yaw])
             if key == "unchanged" and weights == ControlWeights():
                 plot_control(r, v_max, out / f"composite_yaw{yaw_test:g}_with_yaw"
                              f"{yaw_design:g}_controller.png", f"Λ = {yaw_design:g}° "
-                             f"controller at Λ = {yaw_test:g}°, λ = {lam:g}: {status}")
+                             f"controller at Λ = {yaw_test:g}°, λ = {lam:g}: {r.outcome_name}")
         by_weight[weights.c_r] = runs
     runs = by_weight[ControlWeights().c_r]
     return {"lam": lam, "yaw_design": yaw_design, "yaw_test": yaw_test,
-            "basis": case.basis, "basis_size": rom.size, **runs["unchanged"],
-            "runs": runs, "runs_by_c_r": {f"{c:g}": v for c, v in by_weight.items()}}
+            "basis": case.basis, "basis_size": rom.size, "truth_plant": TRUTH_PLANT,
+            **runs["unchanged"], "runs": runs,
+            "runs_by_c_r": {f"{c:g}": v for c, v in by_weight.items()}}
 
 
 def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
@@ -448,28 +474,49 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
              "case's (2 AEMs isotropic, 6 AEMs composite) computed on the patched panel; the "
              f"yawed panel uses {PATCHED_YAW_BASIS} at its yaw (the paper's multi-yaw set is "
              "numerically dependent on the patched panel).",
-             "", "| case | actuator | yaw | basis | area | λ_cr | λ_max | λ_max/λ_cr | sweep "
-             "consistent (conservative λ_max) | λ_max phase-robust | λ_max fixed gain | paper "
-             "area, λ_cr, λ_max, ratio |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "", "| case | actuator | yaw | basis | area | λ_cr bare | λ_cr patched | λ_max "
+             "(paper's procedure) | λ_max/λ_cr | sweep consistent (conservative λ_max) | "
+             f"λ_max robust, design model | λ_max robust, truth plant {TRUTH_PLANT} | "
+             "λ_max fixed gain | paper area, λ_cr, λ_max, ratio |",
+             "|" + " --- |" * 14]
+    failures = []
     for name, actuator, yaw, basis, _ in rows:
         d = data[_control_tag(name, actuator, yaw, basis)]
         r, f = d["redesigned"], d["fixed"]
         paper = PAPER_CONTROL[(name, actuator)]
         fixed = ("—" if "error" in f else f"{f['lambda_max']:.1f} ({f['ratio']:.2f})")
+        robust = []
+        for which in ("robust", "truth"):
+            x = d[which]
+            if "error" in x:
+                failures.append(f"- {name}, {actuator}, Λ = {r['inputs']['yaw']:g}°, basis "
+                                f"{r['inputs']['basis']}, plant {x['plant']}: {x['error']}")
+                robust.append(f"failed [{len(failures)}]")
+            else:
+                robust.append(f"{x['lambda_max']:.1f} ({x['ratio']:.2f})")
         lines.append(f"| {name} | {actuator} | {r['inputs']['yaw']:g} | "
                      f"{r['inputs']['basis']} | {d['placement']['area_fraction']:.3f} | "
+                     f"{d['lambda_cr_bare']:.1f} | "
                      f"{r['lambda_cr']:.1f} | {r['lambda_max']:.1f} | {r['ratio']:.2f} | "
                      f"{r['consistent']} ({_fmt(r.get('lambda_max_conservative'), '.1f')}) | "
-                     f"{d['robust']['lambda_max']:.1f} | {fixed} | {paper[0]:.3f}, {paper[1]:g}, "
+                     f"{robust[0]} | {robust[1]} | {fixed} | {paper[0]:.3f}, {paper[1]:g}, "
                      f"{paper[2]:g}, {paper[3]:g} |")
-    lines += ["", "Phase-robust: at each λ the controller is switched on at "
-              f"{ROBUST_PHASES} phases evenly spaced over the developed LCO's last period and "
-              "the λ counts as suppressed only if every run is (near λ_max one run's verdict "
-              "depends on that phase). "
-              "The fixed gain is designed once at the redesigned λ_max and kept for every λ. "
-              "A sweep that is not consistent found the suppression boundary ragged (a λ below "
-              "λ_max failing or one above it passing): the closed loop near the boundary "
+    if failures:
+        lines += ["", "Robust λ_max not found:", "", *failures]
+    lines += ["", "The paper's procedure: the controller switched on at one phase of the "
+              "developed LCO, λ_max by bracketing and bisection. Robust "
+              f"(`jaxflutter.robust_lambda_max`): sweeps of {SWEEP_POINTS} λ from "
+              f"{BRACKET_START:g} λ_cr (× {SWEEP_GROWTH:g} each), "
+              f"{SWEEP_PHASES} switch-on states per λ over the developed motion, a λ suppressed "
+              "only if every run is (panel-wide W_max/h < 0.01 over the last 2 periods, or "
+              "returning to rest unsaturated), λ_max the last such λ below the first failure, "
+              "refined to 0.5 %; each λ's pass rate in `<tag>_pass_rate_<plant>.png` and the "
+              "JSON. On the truth plant the controller designed on the row's basis acts on the "
+              f"patched panel in {TRUTH_PLANT} at the same λ0 and yaw: its open loop, switch-on "
+              "states, sensor charges and verdicts. "
+              "The fixed gain is designed once at the paper-procedure λ_max and kept for every "
+              "λ. A sweep that is not consistent found the suppression boundary ragged (a λ "
+              "below λ_max failing or one above it passing): the closed loop near the boundary "
               "depends on the switch-on state. Figures: `<tag>_placement.png` (maps and "
               "layout), `<tag>_suppression.png` (the run at λ_max, as paper Fig. 5)."]
     lines += ["", "### Spillover: the same controllers on truth plants", "",
@@ -499,8 +546,10 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
                       f"Λ = {yaw_test:g}°, λ = {y['lam']:g}, basis {y['basis']} "
                       f"({y['basis_size']} modes on the patched panel: one basis for both "
                       "yaws, as the paper's; less accurate at Λ = 60° than the 7 AEMs at the "
-                      "flight yaw of the λ_max table), W_max/h open loop → "
-                      "closed loop:"]
+                      "flight yaw of the λ_max table), on that basis and on the truth plant "
+                      f"{y['truth_plant']} at the yaw of the run (the controller's LQR gain "
+                      "and EKF on the basis; the EKF's model at the yaw of the run), W_max/h "
+                      "open loop → closed loop:"]
             labels = {"unchanged": f"Λ = {yaw_design:g}° controller, unchanged, at "
                                    f"Λ = {yaw_test:g}° (the paper's check)",
                       "redesigned": f"controller redesigned at Λ = {yaw_test:g}°",
@@ -508,12 +557,15 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
             for i, (c_r, runs) in enumerate(y["runs_by_c_r"].items()):
                 lines.append(f"- c_R = {c_r}" + (" (the default)" if i == 0 else "") + ":")
                 for k, label in labels.items():
-                    r = runs[k]
-                    lines.append(f"  - {label}: {r['w_max_over_h_open_loop']:.4f} → "
-                                 f"{r['w_max_over_h_controlled']:.2e} ({r['status']}), peak "
-                                 f"voltage {r['v_peak']:.0f} V (demanded "
-                                 f"{r['v_peak_demanded']:.0f} V); linearised loop max Re s "
-                                 f"{r['linear_max_real']:.3g}.")
+                    for plant, r in ((y["basis"], runs[k]),
+                                     (y["truth_plant"], runs[k]["truth_plant"])):
+                        lines.append(f"  - {label}, plant {plant}: "
+                                     f"{_fmt(r['w_max_over_h_open_loop'])} → "
+                                     f"{_fmt(r['w_max_over_h_controlled'], '.2e')} "
+                                     f"({r['status']}), peak voltage {_fmt(r['v_peak'], '.0f')} "
+                                     f"V (demanded {_fmt(r['v_peak_demanded'], '.0f')} V); loop "
+                                     "linearised about rest: max Re s "
+                                     f"{_fmt(r['linear_max_real'], '.3g')}.")
     return data, lines
 
 

@@ -76,8 +76,9 @@ def test_design_table_from_stubbed_runs(tmp_path, monkeypatch):
 
 def test_control_table_lists_spillover_from_stubbed_cases(tmp_path, monkeypatch):
     """The control study's tables (default mode: hours of runs, never whole in the suite) from
-    stubbed cases: one λ_max row per case and, per case, a spillover row for the design model
-    and each truth plant, with — where the design model has no stabilising gain."""
+    stubbed cases: one λ_max row per case with the robust λ_max on both plants (a failed one
+    listed with its reason) and, per case, a spillover row for the design model and each truth
+    plant, with — where the design model has no stabilising gain."""
     from jaxflutter import reproduce
 
     fractions = reproduce.SPILLOVER_FRACTIONS
@@ -91,17 +92,55 @@ def test_control_table_lists_spillover_from_stubbed_cases(tmp_path, monkeypatch)
                 "redesigned": {"inputs": {"yaw": 0.0 if yaw is None else yaw, "basis": design},
                                "lambda_cr": 500.0, "lambda_max": 1500.0, "ratio": 3.0,
                                "consistent": True, "lambda_max_conservative": None},
-                "robust": {"lambda_max": 1400.0}, "fixed": {"error": "fails at 1.1"},
+                "lambda_cr_bare": 450.0,
+                "robust": {"lambda_max": 1400.0, "ratio": 2.8}, "fixed": {"error": "fails at 1.1"},
+                "truth": {"error": "not suppressed at every switch-on state", "plant": "aem:12"},
                 "spillover": {"basis": design, "rest_growth": growth}}
 
     monkeypatch.setattr(reproduce, "_control_case", fake)
     data, lines = reproduce._control_study(tmp_path, False)
+    cases = [r for r in reproduce.CONTROL_ROWS if r[4]]
+    table = [line for line in lines if line.startswith("| ") and "450.0 | 500.0" in line]
+    assert len(table) == len(cases)
+    assert all("| 1400.0 (2.80) | failed [" in r and r.count("|") == 15 for r in table)
+    failed = [line for line in lines if line.startswith("- ") and "plant aem:12:" in line]
+    assert len(failed) == len(cases) and all("not suppressed" in f for f in failed)
     start = lines.index("### Spillover: the same controllers on truth plants")
     rows = [line for line in lines[start:] if line.startswith("| ") and "---" not in line][1:]
-    cases = [r for r in reproduce.CONTROL_ROWS if r[4]]
     assert len(rows) == len(cases) * (1 + len(reproduce.SPILLOVER_PLANTS))
     assert sum("(design) | " + " | ".join(["-1"] * len(fractions)) in r for r in rows) == len(
         cases)
     assert sum(r.endswith("+25 | — |") for r in rows) == len(cases) * len(
         reproduce.SPILLOVER_PLANTS)
     assert all(r.count("|") == rows[0].count("|") for r in rows)
+
+
+def test_fig13_lines_from_stubbed_runs(tmp_path, monkeypatch):
+    """`--all`'s Fig. 13 lines (the yaw-robustness check) from stubbed runs: each run on the
+    basis and on the truth plant, a failed truth-plant run's missing measures as —."""
+    from jaxflutter import reproduce
+
+    def case(out, name, actuator, area, yaw=None, basis=None):
+        return {}
+
+    def run(status, w):
+        return {"status": status, "w_max_over_h_open_loop": 1.7, "w_max_over_h_controlled": w,
+                "v_peak": float("-inf") if w != w else 900.0, "v_peak_demanded": 900.0,
+                "linear_max_real": 13.8 if w != w else -2.0}
+
+    def robustness(out, layout_file, yaw_design, yaw_test, lam=600.0):
+        runs = {k: {**run("suppressed", 1e-6), "truth_plant": run("diverged", float("nan"))}
+                for k in ("unchanged", "redesigned", "at_design_yaw")}
+        return {"lam": lam, "basis": "span:2@0", "basis_size": 7, "truth_plant": "aem:12",
+                "runs_by_c_r": {"0.0001": runs, "0.001": runs}}
+
+    monkeypatch.setattr(reproduce, "_control_case", case)
+    monkeypatch.setattr(reproduce, "_yaw_robustness", robustness)
+    monkeypatch.setattr(reproduce, "CONTROL_ROWS", ())
+    _, lines = reproduce._control_study(tmp_path, True)
+    runs = [line for line in lines if line.startswith("  - ")]
+    assert len(runs) == 2 * 2 * 3 * 2  # yaw pairs × c_R × runs × plants
+    truth = [line for line in runs if "plant aem:12:" in line]
+    assert len(truth) == len(runs) // 2
+    assert all("1.7000 → — (diverged), peak voltage — V (demanded 900 V)" in line
+               and line.endswith("max Re s 13.8.") for line in truth)
