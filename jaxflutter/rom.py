@@ -453,6 +453,7 @@ def cubic_monomials(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndar
     orderings = np.where((i == j) & (j == k), 1.0, np.where((i < j) & (j < k), 6.0, 3.0))
     return i, j, k, orderings
 
+
 #: Default output point as fractions of (a, b) (DESIGN.md: W_max/h at (0.75 a, 0.5 b)).
 DEFAULT_OUTPUT_POINT = (0.75, 0.5)
 
