@@ -858,8 +858,9 @@ class SweepPoint(NamedTuple):
     worst controlled W/h over the panel (NaN if a run failed), the largest demanded peak V,
     each run's outcome name, and `rest_growth`: the largest real part (per unit τ) of the loop
     linearised about rest on the plant the runs used (`closed_loop_spectrum`; NaN where no
-    stabilising LQR gain or Kalman gain exists). A positive value means no run can return to
-    rest at that λ, whatever its switch-on state."""
+    stabilising LQR gain or Kalman gain exists). A λ with `rest_growth` ≥ 0 is not suppressed
+    whatever its switch-on state; its runs are not made (outcomes `rest_unstable`, pass rate
+    0, W/h and V NaN)."""
 
     lam: float
     pass_rate: float
@@ -962,7 +963,10 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
     over the output grid < 0.01 in the final window) or, with `decay_ratio` (default
     `DECAY_RATIO`; None: the threshold alone), returning to rest (unsaturated over the final
     window, amplitude at most `decay_ratio` × the window before's); a λ counts as suppressed
-    only if all are. The sweep: `points` λ from `start` × λ_cr, each `growth` times the last,
+    only if all are, and only if the loop linearised about rest on the plant is stable
+    (`closed_loop_spectrum`): where it is not, the rest state cannot be held — a run may still
+    look flat when the growing mode starts at zero, e.g. a y-antisymmetric truth-plant mode
+    under a symmetric layout — and that λ's runs are not made but recorded `rest_unstable`. The sweep: `points` λ from `start` × λ_cr, each `growth` times the last,
     one vmapped solve of points × phases runs, repeated from its end until a λ fails (at most
     `max_sweeps`). λ_max is the last suppressed λ below the first failure; the pair is then
     refined by sweeps of `points` λ between them (the same compiled solve) until they are within
@@ -989,16 +993,28 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
     tried: dict[float, SweepPoint] = {}
 
     def sweep(lams):
-        outcome, w, v = _switch_on_sweep(rom, jnp.asarray(lams), design, *_floats(yaw_deg, ca),
-                                         _weights_fields(weights), *_floats(v_max), phases,
-                                         float(phase_offset), options, plant)
-        names = np.asarray(outcome_name(outcome), dtype=object).reshape(len(lams), phases)
-        w, v = np.asarray(w), np.asarray(v)
+        growth = [rest_growth(float(lam)) for lam in lams]
+        # Rest unstable (NaN, no gain, is left to the runs: they say `not_stabilisable`): not
+        # run. Its slots in the batch repeat a λ that is run, so the compiled shape stays.
+        unstable = [g >= 0.0 for g in growth]
+        run = [lam for lam, bad in zip(lams, unstable) if not bad]
+        if run:
+            batch = [lam if not bad else run[0] for lam, bad in zip(lams, unstable)]
+            outcome, w, v = _switch_on_sweep(rom, jnp.asarray(batch), design,
+                                             *_floats(yaw_deg, ca), _weights_fields(weights),
+                                             *_floats(v_max), phases, float(phase_offset),
+                                             options, plant)
+            names = np.asarray(outcome_name(outcome), dtype=object).reshape(len(lams), phases)
+            w, v = np.asarray(w), np.asarray(v)
         for k, lam in enumerate(lams):
+            if unstable[k]:
+                tried[float(lam)] = SweepPoint(float(lam), 0.0, float("nan"), float("nan"),
+                                               ("rest_unstable",) * phases, growth[k])
+                continue
             passed = names[k] == "suppressed"
             tried[float(lam)] = SweepPoint(float(lam), float(passed.mean()),
                                            float(np.max(w[k])), float(np.max(v[k])),
-                                           tuple(names[k]), rest_growth(float(lam)))
+                                           tuple(names[k]), growth[k])
 
     def rest_growth(lam):
         return float(_rest_growth(rom, rom if plant is None else plant,

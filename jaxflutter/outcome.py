@@ -8,7 +8,8 @@ inside the divergence bound; a closed-loop run (`jaxflutter.control`) ends `supp
 failures, `is_failure`); a closed loop whose open loop diverged before switch-on ends
 `open_loop_diverged`, a fixed-step closed loop whose step amplifies a damped mode
 `step_unstable`, and a λ at which no LQR gain stabilises the linear model (a sweep that
-redesigns the controller per λ) `not_stabilisable`.
+redesigns the controller per λ) `not_stabilisable`. A λ of `robust_lambda_max` whose loop is
+unstable about rest is not run and its runs are recorded `rest_unstable`.
 """
 
 from __future__ import annotations
@@ -39,6 +40,9 @@ class Outcome(eqx.Enumeration):
                      "the loop: the computed response is not the ODE's; use a smaller step")
     not_stabilisable = ("no controller: (A, B) is not stabilisable at this λ (an unstable mode "
                         "the actuators cannot reach), so the LCO cannot be suppressed")
+    rest_unstable = ("not run: the loop linearised about rest (plant, LQR and steady Kalman "
+                     "gains) is unstable at this λ, so the panel cannot be held flat whatever "
+                     "the switch-on state (`robust_lambda_max`)")
 
 
 # Index order (equinox numbers the items in the order of the class body).

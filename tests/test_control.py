@@ -283,6 +283,57 @@ def test_robust_lambda_max_is_the_last_lambda_every_switch_on_state_passes(contr
             jf.robust_lambda_max(rom, lam_cr, v_max=820.0, ca=CA, **kwargs)
 
 
+def test_robust_lambda_max_does_not_run_a_lambda_whose_rest_state_is_unstable(controlled_rom,
+                                                                              monkeypatch):
+    """A λ whose loop is unstable about rest is not suppressed, whatever the runs would show:
+    it is left out of the batch (the slots repeat a λ that is run) and recorded
+    `rest_unstable` at every switch-on state; λ_max is the last λ below it."""
+    from jaxflutter.outcome import Outcome, outcome_from_index, outcome_index
+
+    rom, lam_cr = controlled_rom, 586.36
+    threshold = 1.5 * lam_cr
+    batches = []
+
+    def everything_passes(rom_, lams, *args):
+        batches.append(np.asarray(lams))
+        index = int(outcome_index(Outcome.suppressed))
+        shape = (len(lams), 2)
+        return outcome_from_index(np.full(shape, index)), np.zeros(shape), np.zeros(shape)
+
+    monkeypatch.setattr(control, "_switch_on_sweep", everything_passes)
+    monkeypatch.setattr(control, "_rest_growth", lambda rom_, plant, lam, *a: lam - threshold)
+    r = jf.robust_lambda_max(rom, lam_cr, v_max=820.0, ca=CA, phases=2, points=6,
+                             growth=1.25, rtol=0.05)
+    assert r.lambda_max < threshold <= r.lambda_fail <= 1.05 * r.lambda_max
+    assert all(b.shape == (6,) and np.all(b < threshold) for b in batches)
+    for p in r.points:
+        if p.lam >= threshold:
+            assert p.outcomes == ("rest_unstable",) * 2 and p.pass_rate == 0.0
+        else:
+            assert p.outcomes == ("suppressed",) * 2
+
+
+def test_robust_lambda_max_on_a_truth_plant_whose_rest_state_is_unstable(controlled_rom,
+                                                                          patched,
+                                                                          monkeypatch):
+    """The 2-AEM controller on a 6-AEM truth plant: the loop is unstable about rest from
+    1.1 λ_cr on (+14 per τ there), so no closed-loop run is made and the error says why."""
+    from jaxflutter.piezo import actuator_coupling, sensor_coupling
+
+    _, layout, model = patched
+    truth = jf.reduced_model(model, jf.modal_basis(model, "aem:6"),
+                             actuator_coupling=actuator_coupling(model, layout),
+                             sensor_coupling=sensor_coupling(model, layout))
+
+    def not_to_be_run(*args):
+        raise AssertionError("a λ whose rest state is unstable was run")
+
+    monkeypatch.setattr(control, "_switch_on_sweep", not_to_be_run)
+    with pytest.raises(ValueError, match=r"rest_unstable x 2; .* grows at 14"):
+        jf.robust_lambda_max(controlled_rom, 586.36, v_max=820.0, ca=CA, phases=2, points=3,
+                             plant=truth)
+
+
 @pytest.mark.slow
 def test_robust_lambda_max_is_stable(controlled_rom):
     """The default λ_max (K = 8 switch-on states, the decay rule) of the 2-AEM isotropic
