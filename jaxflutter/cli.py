@@ -242,7 +242,8 @@ def _cmd_optimize(args) -> int:
 
 def _cmd_reproduce(args) -> int:
     from .reproduce import reproduce  # the paper study, imported for this command only
-    reproduce(Path(args.out), quick=args.quick, all_cases=args.all, docs=args.docs)
+    reproduce(Path(args.out), quick=args.quick, all_cases=args.all, design=args.design,
+              docs=args.docs)
     print(f"wrote {Path(args.out) / 'summary.md'}" + (f" and {args.docs}" if args.docs else ""))
     return 0
 
@@ -333,7 +334,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("reproduce", help="the paper's study on the built-in cases")
     p.add_argument("--out", default="reproduce-out", help="output folder")
     p.add_argument("--quick", action="store_true", help="coarse meshes, a few minutes")
-    p.add_argument("--all", action="store_true", help="all three cases, all studies")
+    p.add_argument("--all", action="store_true",
+                   help="all three cases, all the paper's studies (hours on 2 cores)")
+    p.add_argument("--design", action="store_true",
+                   help="also the gradient-design comparison, beyond the paper (hours more)")
     p.add_argument("--docs", metavar="RESULTS.md", help="also write the summary there")
     p.set_defaults(func=_cmd_reproduce)
     return parser

@@ -332,7 +332,7 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
     tag = _control_tag(name, actuator, yaw, basis)
     key = {"case": case.inputs(), "actuator": actuator, "area": area,
            "check_points": CHECK_POINTS, "sweep_phases": SWEEP_PHASES,
-           "truth_plant": TRUTH_PLANT,
+           "truth_plant": TRUTH_PLANT, "rest_stable_rule": True,
            "spillover": {"plants": list(SPILLOVER_PLANTS),
                          "fractions": list(SPILLOVER_FRACTIONS)}}
     saved = out / f"{tag}.json"
@@ -693,14 +693,20 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
 
 
 def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False,
-              docs: str | Path | None = None) -> dict:
+              design: bool = False, docs: str | Path | None = None) -> dict:
     """Run the study and write `summary.md`, `summary.json` and figures into `out`; with
     `docs`, the summary also to that file (the project's `docs/results.md`, its published
     results, is written this way and never by hand).
 
     `quick` uses 8 × 8 meshes and fewer λ; otherwise each case's own (12 × 12). The linear study
-    runs for all three cases in either mode; `all_cases` adds the composite LCO study.
+    runs for all three cases in either mode; `all_cases` adds the convergence and composite
+    LCO studies, every control row and Fig. 13. `design` adds the gradient-design comparison
+    (`DESIGN_ROWS` × `DESIGN_VARIANTS`, beyond the paper; hours on 2 cores, each run cached
+    and checkpointed); not with `quick`.
     """
+    if quick and design:
+        raise ValueError("design: the design comparison runs on the cases' own meshes, not "
+                         "with quick")
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     runs = [(name, None) for name in CASES]
@@ -755,7 +761,7 @@ def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False,
     if not quick:
         summary["control"], more = _control_study(out, all_cases)
         lines += more
-    if all_cases and not quick:
+    if design:
         summary["design"], more = _design_study(out)
         lines += more
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
@@ -763,7 +769,7 @@ def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False,
     atomic_write_text(out / "summary.md", text)
     if docs is not None:
         command = "jaxflutter reproduce" + (" --quick" if quick else "") + (
-            " --all" if all_cases else "")
+            " --all" if all_cases else "") + (" --design" if design else "")
         atomic_write_text(docs, f"<!-- written by `{command}`; do not edit by hand -->\n\n"
                           + text)
     return summary
