@@ -78,20 +78,27 @@ DEFAULT_BASIS = "aem:6"
 COMPOSITE_EMBEDDED_DEPTH = 0.0
 
 
-def multi_yaw_basis(yaw_deg: float) -> str:
+def multi_yaw_basis(yaw_deg: float, span: bool = False) -> str:
     """The paper's 7-AEM basis for yawed flow (2 AEMs at Λ = 0 and 90°, 1 at 22.5, 45, 67.5°),
-    on the side of `yaw_deg`'s sign (the paper's Λ is our −Λ, `composite-clamped-yaw`)."""
+    on the side of `yaw_deg`'s sign (the paper's Λ is our −Λ, `composite-clamped-yaw`);
+    with `span`, as the in-vacuo Ritz modes of the set's span (`span:…`, `rom.span_basis`)
+    instead of the re-biorthonormalised AEMs."""
     s = "-" if float(yaw_deg) < 0 else ""
-    return f"aem:2@0,2@{s}90,1@{s}22.5,1@{s}45,1@{s}67.5"
+    return f"{'span' if span else 'aem'}:2@0,2@{s}90,1@{s}22.5,1@{s}45,1@{s}67.5"
 
 
 def is_multi_yaw_basis(basis: str) -> bool:
-    """Whether `basis` is `multi_yaw_basis` on either side."""
-    return str(basis) in (multi_yaw_basis(1.0), multi_yaw_basis(-1.0))
+    """Whether `basis` is `multi_yaw_basis` on either side, as AEMs or as their span."""
+    return str(basis) in {multi_yaw_basis(side, span) for side in (1.0, -1.0)
+                          for span in (False, True)}
 
 
-#: The basis of the yawed preset (Λ = −60°): `multi_yaw_basis` at negative yaws.
-MULTI_YAW_BASIS = multi_yaw_basis(-60.0)
+#: The basis of the yawed preset (Λ = −60°): `multi_yaw_basis` at negative yaws, as its span.
+#: Why not the re-biorthonormalised AEMs: their first modes barely change with yaw, and on the
+#: preset's 12 × 12 mesh the set is refused as numerically dependent (condition of
+#: Φ_Rᵀ M_b Φ_L 1.6e8 at Λ = −60°, 4.1e8 at 16 × 16; > `rom.MAX_BASIS_CONDITION`); the span
+#: spans the same space with a Galerkin projection.
+MULTI_YAW_BASIS = multi_yaw_basis(-60.0, span=True)
 
 
 class Case(eqx.Module):
@@ -129,10 +136,10 @@ class Case(eqx.Module):
 
     def replace(self, *, mesh=None, yaw=None, ca=None, basis=None) -> Case:
         """A copy with another mesh, yaw, C_a or basis. A multi-yaw basis (`multi_yaw_basis`)
-        follows a new yaw to its side unless `basis` is given."""
+        follows a new yaw to its side (in its form, AEMs or span) unless `basis` is given."""
         panel = self.panel if mesh is None else self.panel.with_mesh(mesh)
         if basis is None and yaw is not None and is_multi_yaw_basis(self.basis):
-            basis = multi_yaw_basis(float(yaw))
+            basis = multi_yaw_basis(float(yaw), span=str(self.basis).startswith("span:"))
         patches = None if self.patches is None else json.loads(self.patches)
         return Case(self.name, panel, self.yaw if yaw is None else yaw,
                     self.ca if ca is None else ca, self.basis if basis is None else basis,

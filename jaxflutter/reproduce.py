@@ -241,7 +241,7 @@ def _composite_lco_study(out: Path, quick: bool) -> tuple[dict, list[str]]:
     data, lines = {}, ["", "## composite-clamped: LCO amplitude, AEMs vs a converged NM basis",
                        ""]
     settings = LCOSettings()
-    for yaw, spec in ((0.0, "aem:6"), (-60.0, multi_yaw_basis(-60.0))):
+    for yaw, spec in ((0.0, "aem:6"), (-60.0, multi_yaw_basis(-60.0, span=True))):
         case = load_case("composite-clamped").replace(yaw=yaw)
         if quick:
             case = case.replace(mesh=(8, 8))
@@ -388,7 +388,7 @@ def _robustness_basis(yaw_deg: float) -> str:
     """The basis of the yaw-robustness check (paper Fig. 13): the paper's multi-yaw AEM set on
     the side of `yaw_deg`, as its span on the patched panel (`span_basis`: one of its seven
     directions is dependent there)."""
-    return multi_yaw_basis(yaw_deg).replace("aem:", "span:", 1)
+    return multi_yaw_basis(yaw_deg, span=True)
 
 
 #: c_R of the Fig. 13 check besides the default (`ControlWeights`): the paper gives no weight
@@ -525,17 +525,31 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
               "truth plants of the same patched panel (more AEMs at the same λ0 and yaw): the "
               "largest real part of the loop's eigenvalues per unit τ "
               "(`jaxflutter.closed_loop_spectrum`); positive: the rest state is unstable, so "
-              "no run can return to it, whatever the saturation does further out. — : no "
+              "no run can return to it, whatever the saturation does further out; where positive, "
+              "the frequency |Im s| of that eigenvalue follows (rad per unit τ), and the design "
+              "model's row gives its band (its highest open-loop frequency at that λ): an "
+              "unstable eigenvalue above the band is a truncated mode the controller "
+              "destabilises through the actuators and sensors (spillover). — : no "
               "stabilising LQR or Kalman gain on the design model.", "",
               "| case | actuator | plant | " + " | ".join(f"{f:g} λ_cr" for f in
                                                         SPILLOVER_FRACTIONS) + " |",
               "| --- | --- | --- |" + " --- |" * len(SPILLOVER_FRACTIONS)]
     for name, actuator, yaw, basis, _ in rows:
         spill = data[_control_tag(name, actuator, yaw, basis)]["spillover"]
+        band = spill.get("design_band")
         for plant, growth in spill["rest_growth"].items():
-            label = f"{plant} (design)" if plant == spill["basis"] else plant
-            lines.append(f"| {name} | {actuator} | {label} | " + " | ".join(
-                "—" if not np.isfinite(g) else f"{g:+.3g}" for g in growth) + " |")
+            design = plant == spill["basis"]
+            label = f"{plant} (design)" if design else plant
+            frequency = spill.get("rest_frequency", {}).get(plant)
+            cells = []
+            for k, g in enumerate(growth):
+                cell = "—" if not np.isfinite(g) else f"{g:+.3g}"
+                if design and band:
+                    cell += f" (band {band[k]:.0f})"
+                elif frequency and np.isfinite(g) and g > 0:
+                    cell += f" at {frequency[k]:.0f}"
+                cells.append(cell)
+            lines.append(f"| {name} | {actuator} | {label} | " + " | ".join(cells) + " |")
     if all_cases:
         for yaw_design, yaw_test in ((60.0, 15.0), (-60.0, -15.0)):
             tag = _control_tag("composite-clamped-yaw", "mfc", yaw_design)

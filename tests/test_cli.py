@@ -118,8 +118,11 @@ def test_presets_are_the_papers_panels():
         (28.0, 28.0, 0.054)
     comp = load_case("composite-clamped-yaw")
     assert comp.panel.boundary == "clamped" and float(comp.yaw) == -60.0
-    assert comp.basis == "aem:2@0,2@-90,1@-22.5,1@-45,1@-67.5"  # the paper's set, our sign
-    assert comp.replace(yaw=60.0).basis == "aem:2@0,2@90,1@22.5,1@45,1@67.5"
+    # The paper's set, our sign, as its span (the AEMs are numerically dependent at 12 × 12).
+    assert comp.basis == "span:2@0,2@-90,1@-22.5,1@-45,1@-67.5"
+    assert comp.replace(yaw=60.0).basis == "span:2@0,2@90,1@22.5,1@45,1@67.5"
+    aems = comp.replace(basis="aem:2@0,2@-90,1@-22.5,1@-45,1@-67.5")
+    assert aems.replace(yaw=60.0).basis == "aem:2@0,2@90,1@22.5,1@45,1@67.5"
     assert comp.replace(yaw=60.0, basis="aem:7").basis == "aem:7"
     assert [float(p.angle) for p in comp.panel.laminate.plies] == [-40.0, 40.0, -40.0]
     assert abs(float(comp.panel.laminate.thickness) - 0.048) < 1e-15

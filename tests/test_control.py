@@ -456,6 +456,13 @@ def test_spillover_study_linearises_the_loop_on_design_model_and_truth_plant(con
     direct = control.closed_loop_spectrum(controlled_rom, gain, lam, 0.0, CA, plant=truth)
     np.testing.assert_allclose(study.rest_growth["aem:6"][0], float(direct[0].real), rtol=1e-9)
     assert study.rest_growth["aem:6"][0] > 10
+    # The unstable eigenvalue is a truncated mode: above the design model's band.
+    np.testing.assert_allclose(study.rest_frequency["aem:6"][0], abs(float(direct[0].imag)),
+                               rtol=1e-9)
+    band = np.abs(np.linalg.eigvals(np.asarray(
+        controlled_rom.linear_state_matrix(lam, 0.0, CA))).imag).max()
+    np.testing.assert_allclose(study.design_band[0], band, rtol=1e-9)
+    assert study.rest_frequency["aem:6"][0] > 1.2 * band
     record = json.loads(json.dumps(study.to_dict()))
     assert record["limits"] == {"aem:2": 2.0, "aem:6": None}
     with pytest.raises(ValueError, match="fractions"):

@@ -78,7 +78,8 @@ def test_control_table_lists_spillover_from_stubbed_cases(tmp_path, monkeypatch)
     """The control study's tables (default mode: hours of runs, never whole in the suite) from
     stubbed cases: one λ_max row per case with the robust λ_max on both plants (a failed one
     listed with its reason) and, per case, a spillover row for the design model and each truth
-    plant, with — where the design model has no stabilising gain."""
+    plant, with — where the design model has no stabilising gain, the frequency of an unstable
+    leading eigenvalue and the design model's band."""
     from jaxflutter import reproduce
 
     fractions = reproduce.SPILLOVER_FRACTIONS
@@ -95,7 +96,9 @@ def test_control_table_lists_spillover_from_stubbed_cases(tmp_path, monkeypatch)
                 "lambda_cr_bare": 450.0,
                 "robust": {"lambda_max": 1400.0, "ratio": 2.8}, "fixed": {"error": "fails at 1.1"},
                 "truth": {"error": "not suppressed at every switch-on state", "plant": "aem:12"},
-                "spillover": {"basis": design, "rest_growth": growth}}
+                "spillover": {"basis": design, "rest_growth": growth,
+                              "rest_frequency": {k: [335.0] * len(fractions) for k in growth},
+                              "design_band": [97.0] * len(fractions)}}
 
     monkeypatch.setattr(reproduce, "_control_case", fake)
     data, lines = reproduce._control_study(tmp_path, False)
@@ -108,9 +111,9 @@ def test_control_table_lists_spillover_from_stubbed_cases(tmp_path, monkeypatch)
     start = lines.index("### Spillover: the same controllers on truth plants")
     rows = [line for line in lines[start:] if line.startswith("| ") and "---" not in line][1:]
     assert len(rows) == len(cases) * (1 + len(reproduce.SPILLOVER_PLANTS))
-    assert sum("(design) | " + " | ".join(["-1"] * len(fractions)) in r for r in rows) == len(
-        cases)
-    assert sum(r.endswith("+25 | — |") for r in rows) == len(cases) * len(
+    assert sum("(design) | " + " | ".join(["-1 (band 97)"] * len(fractions)) in r
+               for r in rows) == len(cases)
+    assert sum(r.endswith("+25 at 335 | — |") for r in rows) == len(cases) * len(
         reproduce.SPILLOVER_PLANTS)
     assert all(r.count("|") == rows[0].count("|") for r in rows)
 

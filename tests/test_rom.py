@@ -10,6 +10,7 @@ import pytest
 
 import jaxflutter as jf
 from jaxflutter._checks import check_finite_arrays
+from jaxflutter.cases import load_case
 from jaxflutter.nonlinear import condensed_force
 from jaxflutter.rom import BasisSpec, half_wave_numbers
 
@@ -215,3 +216,15 @@ def test_another_basis_is_data_not_a_recompile(isotropic_8, isotropic_8_coalesce
     for rom in (aem2_8, other):
         np.testing.assert_allclose(compiled(rom, 700.0), growth(rom, 700.0), rtol=1e-10)
     assert float(compiled(aem2_8, 700.0)) != float(compiled(other, 700.0))
+
+
+def test_yawed_preset_basis_builds_on_its_own_mesh():
+    """The yawed preset's basis (the paper's multi-yaw set as its span) on the bare 12 × 12
+    panel at Λ = −60°: all seven directions kept and well conditioned — the same set as
+    re-biorthonormalised AEMs is refused there as numerically dependent (condition 1.6e8)."""
+    case = load_case("composite-clamped-yaw")
+    model = jf.assemble(case.panel)
+    basis = jf.modal_basis(model, case.basis, float(case.yaw))
+    assert basis.kind == "span" and basis.size == 7 and basis.condition < 10
+    with pytest.raises(ValueError, match="numerically dependent"):
+        jf.modal_basis(model, case.basis.replace("span:", "aem:", 1), float(case.yaw))

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
+
 from .._checks import check_positive_integer
 from ..cases import Case
 from ..control import (
@@ -174,7 +176,11 @@ class SpilloverStudy:
     (`jaxflutter.control.closed_loop_spectrum`), on the design model and on truth plants:
     `rest_growth[basis]` the largest real part (per unit τ) at each λ = fraction × `lambda_cr`
     (NaN where the design model has no stabilising LQR or Kalman gain); positive: no run can
-    return to rest there. `basis` the design basis; `plants` the truth plants' bases."""
+    return to rest there. `rest_frequency[basis]`: |Im s| of that leading eigenvalue (rad per
+    unit τ), beside `design_band`: the highest open-loop frequency of the design model at each
+    λ — a leading eigenvalue far above it belongs to a mode the design model does not hold
+    (spillover onto the truncated modes). `basis` the design basis; `plants` the truth
+    plants' bases."""
 
     case: str
     basis: str
@@ -184,6 +190,8 @@ class SpilloverStudy:
     rest_growth: dict
     weights: ControlWeights
     inputs: dict
+    rest_frequency: dict = dataclasses.field(default_factory=dict)
+    design_band: tuple[float, ...] = ()
 
     def limit(self, plant: str) -> float | None:
         """The largest fraction, from the first, up to which the rest state is stable on
@@ -199,6 +207,8 @@ class SpilloverStudy:
         return {"case": self.case, "basis": self.basis, "lambda_cr": self.lambda_cr,
                 "fractions": list(self.fractions), "plants": list(self.plants),
                 "rest_growth": {k: list(v) for k, v in self.rest_growth.items()},
+                "rest_frequency": {k: list(v) for k, v in self.rest_frequency.items()},
+                "design_band": list(self.design_band),
                 "limits": {k: self.limit(k) for k in self.rest_growth},
                 "weights": dataclasses.asdict(self.weights), "inputs": self.inputs}
 
@@ -218,16 +228,21 @@ def spillover_study(case: Case, layout: PatchLayout | None = None, *, actuator: 
     yaw, ca = float(case.yaw), float(case.ca)
     truth = {basis: patched.reduced_model(basis, yaw) for basis in plants}
     growth = {key: [] for key in (case.basis, *plants)}
+    frequency = {key: [] for key in growth}
+    band = []
     for fraction in fractions:
         lam = fraction * lambda_cr
+        open_loop = np.linalg.eigvals(np.asarray(patched.rom.linear_state_matrix(lam, yaw, ca)))
+        band.append(float(np.max(np.abs(open_loop.imag))))
         try:
             gain = controller_gain(patched.rom, lam, yaw, ca, weights)
-            values = [float(closed_loop_spectrum(patched.rom, gain, lam, yaw, ca,
-                                                 weights=weights, plant=truth.get(key))[0].real)
-                      for key in growth]
+            leading = [complex(closed_loop_spectrum(patched.rom, gain, lam, yaw, ca,
+                                                    weights=weights, plant=truth.get(key))[0])
+                       for key in growth]
         except ValueError:  # no stabilising LQR (or Kalman) gain on the design model
-            values = [float("nan")] * len(growth)
-        for key, value in zip(growth, values):
-            growth[key].append(value)
+            leading = [complex(np.nan, np.nan)] * len(growth)
+        for key, s in zip(growth, leading):
+            growth[key].append(s.real)
+            frequency[key].append(abs(s.imag))
     return SpilloverStudy(case.name, case.basis, float(lambda_cr), tuple(map(float, fractions)),
-                          tuple(plants), growth, weights, case.inputs())
+                          tuple(plants), growth, weights, case.inputs(), frequency, tuple(band))
