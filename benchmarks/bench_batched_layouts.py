@@ -1,9 +1,9 @@
 """Batched layouts (issue: "vmap over layouts hangs XLA:CPU"): the phase-robust λ_max test of B
 actuator layouts (`jaxflutter.refine`'s `_margin_run`: design reduced model, LQR gain at λ,
 `suppression_run` at K switch-on phases, default `LCOSettings`) on the isotropic panel with a
-fixed 2-AEM basis, run one layout at a time (what `layout_margin` does) and as one `jax.vmap`
-over the layouts, in one process; both compiled, median of `--repeat` calls, the same verdicts
-checked.
+fixed 2-AEM basis, run one layout at a time (what `layout_margin` did until this benchmark) and
+as one `jax.vmap` over the layouts (what it does now for several layouts), in one process; both
+compiled, median of `--repeat` calls, the same verdicts checked.
 
 Each trial runs in its own process under a wall-clock limit, so a hang is counted rather than
 waited for (the hang seen once, 2026-12-15: the process idle on a futex in `BlockUntilReady`).

@@ -18,7 +18,7 @@ lost to rounding).
    symmetric layout; no voltage channel may empty) ranked by the first-order change
    g_on − g_off. A swap moves densities by 1, far outside the range where the linearisation
    holds, so the ranking only proposes;
-3. the current layout and the next `moves` ranked swaps judged by the
+3. the current layout and the next `moves` ranked swaps (one vmapped solve) judged by the
    λ_max test (`layout_margin`: the layout's own LCO at the test λ, hard clip at V_max, the
    controller redesigned at λ, `phases` switch-on phases; the score is the worst phase's
    W_max/h over the judged window, a failed run scoring +∞);
@@ -152,6 +152,13 @@ def _margin_run(rom, lam, yaw, ca, reference, v_max, phases, settings) -> Layout
                         r.w_max_over_h_panel_controlled, r.v_peak_demanded)
 
 
+@eqx.filter_jit
+def _margin_batch(roms, lam, yaw, ca, reference, v_max, phases, settings) -> LayoutMargin:
+    """`_margin_run` of a batch of layouts' models (stacked), one vmapped solve."""
+    return jax.vmap(lambda rom: _margin_run(rom, lam, yaw, ca, reference, v_max, phases,
+                                            settings))(roms)
+
+
 def _margin_function(space: DesignSpace, phases: int, settings: LCOSettings, basis_of=None):
     """`layout_margin` for `space` (closed over: its layout data stay concrete)."""
     def one(rom, lam):
@@ -174,11 +181,18 @@ def _margin_function(space: DesignSpace, phases: int, settings: LCOSettings, bas
         return design_reduced_model(eqx.tree_at(lambda s: s.basis, space, basis), rho)
 
     def batch(densities, lam):
-        # One layout at a time: vmapping the whole λ_max test over layouts hung in XLA:CPU
-        # here (idle, blocked on the executable; jax 0.10.2, 2 cores), and on two cores a
-        # batch buys little.
-        runs = [one(rom_of(rho), lam) for rho in densities]
-        return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *runs)
+        if len(densities) == 1:
+            return jax.tree_util.tree_map(lambda a: a[None], one(rom_of(densities[0]), lam))
+        # Several layouts: one vmapped solve (2.0x faster than one at a time for 8 layouts,
+        # 12 x 12, benchmarks/bench_batched_layouts.py), padded to a power of two so that a
+        # refinement compiles it for few batch sizes.
+        size = 1 << (len(densities) - 1).bit_length()
+        roms = [rom_of(rho) for rho in densities]
+        roms += roms[-1:] * (size - len(roms))
+        stacked = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *roms)
+        runs = _margin_batch(stacked, lam, space.yaws[0], space.ca, space.reference,
+                             space.v_max, phases, settings)
+        return jax.tree_util.tree_map(lambda a: a[:len(densities)], runs)
 
     return batch
 

@@ -118,12 +118,16 @@ def test_refinement_keeps_area_channels_and_a_better_score(space, refined):
         layouts, passes = zip(*at_guard)
         guarded = refine.layout_margin(space, np.stack(layouts), GUARD, 2, SETTINGS, _own_basis)
         assert list(np.asarray(guarded.suppressed)) == list(passes)
-    # The scores are the λ_max test's on each layout's own basis: the batched test of both
-    # layouts, the search's own record of both, and a direct `suppression_run` of the start
-    # built as `lambda-max` builds it (patch layout → patched panel → its AEMs → ROM).
-    margin = refine.layout_margin(space, np.stack([start, result.binary]), LAM, 2, SETTINGS,
-                                  _own_basis)
-    np.testing.assert_allclose(margin.score, [entry["score"], result.score], rtol=1e-8)
+    # The scores are the λ_max test's on each layout's own basis: the batched test (one
+    # vmapped solve, three layouts padded to four), the search's own record (the start judged
+    # alone), and a direct `suppression_run` of the start built as `lambda-max` builds it
+    # (patch layout → patched panel → its AEMs → ROM).
+    margin = refine.layout_margin(space, np.stack([start, result.binary, start]), LAM, 2,
+                                  SETTINGS, _own_basis)
+    # Batched and single solves round differently and the adaptive steps amplify it: they
+    # agree to the integration tolerance (measured 1.4e-8 relative), not to round-off.
+    np.testing.assert_allclose(margin.score, [entry["score"], result.score, entry["score"]],
+                               rtol=1e-6)
     layout = patch_layout(MESH, jf.pzt5a(), [[(0, 0), (0, 1), (0, 2)], [(5, 0), (5, 1), (5, 2)]],
                           [[(4, 2), (4, 3)]])
     model = jf.assemble_with_patches(space.panel, layout)
