@@ -32,6 +32,7 @@ from .control import (  # noqa: E402
     LambdaMaxRun as LambdaMaxRun,
     RobustLambdaMax as RobustLambdaMax,
     SweepPoint as SweepPoint,
+    SuppressionMargin as SuppressionMargin,
     SuppressionSweep as SuppressionSweep,
     closed_loop as closed_loop,
     closed_loop_spectrum as closed_loop_spectrum,
@@ -39,6 +40,7 @@ from .control import (  # noqa: E402
     kalman_gain as kalman_gain,
     lambda_max as lambda_max,
     robust_lambda_max as robust_lambda_max,
+    suppression_margin as suppression_margin,
     suppression_sweep as suppression_sweep,
 )
 from .design import (  # noqa: E402

@@ -61,7 +61,7 @@ from .outcome import (
     outcome_name,
     raise_failures,
 )
-from .riccati import lqr_gain_and_status
+from .riccati import lqr_gain_and_status, solve_continuous_are
 from .rom import ReducedModel, flutters
 from .simulate import LCOSettings, Trajectory, _floats, lco_response
 
@@ -208,6 +208,53 @@ def _closed_loop_spectrum(rom, gain, L, lam, yaw_deg, ca, plant):
         [L @ plant.output_matrix(), A - B @ gain - L @ C]])
     eigenvalues = jnp.linalg.eigvals(loop)
     return eigenvalues[jnp.argsort(-eigenvalues.real)]
+
+
+class SuppressionMargin(NamedTuple):
+    """`suppression_margin`: `margin` = `level` / `extent`; `level` c* the largest c for which
+    the LQR voltage stays within ±V_max on the whole ellipsoid xᵀ P x ≤ c (P the Riccati
+    solution at λ; inside it the clip is inactive and V = xᵀ P x decreases along the linear
+    loop, so the linear loop recovers from every state in it); `extent` the largest xᵀ P x of
+    the developed open-loop motion over its window; `outcome` the open loop's."""
+
+    margin: Array
+    level: Array
+    extent: Array
+    outcome: Outcome
+
+
+def suppression_margin(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0, *, v_max,
+                       weights: ControlWeights = ControlWeights(),
+                       open_loop: LCOSettings = LCOSettings()) -> SuppressionMargin:
+    """A phase-free margin of the saturated LQR loop at `lam` (a candidate design objective):
+    the largest level set of the Riccati metric xᵀ P x on which the demanded voltage stays
+    within `v_max`, c* = V_max² / maxᵢ kᵢ P⁻¹ kᵢᵀ (kᵢ the rows of K = R⁻¹ Bᵀ P), against the
+    developed LCO's extent in that metric (`SuppressionMargin`). A margin ≥ 1 puts every
+    switch-on state of the motion inside the region the linear loop with full-state feedback
+    recovers from unsaturated; it says nothing of the cubic forces or the estimator, and is
+    far below 1 wherever the loop suppresses only by working saturated — its use is to rank
+    layouts and weights, which has to be measured. Compiled once per model shape and
+    settings."""
+    check_finite_arrays("rom", rom)
+    check_positive("v_max", v_max)
+    if rom.actuation.shape[1] == 0:
+        raise ValueError("the reduced model has no actuators: build it with actuator_coupling")
+    return _suppression_margin(rom, *_floats(lam, yaw_deg, ca, v_max), _weights_fields(weights),
+                               open_loop)
+
+
+@eqx.filter_jit
+def _suppression_margin(rom, lam, yaw_deg, ca, v_max, weights, open_loop):
+    Q, R = lqr_weights(rom, ControlWeights(*weights))
+    A, B = rom.linear_state_matrix(lam, yaw_deg, ca), rom.input_matrix()
+    P = solve_continuous_are(A, B, Q, R)
+    K = jnp.linalg.solve(R, B.T @ P)
+    # max of (kᵢ x)² over xᵀ P x ≤ c is c kᵢ P⁻¹ kᵢᵀ.
+    level = v_max ** 2 / jnp.max(jnp.sum(K * jnp.linalg.solve(P, K.T).T, axis=1))
+    developed = lco_response(rom, lam, yaw_deg, ca, open_loop)
+    x = jnp.concatenate([developed.window.q, developed.window.q_dot], axis=1)
+    extent = jnp.max(jnp.einsum("ti,ij,tj->t", x, P, x))
+    return SuppressionMargin(level / extent, level, extent, developed.outcome)
 
 
 @eqx.filter_jit
@@ -966,7 +1013,8 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
     only if all are, and only if the loop linearised about rest on the plant is stable
     (`closed_loop_spectrum`): where it is not, the rest state cannot be held — a run may still
     look flat when the growing mode starts at zero, e.g. a y-antisymmetric truth-plant mode
-    under a symmetric layout — and that λ's runs are not made but recorded `rest_unstable`. The sweep: `points` λ from `start` × λ_cr, each `growth` times the last,
+    under a symmetric layout — and that λ's runs are not made but recorded `rest_unstable`.
+    The sweep: `points` λ from `start` × λ_cr, each `growth` times the last,
     one vmapped solve of points × phases runs, repeated from its end until a λ fails (at most
     `max_sweeps`). λ_max is the last suppressed λ below the first failure; the pair is then
     refined by sweeps of `points` λ between them (the same compiled solve) until they are within

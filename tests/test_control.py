@@ -334,6 +334,38 @@ def test_robust_lambda_max_on_a_truth_plant_whose_rest_state_is_unstable(control
                              plant=truth)
 
 
+def test_suppression_margin_is_the_riccati_level_set_against_the_lco(controlled_rom):
+    """`suppression_margin` against SciPy's CARE: on the level set xᵀ P x = c* the LQR
+    voltage reaches V_max and nowhere exceeds it; the extent is the developed LCO's largest
+    xᵀ P x; the margin scales as V_max²."""
+    import scipy.linalg
+
+    rom, lam, v_max = controlled_rom, 1.5 * 586.36, 820.0
+    m = jf.suppression_margin(rom, lam, 0.0, CA, v_max=v_max)
+    A, B = np.asarray(rom.linear_state_matrix(lam, 0.0, CA)), np.asarray(rom.input_matrix())
+    Q, R = (np.asarray(a) for a in control.lqr_weights(rom))
+    P = scipy.linalg.solve_continuous_are(A, B, Q, R)
+    K = np.linalg.solve(R, B.T @ P)
+    c = float(m.level)
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((2000, A.shape[0]))
+    x *= np.sqrt(c / np.einsum("ti,ij,tj->t", x, P, x))[:, None]  # on the level set
+    assert np.abs(x @ K.T).max() <= v_max * (1 + 1e-9)
+    # Each channel's maximiser on the level set, x = √c P⁻¹kᵢ / √(kᵢ P⁻¹ kᵢ): one reaches V_max.
+    best = [np.sqrt(c) * np.linalg.solve(P, k) / np.sqrt(k @ np.linalg.solve(P, k)) for k in K]
+    np.testing.assert_allclose([b @ P @ b for b in best], c, rtol=1e-10)
+    np.testing.assert_allclose(max(np.abs(K @ b).max() for b in best), v_max, rtol=1e-8)
+    developed = jf.lco_response(rom, lam, 0.0, CA)
+    states = np.concatenate([developed.window.q, developed.window.q_dot], axis=1)
+    np.testing.assert_allclose(float(m.extent),
+                               np.einsum("ti,ij,tj->t", states, P, states).max(), rtol=1e-8)
+    np.testing.assert_allclose(float(m.margin), c / float(m.extent), rtol=1e-12)
+    double = jf.suppression_margin(rom, lam, 0.0, CA, v_max=2 * v_max)
+    np.testing.assert_allclose(float(double.margin), 4 * float(m.margin), rtol=1e-10)
+    with pytest.raises(ValueError, match="v_max"):
+        jf.suppression_margin(rom, lam, 0.0, CA, v_max=0.0)
+
+
 @pytest.mark.slow
 def test_robust_lambda_max_is_stable(controlled_rom):
     """The default λ_max (K = 8 switch-on states, the decay rule) of the 2-AEM isotropic
