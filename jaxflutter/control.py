@@ -1042,8 +1042,9 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
 
     def sweep(lams):
         growth = [rest_growth(float(lam)) for lam in lams]
-        # Rest unstable (NaN, no gain, is left to the runs: they say `not_stabilisable`): not
-        # run. Its slots in the batch repeat a λ that is run, so the compiled shape stays.
+        # A λ whose loop is unstable about rest is not run (NaN, no gain, is left to the runs,
+        # which say `not_stabilisable`); its batch slots repeat a λ that is run, so the
+        # compiled shape stays.
         unstable = [g >= 0.0 for g in growth]
         run = [lam for lam, bad in zip(lams, unstable) if not bad]
         if run:
