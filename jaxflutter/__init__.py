@@ -29,6 +29,7 @@ from .control import (  # noqa: E402
     ControlWeights as ControlWeights,
     LambdaMax as LambdaMax,
     LambdaMaxCheck as LambdaMaxCheck,
+    LambdaMaxNotFound as LambdaMaxNotFound,
     LambdaMaxRun as LambdaMaxRun,
     RobustLambdaMax as RobustLambdaMax,
     SweepPoint as SweepPoint,

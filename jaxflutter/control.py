@@ -917,6 +917,16 @@ class SweepPoint(NamedTuple):
     rest_growth: float = float("nan")
 
 
+class LambdaMaxNotFound(ValueError):
+    """`robust_lambda_max` found no λ_max (not suppressed at the first λ, suppressed up to the
+    last sweep, or a plant that does not flutter there). `points`: every λ it tried, as in
+    `RobustLambdaMax.points`, so that the runs made are not lost with the error."""
+
+    def __init__(self, message: str, points: tuple = ()):
+        super().__init__(message)
+        self.points = tuple(points)
+
+
 @dataclasses.dataclass(frozen=True)
 class RobustLambdaMax:
     """λ_max judged at `phases` switch-on states per λ (`robust_lambda_max`): `lambda_max` the
@@ -1021,8 +1031,8 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
     `rtol`. `run_options`: `samples`, `settle_periods`, `window_periods`, `open_loop`
     (`closed_loop`'s). `plant`: a truth plant the controller designed on `rom` acts on
     (`closed_loop`): the open-loop motion, the switch-on states and every verdict are its own.
-    A ValueError if the first λ fails, if every λ up to the last sweep is suppressed, or if the
-    plant does not flutter at λ_max."""
+    A `LambdaMaxNotFound` (a ValueError, carrying the λ tried) if the first λ fails, if every
+    λ up to the last sweep is suppressed, or if the plant does not flutter at λ_max."""
     check_positive_integer("phases", phases)
     check_positive_integer("points", points)
     check_positive_integer("max_sweeps", max_sweeps)
@@ -1070,6 +1080,9 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
                                   *_floats(lam, lam if design_lam is None else design_lam,
                                            yaw_deg, ca), _weights_fields(weights)))
 
+    def record():
+        return tuple(tried[lam] for lam in sorted(tried))
+
     def bracket():
         lams = sorted(tried)
         fails = [lam for lam in lams if tried[lam].pass_rate < 1.0]
@@ -1086,24 +1099,26 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
             break
         first = lo * growth
     else:
-        raise ValueError(f"suppressed at every λ up to {max(tried):g} "
-                         f"({max(tried) / lambda_cr:.3g} lambda_cr): raise max_sweeps")
+        raise LambdaMaxNotFound(f"suppressed at every λ up to {max(tried):g} "
+                                f"({max(tried) / lambda_cr:.3g} lambda_cr): raise max_sweeps",
+                                record())
     if lo is None:
         point = tried[min(tried)]
         outcomes = collections.Counter(point.outcomes)
-        raise ValueError(f"not suppressed at every switch-on state even at {start:g} x "
-                         f"lambda_cr = {first:g} (outcomes there: "
-                         + ", ".join(f"{name} x {k}" for name, k in sorted(outcomes.items()))
-                         + f"; the loop linearised about rest grows at {point.rest_growth:.3g} "
-                         "per unit tau)")
+        raise LambdaMaxNotFound(
+            f"not suppressed at every switch-on state even at {start:g} x lambda_cr = "
+            f"{first:g} (outcomes there: "
+            + ", ".join(f"{name} x {k}" for name, k in sorted(outcomes.items()))
+            + f"; the loop linearised about rest grows at {point.rest_growth:.3g} per unit "
+            "tau)", record())
     while hi - lo > rtol * lo:
         sweep(lo * (hi / lo) ** (np.arange(1, points + 1) / (points + 1)))
         lo, hi = bracket()
     if not bool(flutters(rom if plant is None else plant, lo, yaw_deg, ca)):
-        raise ValueError(f"the reduced model does not flutter at lambda_max = {lo:g} (the FE "
-                         f"model's lambda_cr = {lambda_cr:g}): its basis misses the flutter "
-                         "mode; choose a larger basis")
+        raise LambdaMaxNotFound(f"the reduced model does not flutter at lambda_max = {lo:g} "
+                                f"(the FE model's lambda_cr = {lambda_cr:g}): its basis misses "
+                                "the flutter mode; choose a larger basis", record())
     return RobustLambdaMax(lo, hi, float(lambda_cr), lo / float(lambda_cr), phases,
                            float(phase_offset), design_lam is None,
-                           None if design_lam is None else float(design_lam),
-                           tuple(tried[lam] for lam in sorted(tried)), decay_ratio)
+                           None if design_lam is None else float(design_lam), record(),
+                           decay_ratio)

@@ -356,7 +356,8 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
             study = robust_lambda_max_study(case, patched=patched, lambda_cr=lambda_cr,
                                             plant_basis=plant)
         except ValueError as err:  # e.g. not suppressed at every state at the first λ
-            robust[suffix] = {"error": str(err), "plant": plant or "the design model"}
+            robust[suffix] = {"error": str(err), "plant": plant or "the design model",
+                              "points": [p._asdict() for p in getattr(err, "points", ())]}
             continue
         robust[suffix] = study.to_dict()
         plot_pass_rate(study.record, out / f"{tag}_pass_rate_{suffix}.png",

@@ -317,7 +317,8 @@ def test_robust_lambda_max_on_a_truth_plant_whose_rest_state_is_unstable(control
                                                                           patched,
                                                                           monkeypatch):
     """The 2-AEM controller on a 6-AEM truth plant: the loop is unstable about rest from
-    1.1 λ_cr on (+14 per τ there), so no closed-loop run is made and the error says why."""
+    1.1 λ_cr on (+14 per τ there), so no closed-loop run is made; the error says why and
+    carries the λ tried."""
     from jaxflutter.piezo import actuator_coupling, sensor_coupling
 
     _, layout, model = patched
@@ -329,9 +330,12 @@ def test_robust_lambda_max_on_a_truth_plant_whose_rest_state_is_unstable(control
         raise AssertionError("a λ whose rest state is unstable was run")
 
     monkeypatch.setattr(control, "_switch_on_sweep", not_to_be_run)
-    with pytest.raises(ValueError, match=r"rest_unstable x 2; .* grows at 14"):
+    with pytest.raises(jf.LambdaMaxNotFound, match=r"rest_unstable x 2; .* grows at 14") as e:
         jf.robust_lambda_max(controlled_rom, 586.36, v_max=820.0, ca=CA, phases=2, points=3,
                              plant=truth)
+    # The error keeps the record: each λ of the sweep, its rest growth and outcomes.
+    assert len(e.value.points) == 3 and all(
+        p.outcomes == ("rest_unstable",) * 2 and p.rest_growth > 10 for p in e.value.points)
 
 
 def test_suppression_margin_is_the_riccati_level_set_against_the_lco(controlled_rom):
