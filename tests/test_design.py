@@ -424,3 +424,41 @@ def test_bad_settings(kwargs, field):
 def test_bad_area_budget(space, area):
     with pytest.raises(ValueError, match="area budget"):
         design.optimize_layout(space, area, progress=False)
+
+
+def test_objective_correlation_ranks_layouts_and_resumes(space, tmp_path, monkeypatch):
+    """`objective_correlation` with a stand-in λ_max (larger for later elements; one layout
+    not found): each objective's Spearman ρ is SciPy's over the layouts with a λ_max, and a
+    rerun from the checkpoint makes no new λ_max run."""
+    import scipy.stats
+
+    from jaxflutter.control import LambdaMaxNotFound
+    from jaxflutter.studies import _objectives
+
+    candidates = np.flatnonzero(np.asarray(space.candidates))
+    layouts = np.zeros((5, 36))
+    for k in range(5):
+        layouts[k, candidates[[k, 7 + 3 * k, 20 + k]]] = 1.0
+    runs = []
+
+    def stand_in(rom, lambda_cr, **kwargs):
+        runs.append(lambda_cr)
+        if len(runs) == 3:
+            raise LambdaMaxNotFound("not suppressed at the first λ")
+        return type("R", (), {"lambda_max": 2.0 * lambda_cr + len(runs)})()
+
+    monkeypatch.setattr(_objectives, "robust_lambda_max", stand_in)
+    objectives = {"lambda_cr": lambda rom, lcr: lcr, "minus": lambda rom, lcr: -lcr}
+    path = tmp_path / "corr.json"
+    r = jf.studies.objective_correlation(space, layouts, objectives, checkpoint=path,
+                                         progress=False)
+    assert len(runs) == 5 and r.lambda_max[2] is None and "first λ" in r.errors[2]
+    found = [k for k in range(5) if k != 2]
+    expected = scipy.stats.spearmanr([r.lambda_cr[k] for k in found],
+                                     [r.lambda_max[k] for k in found]).statistic
+    np.testing.assert_allclose(r.rank_correlation["lambda_cr"], expected)
+    np.testing.assert_allclose(r.rank_correlation["minus"], -expected)
+    assert r.layouts[0] == tuple(candidates[[0, 7, 20]])
+    again = jf.studies.objective_correlation(space, layouts, objectives, checkpoint=path,
+                                             progress=False)
+    assert len(runs) == 5 and again.to_dict() == r.to_dict()

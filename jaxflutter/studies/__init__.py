@@ -11,7 +11,8 @@ and writes files only where a checkpoint path is given.
 - `lambda_max_study`: the maximum flutter-free dynamic pressure with control;
   `robust_lambda_max_study` judges it at K switch-on states per λ on sweeps;
   `spillover_study` linearises the loop about rest on truth plants (spillover).
-- `compare_layouts`: gradient-designed actuator layouts against the gain-norm layout.
+- `compare_layouts`: gradient-designed actuator layouts against the gain-norm layout;
+  `objective_correlation` how well a candidate design objective ranks layouts by λ_max.
 """
 
 from ._compare import OBJECTIVES as OBJECTIVES
@@ -35,6 +36,8 @@ from ._lambda_max import lambda_max_study as lambda_max_study
 from ._lambda_max import robust_lambda_max_study as robust_lambda_max_study
 from ._lambda_max import spillover_study as spillover_study
 from ._lco import LCOStudy as LCOStudy
+from ._objectives import ObjectiveCorrelation as ObjectiveCorrelation
+from ._objectives import objective_correlation as objective_correlation
 from ._lco import lco_study as lco_study
 from ._patched import ACTUATORS as ACTUATORS
 from ._patched import PatchedModel as PatchedModel
