@@ -36,9 +36,9 @@ from ._lambda_max import lambda_max_study as lambda_max_study
 from ._lambda_max import robust_lambda_max_study as robust_lambda_max_study
 from ._lambda_max import spillover_study as spillover_study
 from ._lco import LCOStudy as LCOStudy
+from ._lco import lco_study as lco_study
 from ._objectives import ObjectiveCorrelation as ObjectiveCorrelation
 from ._objectives import objective_correlation as objective_correlation
-from ._lco import lco_study as lco_study
 from ._patched import ACTUATORS as ACTUATORS
 from ._patched import PatchedModel as PatchedModel
 from ._patched import patched_reduced_model as patched_reduced_model
