@@ -110,6 +110,18 @@ def _lam_for_amplitude(rom, sweep, target, yaw, ca, settings, tol=1e-3):
     raise RuntimeError(f"no λ with W_max/h = {target} found to {tol}")
 
 
+def _cached(out: Path, name: str, key: dict, compute):
+    """`compute()` (a JSON-able result), cached in `<out>/<name>.json` for the inputs `key`:
+    a rerun of `--all` with the same inputs reuses it (its figures are already in `out`)."""
+    saved = out / f"{name}.json"
+    cached = load_result(saved, key)
+    if cached is not None:
+        return cached
+    result = compute()
+    save_result(saved, key, result)
+    return load_result(saved, key)  # as a rerun reads it: the same types either way
+
+
 def _isotropic_lco_study(out: Path, quick: bool, lam_c: float) -> tuple[dict, list[str]]:
     """Figs. 1–3 and Table 1 for `isotropic-ss` (module docstring)."""
     from .plotting import plot_lco, plot_mode_vs_lco, plot_sweep
@@ -555,8 +567,13 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
         for yaw_design, yaw_test in ((60.0, 15.0), (-60.0, -15.0)):
             tag = _control_tag("composite-clamped-yaw", "mfc", yaw_design)
             key = f"yaw{yaw_test:g}_with_yaw{yaw_design:g}_controller"
-            data[key] = y = _yaw_robustness(out, out / f"{tag}_layout.toml", yaw_design,
-                                            yaw_test)
+            layout_file = out / f"{tag}_layout.toml"
+            data[key] = y = _cached(
+                out, key, {"layout": layout_file.read_text() if layout_file.exists() else None,
+                           "yaw_design": yaw_design,
+                           "yaw_test": yaw_test, "c_r": list(ROBUSTNESS_C_R),
+                           "basis": _robustness_basis(yaw_design), "truth_plant": TRUTH_PLANT},
+                lambda: _yaw_robustness(out, layout_file, yaw_design, yaw_test))
             lines += ["", f"Paper Fig. 13: the Λ = {yaw_design:g}° layout at "
                       f"Λ = {yaw_test:g}°, λ = {y['lam']:g}, basis {y['basis']} "
                       f"({y['basis_size']} modes on the patched panel: one basis for both "
@@ -768,10 +785,17 @@ def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False,
     iso = next(r for r in rows if r["case"] == "isotropic-ss")
     summary["isotropic_lco"], more = _isotropic_lco_study(out, quick, iso["lambda_coalescence"])
     lines += more
-    if all_cases:
-        summary["isotropic_convergence"], more = _isotropic_convergence_study(quick)
+    if all_cases:  # minutes each: cached, so that an interrupted `--all` resumes past them
+        summary["isotropic_convergence"], more = _cached(
+            out, "isotropic_convergence", {"quick": quick, "bases": list(CONVERGENCE_BASES),
+                                           "case": load_case("isotropic-ss").inputs()},
+            lambda: _isotropic_convergence_study(quick))
         lines += more
-        summary["composite_lco"], more = _composite_lco_study(out, quick)
+        summary["composite_lco"], more = _cached(
+            out, "composite_lco", {"quick": quick, "reference": COMPOSITE_REFERENCE,
+                                   "case": load_case("composite-clamped").inputs(),
+                                   "yawed": load_case("composite-clamped-yaw").inputs()},
+            lambda: _composite_lco_study(out, quick))
         lines += more
     if not quick:
         summary["control"], more = _control_study(out, all_cases)

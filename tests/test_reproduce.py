@@ -3,6 +3,7 @@
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from jaxflutter import cli
@@ -147,3 +148,23 @@ def test_fig13_lines_from_stubbed_runs(tmp_path, monkeypatch):
     assert len(truth) == len(runs) // 2
     assert all("1.7000 → — (diverged), peak voltage — V (demanded 900 V)" in line
                and line.endswith("max Re s 13.8.") for line in truth)
+
+
+def test_all_studies_are_cached_for_a_rerun(tmp_path):
+    """`--all`'s long studies are cached by their inputs: a rerun with the same inputs makes
+    no new computation and reads the same result; other inputs recompute."""
+    from jaxflutter import reproduce
+
+    calls = []
+
+    def compute():
+        calls.append(1)
+        return {"w": [1.5, float("nan")]}, ["| a | b |"]
+
+    first = reproduce._cached(tmp_path, "study", {"quick": True}, compute)
+    again = reproduce._cached(tmp_path, "study", {"quick": True}, compute)
+    assert len(calls) == 1 and json.dumps(first) == json.dumps(again)
+    data, lines = again
+    assert lines == ["| a | b |"] and np.isnan(data["w"][1])
+    reproduce._cached(tmp_path, "study", {"quick": False}, compute)
+    assert len(calls) == 2
