@@ -227,7 +227,8 @@ def _isotropic_convergence_study(quick: bool) -> tuple[dict, list[str]]:
         case = case.replace(mesh=(8, 8))
     model = assemble(case.panel)
     lams = np.array([600.0, 1000.0, 1400.0])
-    specs = CONVERGENCE_BASES[:3] if quick else CONVERGENCE_BASES
+    # An 8 × 8 mesh resolves at most 8 x half-waves: nm:10x1 is refused there (dependent).
+    specs = ("nm:6x1", "nm:8x1", "nm:6x1,3") if quick else CONVERGENCE_BASES
     rows = {}
     for spec in tqdm(specs, desc="NM convergence", unit="basis"):
         rom = reduced_model(model, modal_basis(model, spec))
