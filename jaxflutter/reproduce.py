@@ -218,6 +218,9 @@ def _isotropic_lco_study(out: Path, quick: bool, lam_c: float) -> tuple[dict, li
 #: NM bases of the isotropic convergence study (`--all`), smallest first.
 CONVERGENCE_BASES = ("nm:6x1", "nm:8x1", "nm:10x1", "nm:6x1,3", "nm:8x1,3", "nm:6x1,3,5",
                      "nm:8x1,3,5")
+#: Its bases in quick mode: an 8 × 8 mesh resolves at most 8 x half-waves (nm:10x1 is refused
+#: there as dependent).
+QUICK_CONVERGENCE_BASES = ("nm:6x1", "nm:8x1", "nm:6x1,3")
 
 
 def _isotropic_convergence_study(quick: bool) -> tuple[dict, list[str]]:
@@ -227,8 +230,7 @@ def _isotropic_convergence_study(quick: bool) -> tuple[dict, list[str]]:
         case = case.replace(mesh=(8, 8))
     model = assemble(case.panel)
     lams = np.array([600.0, 1000.0, 1400.0])
-    # An 8 × 8 mesh resolves at most 8 x half-waves: nm:10x1 is refused there (dependent).
-    specs = ("nm:6x1", "nm:8x1", "nm:6x1,3") if quick else CONVERGENCE_BASES
+    specs = QUICK_CONVERGENCE_BASES if quick else CONVERGENCE_BASES
     rows = {}
     for spec in tqdm(specs, desc="NM convergence", unit="basis"):
         rom = reduced_model(model, modal_basis(model, spec))
@@ -788,7 +790,8 @@ def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False,
     lines += more
     if all_cases:  # minutes each: cached, so that an interrupted `--all` resumes past them
         summary["isotropic_convergence"], more = _cached(
-            out, "isotropic_convergence", {"quick": quick, "bases": list(CONVERGENCE_BASES),
+            out, "isotropic_convergence", {"quick": quick, "bases": list(
+                QUICK_CONVERGENCE_BASES if quick else CONVERGENCE_BASES),
                                            "case": load_case("isotropic-ss").inputs()},
             lambda: _isotropic_convergence_study(quick))
         lines += more
