@@ -49,11 +49,13 @@ from .design import (  # noqa: E402
     DesignWeights as DesignWeights,
     OptimizationResult as OptimizationResult,
     OptimizeSettings as OptimizeSettings,
+    SoftPassRate as SoftPassRate,
     closed_loop_objectives as closed_loop_objectives,
     design_space as design_space,
     linear_continuation as linear_continuation,
     optimize_gains as optimize_gains,
     optimize_layout as optimize_layout,
+    soft_pass_rate as soft_pass_rate,
 )
 from .refine import (  # noqa: E402
     LayoutMargin as LayoutMargin,

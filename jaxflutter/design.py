@@ -59,6 +59,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -70,8 +71,21 @@ from tqdm.auto import tqdm
 
 from ._checks import check_nonnegative, check_positive, check_positive_integer
 from .assembly import Panel
-from .control import ControlWeights, closed_loop, lqr_weights, phase_states
+from .control import (
+    DECAY_RATIO,
+    SETTLE_PERIODS,
+    SUPPRESSED_TOLERANCE,
+    SWEEP_PHASES,
+    WINDOW_PERIODS,
+    ControlWeights,
+    _gain_or_none,
+    closed_loop,
+    lqr_weights,
+    phase_states,
+    switch_on_points,
+)
 from .materials import Piezoelectric
+from .outcome import outcome_name
 from .piezo import (
     PatchLayout,
     actuator_coupling,
@@ -209,15 +223,62 @@ def design_gain(rom: ReducedModel, weights: DesignWeights, lam, yaw_deg, ca):
 ENERGY_FLOOR = 1e-6
 
 
+#: The soft pass score's temperature (`pass_score`), in units of ln amplitude: the score goes
+#: from 0.27 to 0.73 as the run's margin to the λ_max rule moves by 2 × 0.25, a factor 1.65.
+PASS_TEMPERATURE = 0.25
+
+
+def _soft_max(x, sharpness: float = 16.0):
+    """A smooth max of |x| over all its entries, the `sharpness`-norm (as the peak voltage's);
+    finite, with a finite derivative, where x is all zero."""
+    return (jnp.sum(jnp.abs(x) ** sharpness) + 1e-300) ** (1 / sharpness)
+
+
+def pass_score(rom: ReducedModel, r, window, v_max, bound,
+               temperature: float = PASS_TEMPERATURE):
+    """A smooth pass/fail score in (0, 1) of one closed-loop run `r` by the λ_max rule
+    (`jaxflutter.control`: suppressed if the panel-wide W_max/h over the final `window` (τ) is
+    below `SUPPRESSED_TOLERANCE`, or if it is returning to rest — unsaturated there and the
+    output point's amplitude at most `DECAY_RATIO` × the window before's): σ(m / `temperature`)
+    with the rule's margin in ln amplitude, m = max(ln(tolerance / A_panel),
+    min(ln(DECAY_RATIO A_before / A_end), ln(V_max / V_demanded))), smooth maxima for the
+    maxima over samples. A run stopped at the divergence `bound` (its later samples are not
+    finite) has m = ln tolerance − the mean over the run of ln A_panel, clipped to
+    [tolerance / 1000, `bound`], the samples after the stop counted at the bound: a smooth
+    score that still falls with the time to the divergence, so a design can climb where every
+    run fails."""
+    finite = jnp.all(jnp.isfinite(r.q), axis=1)
+    q = jnp.where(finite[:, None], r.q, 0.0)  # no inf in the derivative's path
+    w = jnp.where(finite, r.w, 0.0)
+    demanded = jnp.where(finite[:, None], r.voltage_demanded, 0.0)
+    panel = jnp.max(jnp.abs(q @ rom.panel_output.T), axis=1)
+    final = r.ts >= r.ts[-1] - window
+    before = (r.ts >= r.ts[-1] - 2 * window) & ~final
+    a_panel = _soft_max(jnp.where(final, panel, 0.0))
+    a_end = _soft_max(jnp.where(final, w, 0.0))
+    a_before = _soft_max(jnp.where(before, w, 0.0))
+    v_end = _soft_max(jnp.where(final[:, None], demanded, 0.0))
+    margin = jnp.maximum(jnp.log(SUPPRESSED_TOLERANCE / a_panel),
+                         jnp.minimum(jnp.log(DECAY_RATIO * a_before / a_end),
+                                     jnp.log(v_max / v_end)))
+    floor = 1e-3 * SUPPRESSED_TOLERANCE  # the deflection passes through 0 twice a period
+    capped = jnp.where(finite, jnp.log(jnp.clip(panel, floor, bound)), jnp.log(bound))
+    diverged = jnp.log(SUPPRESSED_TOLERANCE) - jnp.mean(capped)
+    return jax.nn.sigmoid(jnp.where(jnp.all(finite), margin, diverged) / temperature)
+
+
 class Objectives(eqx.Module):
     """Per condition (m,): `cost` ∫(XᵀQ₀X + UᵀR₀U)dτ, `residual` RMS w/h over the final
     window, `v_peak` smooth peak applied voltage, `log_energy` the mean over the samples of
-    ln(E/E(0) + `ENERGY_FLOOR`), E = XᵀQ₀X; `success` the solver finished."""
+    ln(E/E(0) + `ENERGY_FLOOR`), E = XᵀQ₀X; `pass_score` the run's smooth pass score
+    (`pass_score`, capped at the open loop's divergence bound); `success` the solver
+    finished."""
 
     cost: Float[Array, " m"]
     residual: Float[Array, " m"]
     v_peak: Float[Array, " m"]
     log_energy: Float[Array, " m"]
+    pass_score: Float[Array, " m"]
     success: Array
 
 
@@ -247,9 +308,66 @@ def closed_loop_objectives(space: DesignSpace, density, weights: DesignWeights, 
         late = r.ts >= duration - final_window
         residual = jnp.sqrt(jnp.sum(jnp.where(late, r.w**2, 0.0)) / jnp.sum(late))
         v_peak = jnp.sum(jnp.abs(u / space.v_max) ** 16) ** (1 / 16) * space.v_max
-        return cost, residual, v_peak, log_energy, r.success
+        score = pass_score(rom, r, final_window, space.v_max, settings.divergence_bound)
+        return cost, residual, v_peak, log_energy, score, r.success
 
     return Objectives(*jax.vmap(one)(space.lams, space.yaws, space.x_on))
+
+
+class SoftPassRate(NamedTuple):
+    """`rate` the mean of `scores` (K,), the runs' `pass_score`s from K switch-on states;
+    `outcomes` (K,) their `Outcome` names (the run's own verdict at the fixed step, for
+    reference); `duration` (τ) the horizon."""
+
+    rate: float
+    scores: np.ndarray
+    outcomes: tuple[str, ...]
+    duration: float
+
+
+def soft_pass_rate(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0, *, v_max,
+                   weights: ControlWeights = ControlWeights(), phases: int = SWEEP_PHASES,
+                   settle_periods: float = SETTLE_PERIODS,
+                   window_periods: float = WINDOW_PERIODS, samples_per_period: int = 50,
+                   open_loop: LCOSettings = LCOSettings(),
+                   temperature: float = PASS_TEMPERATURE) -> SoftPassRate:
+    """A smooth pass rate of the λ_max test at `lam` (issue 21's second candidate objective):
+    the mean of `pass_score` over the closed loop switched on at `phases` states of the
+    developed open-loop motion (`switch_on_points`), each run as long as the λ_max test's
+    (`settle_periods` + `window_periods` periods) with the LQR gain at `lam` and the weights,
+    the smooth saturation and the fixed step `jaxflutter.design` differentiates, so that the
+    rate moves smoothly with the design where every run fails (a diverging run's score falls
+    with its time to the divergence bound). Not the λ_max verdict (`robust_lambda_max`): a
+    smooth stand-in for a design to climb."""
+    check_positive_integer("phases", phases)
+    check_positive_integer("samples_per_period", samples_per_period)
+    check_positive("v_max", v_max)
+    check_positive("temperature", temperature)
+    samples = int(round(samples_per_period * (settle_periods + window_periods)))
+    scores, outcome, duration = _soft_pass_rate(
+        rom, *(jnp.asarray(float(v)) for v in (lam, yaw_deg, ca, v_max)), weights, phases,
+        float(settle_periods), float(window_periods), samples, open_loop, float(temperature))
+    return SoftPassRate(float(jnp.mean(scores)), np.asarray(scores),
+                        tuple(outcome_name(outcome)), float(duration))
+
+
+@eqx.filter_jit
+def _soft_pass_rate(rom, lam, yaw_deg, ca, v_max, weights, phases, settle_periods,
+                    window_periods, samples, open_loop, temperature):
+    _, period, x_on = switch_on_points(rom, lam, yaw_deg, ca, open_loop, phases)
+    gain = _gain_or_none(rom, lam, yaw_deg, ca, weights)[0]
+    duration = (settle_periods + window_periods) * period
+
+    def run(x):
+        r = closed_loop(rom, gain, lam, yaw_deg, ca, v_max=v_max, weights=weights,
+                        duration=duration, settle_window=window_periods * period,
+                        samples=samples, open_loop=open_loop, smooth=True, x_on=x,
+                        fixed_step=True)
+        return (pass_score(rom, r, window_periods * period, v_max,
+                           open_loop.divergence_bound, temperature), r.outcome)
+
+    scores, outcome = jax.vmap(run)(x_on)
+    return scores, outcome, duration
 
 
 def switch_on_states(rom: ReducedModel, lams, yaws, ca, settings: LCOSettings = LCOSettings(),

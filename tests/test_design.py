@@ -60,6 +60,62 @@ def test_gradients_match_central_differences(space):
     assert np.all(np.asarray(g_rho)[~space.candidates] == 0.0)  # non-candidates do nothing
 
 
+def _run(ts, q, demanded):
+    """A stand-in closed-loop run with one mode whose panel-wide deflection is q."""
+    from types import SimpleNamespace
+
+    return SimpleNamespace(ts=ts, q=q[:, None], w=q, voltage_demanded=demanded[:, None])
+
+
+def test_pass_score_is_the_smooth_lambda_max_rule():
+    """`pass_score` > 1/2 exactly where the λ_max rule's margin is positive: below the
+    threshold, or returning to rest unsaturated; a run stopped at the divergence bound has a
+    finite score that falls the earlier it stops, with its central-difference derivative."""
+    rom = type("Rom", (), {"panel_output": jnp.ones((1, 1))})()
+    ts = jnp.linspace(0.0, 22.0, 2201)
+    wave = jnp.sin(2 * jnp.pi * ts)
+    low = jnp.zeros_like(ts)
+
+    def score(q, demanded=low):
+        return float(design.pass_score(rom, _run(ts, q, demanded), 2.0, 820.0, 1e3))
+
+    assert score(0.002 * wave) > 0.99  # below the tolerance
+    assert score(wave) < 0.5  # a steady LCO: margin ln 0.9
+    decaying = jnp.exp(-0.5 * ts) * 1e3 * wave  # above the tolerance at the end, halving
+    assert score(decaying) > 0.5
+    assert score(decaying, demanded=jnp.full_like(ts, 1000.0)) < 0.5  # but saturated
+
+    def stopped(rate, stop):
+        q = jnp.exp(rate * ts) * wave
+        return design.pass_score(rom, _run(ts, jnp.where(ts < stop, q, jnp.inf), low),
+                                 2.0, 820.0, 1e3)
+
+    early, late = float(stopped(0.5, 10.0)), float(stopped(0.5, 15.0))
+    assert 0.0 < early < late < 0.5 and np.isfinite(early)
+    grad = float(jax.grad(stopped)(0.3, 15.0))
+    h = 1e-6
+    fd = (float(stopped(0.3 + h, 15.0)) - float(stopped(0.3 - h, 15.0))) / (2 * h)
+    assert grad < 0 and np.isfinite(grad)
+    np.testing.assert_allclose(grad, fd, rtol=1e-5)
+
+
+def test_soft_pass_rate_is_the_mean_score_of_the_switch_on_runs(space):
+    """`soft_pass_rate`: one score per switch-on state of the λ_max test's over its horizon,
+    and their mean (the score of one run: `test_fixed_step_loop_matches_the_adaptive_solution`,
+    `test_pass_score_is_the_smooth_lambda_max_rule`)."""
+    rom = design.design_reduced_model(space, jnp.where(jnp.asarray(space.candidates), 0.5, 0.0))
+    options = dict(v_max=820.0, phases=2, settle_periods=3.0, window_periods=1.0,
+                   samples_per_period=40)
+    soft = design.soft_pass_rate(rom, 1000.0, 0.0, 0.01, **options)
+    assert soft.scores.shape == (2,) and len(soft.outcomes) == 2
+    np.testing.assert_allclose(soft.rate, soft.scores.mean())
+    _, period, _ = jf.control.switch_on_points(rom, 1000.0, 0.0, 0.01, phases=2)
+    np.testing.assert_allclose(soft.duration, 4.0 * float(period), rtol=1e-12)
+    assert np.all((soft.scores > 0) & (soft.scores < 1))
+    with pytest.raises(ValueError, match="samples_per_period"):
+        design.soft_pass_rate(rom, 1000.0, v_max=820.0, samples_per_period=0)
+
+
 @pytest.mark.slow
 def test_fixed_step_loop_matches_the_adaptive_solution(space):
     """The design's fixed-step loop (Δτ = 2/ρ) against adaptive Dopri8 at tight tolerances,
@@ -105,6 +161,8 @@ def test_fixed_step_loop_matches_the_adaptive_solution(space):
     late = ts >= 0.3 - 0.1
     np.testing.assert_allclose(float(o.residual[0]),
                                np.sqrt(np.mean(np.asarray(fixed.w)[late] ** 2)), rtol=1e-10)
+    np.testing.assert_allclose(float(o.pass_score[0]), float(design.pass_score(
+        rom, fixed, 0.1, space.v_max, jf.LCOSettings().divergence_bound)), rtol=1e-10)
 
 
 @pytest.mark.slow
@@ -139,7 +197,7 @@ def test_flight_conditions_are_a_vmapped_batch(space):
 
     same, swap = jnp.array([0, 1]), jnp.array([1, 0])
     batch, swapped = run(same, same), run(swap, swap)
-    for field in ("cost", "residual", "v_peak", "log_energy"):
+    for field in ("cost", "residual", "v_peak", "log_energy", "pass_score"):
         np.testing.assert_allclose(getattr(batch, field), getattr(swapped, field)[::-1],
                                    rtol=1e-12, err_msg=field)
     # Each member uses its own (λ, yaw), not only its own state.
