@@ -121,7 +121,10 @@ class DesignSpace(eqx.Module):
     `basis` the fixed reduced-order basis; `lams`, `yaws` (m,) the flight conditions, `ca`;
     `x_on` (m, 2n) their stored switch-on states; `v_max`; `reference` the `ControlWeights`
     whose c_R is the yardstick R₀ and whose ε, p0 the EKF uses; `actuation_ramp` the RAMP
-    parameter q of the actuation's density interpolation (0: linear).
+    parameter q of the actuation's density interpolation (0: linear); `plant_basis` None, or
+    the larger fixed basis of a truth plant (`design_plant_model`): the controller is still
+    designed on `basis`, but the runs' open loop, switch-on states (then (m, 2 n_plant)),
+    sensors and every objective are the plant's.
     """
 
     panel: Panel
@@ -138,6 +141,7 @@ class DesignSpace(eqx.Module):
     n_actuators: int = eqx.field(static=True)
     reference: ControlWeights = eqx.field(static=True)
     actuation_ramp: float = eqx.field(static=True, default=0.0)
+    plant_basis: ModalBasis | None = None
 
     @property
     def candidates(self) -> np.ndarray:
@@ -200,12 +204,23 @@ def design_reduced_model(space: DesignSpace, density, actuation_ramp=None) -> Re
     """The patched panel at `density` (actuators) plus the fixed sensors, projected on the
     fixed basis, with its actuation and sensing. Differentiable in `density`. `actuation_ramp`
     overrides `space.actuation_ramp` (it may be traced: a continuation schedule)."""
+    return _projected(space, density, space.basis, actuation_ramp)
+
+
+def design_plant_model(space: DesignSpace, density, actuation_ramp=None) -> ReducedModel:
+    """The panel the controller acts on: as `design_reduced_model`, on the space's
+    `plant_basis` (the design model itself where it has none)."""
+    basis = space.basis if space.plant_basis is None else space.plant_basis
+    return _projected(space, density, basis, actuation_ramp)
+
+
+def _projected(space: DesignSpace, density, basis: ModalBasis, actuation_ramp):
     actuators = actuator_layout(space, density)
     model = design_panel_model(space, density)
     q = space.actuation_ramp if actuation_ramp is None else actuation_ramp
     authority = eqx.tree_at(lambda a: a.density, actuators,
                             actuators.density / (1.0 + q * (1.0 - actuators.density)))
-    return reduced_model(model, space.basis, actuator_coupling=actuator_coupling(model, authority),
+    return reduced_model(model, basis, actuator_coupling=actuator_coupling(model, authority),
                          sensor_coupling=sensor_coupling(model, space.sensors))
 
 
@@ -288,10 +303,14 @@ def closed_loop_objectives(space: DesignSpace, density, weights: DesignWeights, 
                            actuation_ramp=None) -> Objectives:
     """The objectives of the module docstring at every condition of `space` (vmapped), from
     the stored switch-on states, with the smooth saturation (`actuation_ramp` as in
-    `design_reduced_model`)."""
+    `design_reduced_model`), on the space's truth plant where it has one (`plant_basis`: the
+    objectives are then the plant's, Q₀ from its frequencies)."""
     rom = design_reduced_model(space, density, actuation_ramp)
+    truth = None if space.plant_basis is None else design_plant_model(space, density,
+                                                                      actuation_ramp)
+    measured = rom if truth is None else truth
     ref = space.reference
-    Q0, _ = lqr_weights(rom, ControlWeights(c_q=1.0, c_r=ref.c_r))
+    Q0, _ = lqr_weights(measured, ControlWeights(c_q=1.0, c_r=ref.c_r))
     ekf = ControlWeights(c_q=1.0, c_r=ref.c_r, c_e=jnp.exp(weights.log_c_e),
                          r_e_regularisation=ref.r_e_regularisation, p0=ref.p0)
 
@@ -299,7 +318,8 @@ def closed_loop_objectives(space: DesignSpace, density, weights: DesignWeights, 
         gain = design_gain(rom, weights, lam, yaw, space.ca)
         r = closed_loop(rom, gain, lam, yaw, space.ca, v_max=space.v_max, weights=ekf,
                         duration=duration, settle_window=final_window, samples=samples,
-                        open_loop=settings, smooth=True, x_on=x_on, fixed_step=True)
+                        open_loop=settings, smooth=True, x_on=x_on, fixed_step=True,
+                        plant=truth)
         x = jnp.concatenate([r.q, r.q_dot], axis=1)
         u = r.voltage_applied
         energy = jnp.einsum("ti,ij,tj->t", x, Q0, x)
@@ -308,7 +328,7 @@ def closed_loop_objectives(space: DesignSpace, density, weights: DesignWeights, 
         late = r.ts >= duration - final_window
         residual = jnp.sqrt(jnp.sum(jnp.where(late, r.w**2, 0.0)) / jnp.sum(late))
         v_peak = jnp.sum(jnp.abs(u / space.v_max) ** 16) ** (1 / 16) * space.v_max
-        score = pass_score(rom, r, final_window, space.v_max, settings.divergence_bound)
+        score = pass_score(measured, r, final_window, space.v_max, settings.divergence_bound)
         return cost, residual, v_peak, log_energy, score, r.success
 
     return Objectives(*jax.vmap(one)(space.lams, space.yaws, space.x_on))
@@ -330,7 +350,8 @@ def soft_pass_rate(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0, *, v_max,
                    settle_periods: float = SETTLE_PERIODS,
                    window_periods: float = WINDOW_PERIODS, samples_per_period: int = 50,
                    open_loop: LCOSettings = LCOSettings(),
-                   temperature: float = PASS_TEMPERATURE) -> SoftPassRate:
+                   temperature: float = PASS_TEMPERATURE,
+                   plant: ReducedModel | None = None) -> SoftPassRate:
     """A smooth pass rate of the λ_max test at `lam` (issue 21's second candidate objective):
     the mean of `pass_score` over the closed loop switched on at `phases` states of the
     developed open-loop motion (`switch_on_points`), each run as long as the λ_max test's
@@ -338,7 +359,9 @@ def soft_pass_rate(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0, *, v_max,
     the smooth saturation and the fixed step `jaxflutter.design` differentiates, so that the
     rate moves smoothly with the design where every run fails (a diverging run's score falls
     with its time to the divergence bound). Not the λ_max verdict (`robust_lambda_max`): a
-    smooth stand-in for a design to climb."""
+    smooth stand-in for a design to climb. `plant`: a truth plant the controller designed on
+    `rom` acts on (`closed_loop`): the open loop, the switch-on states and the scores are its
+    own."""
     check_positive_integer("phases", phases)
     check_positive_integer("samples_per_period", samples_per_period)
     check_positive("v_max", v_max)
@@ -346,15 +369,17 @@ def soft_pass_rate(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0, *, v_max,
     samples = int(round(samples_per_period * (settle_periods + window_periods)))
     scores, outcome, duration = _soft_pass_rate(
         rom, *(jnp.asarray(float(v)) for v in (lam, yaw_deg, ca, v_max)), weights, phases,
-        float(settle_periods), float(window_periods), samples, open_loop, float(temperature))
+        float(settle_periods), float(window_periods), samples, open_loop, float(temperature),
+        plant)
     return SoftPassRate(float(jnp.mean(scores)), np.asarray(scores),
                         tuple(outcome_name(outcome)), float(duration))
 
 
 @eqx.filter_jit
 def _soft_pass_rate(rom, lam, yaw_deg, ca, v_max, weights, phases, settle_periods,
-                    window_periods, samples, open_loop, temperature):
-    _, period, x_on = switch_on_points(rom, lam, yaw_deg, ca, open_loop, phases)
+                    window_periods, samples, open_loop, temperature, plant):
+    truth = rom if plant is None else plant
+    _, period, x_on = switch_on_points(truth, lam, yaw_deg, ca, open_loop, phases)
     gain = _gain_or_none(rom, lam, yaw_deg, ca, weights)[0]
     duration = (settle_periods + window_periods) * period
 
@@ -362,8 +387,8 @@ def _soft_pass_rate(rom, lam, yaw_deg, ca, v_max, weights, phases, settle_period
         r = closed_loop(rom, gain, lam, yaw_deg, ca, v_max=v_max, weights=weights,
                         duration=duration, settle_window=window_periods * period,
                         samples=samples, open_loop=open_loop, smooth=True, x_on=x,
-                        fixed_step=True)
-        return (pass_score(rom, r, window_periods * period, v_max,
+                        fixed_step=True, plant=plant)
+        return (pass_score(truth, r, window_periods * period, v_max,
                            open_loop.divergence_bound, temperature), r.outcome)
 
     scores, outcome = jax.vmap(run)(x_on)
@@ -393,13 +418,15 @@ def design_space(panel: Panel, basis: ModalBasis, material: Piezoelectric,
                  initial_density=None, fibre_angle: float = 0.0,
                  reference: ControlWeights = ControlWeights(),
                  settings: LCOSettings = LCOSettings(),
-                 actuation_ramp: float = 0.0, switch_on_phases: int = 1) -> DesignSpace:
+                 actuation_ramp: float = 0.0, switch_on_phases: int = 1,
+                 plant_basis: ModalBasis | None = None) -> DesignSpace:
     """A `DesignSpace` with its switch-on states computed on the initial design
     (`initial_density`, default: 0.5 on every candidate) at every (λ, yaw); `actuation_ramp`
     q ≥ 0 of the actuation's density interpolation (`DesignSpace`). `switch_on_phases` k: each
     (λ, yaw) becomes k conditions switched on at k phases of its LCO (`switch_on_states`), so
     the objective is averaged over the switch-on phase (near λ_max whether the loop suppresses
-    can depend on it)."""
+    can depend on it). `plant_basis`: a truth plant's basis (`DesignSpace`); the switch-on
+    states are then its LCO's."""
     check_nonnegative("actuation_ramp", actuation_ramp)
     check_positive_integer("switch_on_phases", switch_on_phases)
     channel = np.asarray(actuator_channel, dtype=int)
@@ -424,10 +451,11 @@ def design_space(panel: Panel, basis: ModalBasis, material: Piezoelectric,
                         jnp.asarray(channel), sensors, basis, jnp.asarray(lams),
                         jnp.asarray(yaws), jnp.asarray(float(ca)),
                         jnp.zeros((lams.size, 2 * basis.right.shape[1])),
-                        float(material.v_max), n_act, reference, float(actuation_ramp))
+                        float(material.v_max), n_act, reference, float(actuation_ramp),
+                        plant_basis)
     density = (np.where(channel >= 0, 0.5, 0.0) if initial_density is None
                else np.asarray(initial_density, dtype=float))
-    rom = design_reduced_model(space, jnp.asarray(density))
+    rom = design_plant_model(space, jnp.asarray(density))
     x_on = switch_on_states(rom, *flight, float(ca), settings, switch_on_phases)
     return eqx.tree_at(lambda s: s.x_on, space, x_on)
 

@@ -71,6 +71,7 @@ from .design import (
     _mirror,
     closed_loop_objectives,
     design_panel_model,
+    design_plant_model,
     design_reduced_model,
 )
 from .rom import flutters
@@ -363,8 +364,8 @@ def refine_layout(space: DesignSpace, binary, lam: float,
             if ranking is None:
                 if gradient is None:
                     gradient = _ranking_gradient(space, weights, *first, settings)
-                rom = design_reduced_model(space, current)
-                _, _, x_on = switch_on_points(rom, lam, space.yaws[0], space.ca,
+                plant = design_plant_model(space, current)  # its LCO: the runs' start
+                _, _, x_on = switch_on_points(plant, lam, space.yaws[0], space.ca,
                                               settings.settings, settings.gradient_phases)
                 (value, ok), g = gradient(jnp.asarray(current, dtype=float), x_on,
                                           jnp.asarray(lam))

@@ -60,6 +60,35 @@ def test_gradients_match_central_differences(space):
     assert np.all(np.asarray(g_rho)[~space.candidates] == 0.0)  # non-candidates do nothing
 
 
+def test_objectives_on_a_truth_plant(space):
+    """`plant_basis`: the controller stays on the design basis, the runs and objectives are
+    the plant's. The design basis as its own plant gives the design model's objectives; a
+    6-AEM plant switches on from its own LCO (12 states) and measures on itself (AEMs 3 and 4
+    are y-antisymmetric, which this y-symmetric layout leaves at exactly zero: 6, not 4)."""
+    rho = jnp.where(jnp.asarray(space.candidates), 0.5, 0.0)
+    w0 = design.DesignWeights.from_control_weights(jf.ControlWeights(), 2)
+    kw = dict(duration=0.2, final_window=0.1, samples=80)
+    own = design.closed_loop_objectives(space, rho, w0, **kw)
+    twin = eqx.tree_at(lambda s: s.plant_basis, space, space.basis,
+                       is_leaf=lambda x: x is None)
+    same = design.closed_loop_objectives(twin, rho, w0, **kw)
+    for field in ("cost", "residual", "v_peak", "log_energy", "pass_score"):
+        np.testing.assert_allclose(getattr(same, field), getattr(own, field), rtol=1e-9,
+                                   err_msg=field)
+    six = jf.aeroelastic_modes(jf.assemble(space.panel), 6, 0.0)
+    short = jf.LCOSettings(duration=20.0, window=2.0, samples=256)  # the space's
+    truth = design.design_space(space.panel, space.basis, space.material,
+                                space.actuator_channel, space.sensors, space.lams, 0.0,
+                                space.ca, settings=short, plant_basis=six)
+    assert truth.x_on.shape == (1, 12)
+    plant = design.design_plant_model(truth, rho)
+    np.testing.assert_allclose(truth.x_on[0], design.switch_on_states(
+        plant, truth.lams, truth.yaws, float(truth.ca), short)[0], rtol=1e-9)
+    o = design.closed_loop_objectives(truth, rho, w0, **kw)
+    assert bool(o.success[0]) and np.isfinite(float(o.cost[0]))
+    assert abs(float(o.cost[0]) / float(own.cost[0]) - 1) > 1e-3  # another panel's runs
+
+
 def _run(ts, q, demanded):
     """A stand-in closed-loop run with one mode whose panel-wide deflection is q."""
     from types import SimpleNamespace
