@@ -85,18 +85,28 @@ class ControlWeights:
     λ = 1400 is flat (W/h < 0.01) after about 8 cycles; c_e = 1e4 converges faster still but
     makes the demanded voltage ten times larger and the suppression four times slower.
     These reasons are the design model's: on a truth plant with more AEMs the loop's rest
-    state spills over into the unmodelled modes (`jaxflutter.studies.spillover_study`)."""
+    state spills over into the unmodelled modes (`jaxflutter.studies.spillover_study`).
+    `mode_weights`: None, or one positive factor per mode r of the reduced model multiplying
+    its state weights ω̂_r (what `jaxflutter.design.optimize_gains` tunes;
+    `DesignWeights.to_control_weights`)."""
 
     c_q: float = 1.0
     c_r: float = 1e-4
     c_e: float = 1e3
     r_e_regularisation: float = 1e-9
     p0: float = 1.0
+    mode_weights: tuple[float, ...] | None = None
 
     def __post_init__(self):
         for name in ("c_q", "c_r", "c_e", "p0"):
             check_positive(name, getattr(self, name))
         check_nonnegative("r_e_regularisation", self.r_e_regularisation)
+        if self.mode_weights is not None:
+            weights = tuple(float(w) for w in np.ravel(np.asarray(self.mode_weights)))
+            if not weights:
+                raise ValueError("mode_weights: empty; give one factor per mode, or None")
+            check_positive("mode_weights", np.asarray(weights))
+            object.__setattr__(self, "mode_weights", weights)  # hashable: a static argument
 
 
 def _weights_fields(weights: ControlWeights) -> tuple:
@@ -109,6 +119,11 @@ def _weights_fields(weights: ControlWeights) -> tuple:
 def lqr_weights(rom: ReducedModel, weights: ControlWeights = ControlWeights()):
     """(Q, R) of eq. 38 in the reduced model's units (module docstring)."""
     w = rom.basis.frequencies_rad_s / rom.omega0
+    if weights.mode_weights is not None:
+        if len(weights.mode_weights) != w.shape[0]:
+            raise ValueError(f"mode_weights: {len(weights.mode_weights)} factors for a reduced "
+                             f"model of {w.shape[0]} modes")
+        w = w * jnp.asarray(weights.mode_weights)
     Q = weights.c_q * jnp.diag(jnp.concatenate([w, w]))
     R = weights.c_r * jnp.eye(rom.actuation.shape[1])
     return Q, R

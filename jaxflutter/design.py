@@ -109,8 +109,20 @@ class DesignWeights(eqx.Module):
     @classmethod
     def from_control_weights(cls, weights: ControlWeights, n_modes: int) -> DesignWeights:
         """The `ControlWeights` c_R/c_Q and c_e with unit per-mode weights."""
-        return cls(jnp.log(jnp.asarray(weights.c_r / weights.c_q)), jnp.zeros(n_modes),
+        modes = (jnp.zeros(n_modes) if weights.mode_weights is None
+                 else jnp.log(jnp.asarray(weights.mode_weights)))
+        return cls(jnp.log(jnp.asarray(weights.c_r / weights.c_q)), modes,
                    jnp.log(jnp.asarray(weights.c_e)))
+
+    def to_control_weights(self, reference: ControlWeights = ControlWeights()
+                           ) -> ControlWeights:
+        """The same controller as `ControlWeights` (c_Q = 1, per-mode `mode_weights`), for
+        `jaxflutter.control` (e.g. `robust_lambda_max`); ε and p0 from `reference`."""
+        return ControlWeights(c_q=1.0, c_r=float(jnp.exp(self.log_c_r)),
+                              c_e=float(jnp.exp(self.log_c_e)),
+                              r_e_regularisation=reference.r_e_regularisation,
+                              p0=reference.p0,
+                              mode_weights=tuple(np.exp(np.asarray(self.log_mode_weights))))
 
 
 class DesignSpace(eqx.Module):
@@ -504,7 +516,8 @@ class OptimizeSettings:
     layout); the loss is `cost_weight` × the mean normalised cost Σ J_m/J_m(initial) /m +
     `residual_weight` × the mean residual RMS w/h + `voltage_weight` × the mean peak voltage /
     V_max + `log_energy_weight` × the mean log energy (`Objectives`; the suppression-speed
-    objective, see the module docstring);
+    objective, see the module docstring) − `pass_rate_weight` × the mean `pass_score` (the soft
+    pass rate over the conditions; with it alone a run that diverges is scored, not a NaN);
     `duration`, `final_window` (τ) and `samples` of each closed-loop run; `settings` the solver
     tolerances (`LCOSettings.rtol`, `atol`, `max_steps`); `ramp_continuation`: grow the RAMP q
     of the actuation linearly from 0 at the first step to the space's `actuation_ramp` at the
@@ -521,6 +534,7 @@ class OptimizeSettings:
     residual_weight: float = 1.0
     voltage_weight: float = 0.0
     log_energy_weight: float = 0.0
+    pass_rate_weight: float = 0.0
     duration: float = 2.0
     final_window: float = 0.5
     samples: int = 800
@@ -532,7 +546,8 @@ class OptimizeSettings:
     def __post_init__(self):
         check_positive_integer("steps", self.steps)
         check_positive("learning_rate", self.learning_rate)
-        weights = ("cost_weight", "residual_weight", "voltage_weight", "log_energy_weight")
+        weights = ("cost_weight", "residual_weight", "voltage_weight", "log_energy_weight",
+                   "pass_rate_weight")
         for name in ("penalty", *weights):
             check_nonnegative(name, getattr(self, name))
         if not any(getattr(self, name) > 0 for name in weights):
@@ -593,11 +608,14 @@ class OptimizationResult:
 def _loss_function(space: DesignSpace, settings: OptimizeSettings, density0, weights0):
     """loss(density, weights, penalty_weight, actuation_ramp) → (scalar, (mean cost ratio,
     mean residual, mean log energy)), the cost normalised by that of the initial design
-    (`density0`, `weights0`, the space's own ramp), whose closed loop must succeed."""
+    (`density0`, `weights0`, the space's own ramp), whose closed loop must succeed unless the
+    soft pass rate is the only objective."""
     reference = closed_loop_objectives(space, density0, weights0, duration=settings.duration,
                                        final_window=settings.final_window,
                                        samples=settings.samples, settings=settings.settings)
-    if not bool(jnp.all(reference.success)):
+    finished_only = any(getattr(settings, name) > 0 for name in (
+        "cost_weight", "residual_weight", "voltage_weight", "log_energy_weight"))
+    if finished_only and not bool(jnp.all(reference.success)):
         raise ValueError("the initial design's closed loop fails; change the conditions or "
                          "the settings")
     reference_cost = reference.cost
@@ -609,13 +627,16 @@ def _loss_function(space: DesignSpace, settings: OptimizeSettings, density0, wei
         cost = jnp.mean(o.cost / reference_cost)
         residual = jnp.mean(o.residual)
         log_energy = jnp.mean(o.log_energy)
-        value = (settings.cost_weight * cost + settings.residual_weight * residual
-                 + settings.voltage_weight * jnp.mean(o.v_peak) / space.v_max
-                 + settings.log_energy_weight * log_energy)
+        terms = ((settings.cost_weight, cost), (settings.residual_weight, residual),
+                 (settings.voltage_weight, jnp.mean(o.v_peak) / space.v_max),
+                 (settings.log_energy_weight, log_energy))
+        value = sum(weight * term for weight, term in terms if weight > 0)
+        if any(weight > 0 for weight, _ in terms):  # measures of a finished run
+            value = jnp.where(jnp.all(o.success), value, jnp.nan)
+        value = value - settings.pass_rate_weight * jnp.mean(o.pass_score)
         cand = jnp.asarray(space.candidates)
         binary = jnp.sum(jnp.where(cand, density * (1 - density), 0.0))
         value = value + beta * binary / jnp.maximum(jnp.sum(jnp.where(cand, density, 0.0)), 1.0)
-        value = jnp.where(jnp.all(o.success), value, jnp.nan)
         return value, (cost, residual, log_energy)
 
     return loss

@@ -89,6 +89,32 @@ def test_objectives_on_a_truth_plant(space):
     assert abs(float(o.cost[0]) / float(own.cost[0]) - 1) > 1e-3  # another panel's runs
 
 
+def test_control_weights_carry_the_design_weights(space):
+    """`DesignWeights.to_control_weights`: the same LQR gain through `jaxflutter.control`
+    (per-mode `mode_weights`) as the design's, and back; a soft-pass-rate-only loss is minus
+    the mean pass score, scored even where a run fails."""
+    rho = jnp.where(jnp.asarray(space.candidates), 0.5, 0.0)
+    rom = design.design_reduced_model(space, rho)
+    tuned = design.DesignWeights(jnp.log(3e-4), jnp.log(jnp.array([2.0, 0.5])), jnp.log(500.0))
+    weights = tuned.to_control_weights(space.reference)
+    np.testing.assert_allclose(jf.controller_gain(rom, 1000.0, 0.0, 0.01, weights),
+                               design.design_gain(rom, tuned, 1000.0, 0.0, 0.01), rtol=1e-10)
+    back = design.DesignWeights.from_control_weights(weights, 2)
+    for field in ("log_c_r", "log_mode_weights", "log_c_e"):
+        np.testing.assert_allclose(getattr(back, field), getattr(tuned, field), rtol=1e-12)
+    with pytest.raises(ValueError, match="mode_weights: 3 factors for a reduced model of 2"):
+        jf.controller_gain(rom, 1000.0, 0.0, 0.01, jf.ControlWeights(mode_weights=(1, 1, 1)))
+    with pytest.raises(ValueError, match="mode_weights"):
+        jf.ControlWeights(mode_weights=(1.0, -1.0))
+    w0 = design.DesignWeights.from_control_weights(jf.ControlWeights(), 2)
+    kw = dict(duration=0.3, final_window=0.1, samples=120)
+    only = design.OptimizeSettings(cost_weight=0.0, residual_weight=0.0, pass_rate_weight=2.0,
+                                   **kw)
+    value, _ = design._loss_function(space, only, rho, w0)(rho, w0, 0.0, 0.0)
+    o = design.closed_loop_objectives(space, rho, w0, **kw)
+    np.testing.assert_allclose(float(value), -2.0 * float(jnp.mean(o.pass_score)), rtol=1e-12)
+
+
 def _run(ts, q, demanded):
     """A stand-in closed-loop run with one mode whose panel-wide deflection is q."""
     from types import SimpleNamespace
