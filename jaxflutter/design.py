@@ -23,8 +23,12 @@ design variables are
 smooth saturation V_max tanh(U/V_max)): the LQR-type cost ∫ (XᵀQ₀X + UᵀR₀U) dτ over the horizon
 with the *reference* weights Q₀ = diag(ω̂, ω̂), R₀ = c_R,ref I (so changing the weights changes
 the controller, not the yardstick), the residual amplitude (RMS of w/h over the final window),
-the peak applied voltage (a smooth maximum, the 16-norm over samples and channels), and the
-mean log energy ⟨ln(E(τ)/E(0) + ε)⟩ over the horizon, E = XᵀQ₀X, ε = `ENERGY_FLOOR`.
+the peak applied voltage (a smooth maximum, the 16-norm over samples and channels), the
+mean log energy ⟨ln(E(τ)/E(0) + ε)⟩ over the horizon, E = XᵀQ₀X, ε = `ENERGY_FLOOR`, and the
+pass score (`pass_score`: the λ_max rule's margin through a sigmoid; its mean over switch-on
+phases is the soft pass rate, `soft_pass_rate`). With a truth plant (`DesignSpace.plant_basis`)
+the controller is designed on the fixed basis and every run and objective is the plant's: the
+design model alone does not see the loop's spillover into the modes it leaves out.
 
 **Why the log energy.** λ_max is decided by *how fast* the saturated loop suppresses the LCO,
 judged after a fixed settle time. The LQR cost is dominated by the first, saturated periods,
@@ -364,10 +368,10 @@ def soft_pass_rate(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0, *, v_max,
                    open_loop: LCOSettings = LCOSettings(),
                    temperature: float = PASS_TEMPERATURE,
                    plant: ReducedModel | None = None) -> SoftPassRate:
-    """A smooth pass rate of the λ_max test at `lam` (issue 21's second candidate objective):
-    the mean of `pass_score` over the closed loop switched on at `phases` states of the
-    developed open-loop motion (`switch_on_points`), each run as long as the λ_max test's
-    (`settle_periods` + `window_periods` periods) with the LQR gain at `lam` and the weights,
+    """A smooth pass rate of the λ_max test at `lam`: the mean of `pass_score` over the closed
+    loop switched on at `phases` states of the developed open-loop motion
+    (`switch_on_points`), each run as long as the λ_max test's (`settle_periods` +
+    `window_periods` periods) with the LQR gain at `lam` and the weights,
     the smooth saturation and the fixed step `jaxflutter.design` differentiates, so that the
     rate moves smoothly with the design where every run fails (a diverging run's score falls
     with its time to the divergence bound). Not the λ_max verdict (`robust_lambda_max`): a
