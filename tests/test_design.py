@@ -561,7 +561,8 @@ def test_objective_correlation_ranks_layouts_and_resumes(space, tmp_path, monkey
         return type("R", (), {"lambda_max": 2.0 * lambda_cr + len(runs)})()
 
     monkeypatch.setattr(_objectives, "robust_lambda_max", stand_in)
-    objectives = {"lambda_cr": lambda rom, lcr: lcr, "minus": lambda rom, lcr: -lcr}
+    objectives = {"lambda_cr": lambda rom, lcr, plant: lcr,
+                  "minus": lambda rom, lcr, plant: -lcr}
     path = tmp_path / "corr.json"
     r = jf.studies.objective_correlation(space, layouts, objectives, checkpoint=path,
                                          progress=False)
@@ -575,3 +576,13 @@ def test_objective_correlation_ranks_layouts_and_resumes(space, tmp_path, monkey
     again = jf.studies.objective_correlation(space, layouts, objectives, checkpoint=path,
                                              progress=False)
     assert len(runs) == 5 and again.to_dict() == r.to_dict()
+    # With a truth plant, λ_max is judged on the layout's plant and the objectives get it.
+    seen = []
+    monkeypatch.setattr(_objectives, "robust_lambda_max", lambda rom, lcr, **kwargs: (
+        seen.append(kwargs.get("plant")) or type("R", (), {"lambda_max": lcr})()))
+    twin = eqx.tree_at(lambda s: s.plant_basis, space, space.basis, is_leaf=lambda x: x is None)
+    given = {"with_plant": lambda rom, lcr, plant: lcr + plant.size}
+    truth = jf.studies.objective_correlation(twin, layouts[:3], given, progress=False)
+    assert truth.values["with_plant"] == [lcr + 2 for lcr in truth.lambda_cr]
+    assert truth.settings["plant_modes"] == 2
+    assert len(seen) == 3 and all(p is not None and p.size == 2 for p in seen)
