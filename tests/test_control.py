@@ -377,7 +377,7 @@ def test_robust_lambda_max_is_stable(controlled_rom):
     spacing and when λ_cr is perturbed by 1e-9 relative (measured: 2915.88, 2910.20 (−0.19 %);
     with the threshold rule alone it was 1016.44 and 1048.68, +3.2 %). The two variants are
     searched from 0.8 × the default's λ_max with 12-point sweeps (the same growth and rtol):
-    their first failure is bracketed as finely, at a third of the default search's runs; below
+    their first failure is bracketed as finely, at two thirds of the default search's runs; below
     that start the default's record passes everywhere."""
     rom = controlled_rom
     lam_cr = jf.critical_pressure(rom, 0.0, CA)

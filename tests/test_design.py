@@ -92,7 +92,7 @@ def test_objectives_on_a_truth_plant(space):
 def test_control_weights_carry_the_design_weights(space):
     """`DesignWeights.to_control_weights`: the same LQR gain through `jaxflutter.control`
     (per-mode `mode_weights`) as the design's, and back; a soft-pass-rate-only loss is minus
-    the mean pass score, scored even where a run fails."""
+    the mean pass score."""
     rho = jnp.where(jnp.asarray(space.candidates), 0.5, 0.0)
     rom = design.design_reduced_model(space, rho)
     tuned = design.DesignWeights(jnp.log(3e-4), jnp.log(jnp.array([2.0, 0.5])), jnp.log(500.0))
