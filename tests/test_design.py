@@ -526,6 +526,7 @@ def test_optimizers_run_projected_descent_and_resume(space, tmp_path, monkeypatc
     ({"steps": 0}, "steps"), ({"learning_rate": float("nan")}, "learning_rate"),
     ({"learning_rate": -1.0}, "learning_rate"), ({"penalty": -1.0}, "penalty"),
     ({"log_energy_weight": -1.0}, "log_energy_weight"),
+    ({"pass_rate_weight": -1.0}, "pass_rate_weight"),
     ({"cost_weight": 0.0, "residual_weight": 0.0}, "must be positive")])
 def test_bad_settings(kwargs, field):
     with pytest.raises(ValueError, match=field):
