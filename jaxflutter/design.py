@@ -220,24 +220,27 @@ def design_reduced_model(space: DesignSpace, density, actuation_ramp=None) -> Re
     """The patched panel at `density` (actuators) plus the fixed sensors, projected on the
     fixed basis, with its actuation and sensing. Differentiable in `density`. `actuation_ramp`
     overrides `space.actuation_ramp` (it may be traced: a continuation schedule)."""
-    return _projected(space, density, space.basis, actuation_ramp)
+    return _projected(space, density, (space.basis,), actuation_ramp)[0]
 
 
 def design_plant_model(space: DesignSpace, density, actuation_ramp=None) -> ReducedModel:
     """The panel the controller acts on: as `design_reduced_model`, on the space's
     `plant_basis` (the design model itself where it has none)."""
     basis = space.basis if space.plant_basis is None else space.plant_basis
-    return _projected(space, density, basis, actuation_ramp)
+    return _projected(space, density, (basis,), actuation_ramp)[0]
 
 
-def _projected(space: DesignSpace, density, basis: ModalBasis, actuation_ramp):
+def _projected(space: DesignSpace, density, bases, actuation_ramp) -> list[ReducedModel]:
+    """The patched panel at `density`, assembled once, projected on each of `bases`."""
     actuators = actuator_layout(space, density)
     model = design_panel_model(space, density)
     q = space.actuation_ramp if actuation_ramp is None else actuation_ramp
     authority = eqx.tree_at(lambda a: a.density, actuators,
                             actuators.density / (1.0 + q * (1.0 - actuators.density)))
-    return reduced_model(model, basis, actuator_coupling=actuator_coupling(model, authority),
-                         sensor_coupling=sensor_coupling(model, space.sensors))
+    actuation = actuator_coupling(model, authority)
+    sensing = sensor_coupling(model, space.sensors)
+    return [reduced_model(model, basis, actuator_coupling=actuation, sensor_coupling=sensing)
+            for basis in bases]
 
 
 def design_gain(rom: ReducedModel, weights: DesignWeights, lam, yaw_deg, ca):
@@ -321,9 +324,11 @@ def closed_loop_objectives(space: DesignSpace, density, weights: DesignWeights, 
     the stored switch-on states, with the smooth saturation (`actuation_ramp` as in
     `design_reduced_model`), on the space's truth plant where it has one (`plant_basis`: the
     objectives are then the plant's, Q₀ from its frequencies)."""
-    rom = design_reduced_model(space, density, actuation_ramp)
-    truth = None if space.plant_basis is None else design_plant_model(space, density,
-                                                                      actuation_ramp)
+    if space.plant_basis is None:
+        rom, truth = design_reduced_model(space, density, actuation_ramp), None
+    else:  # one assembly of the patched panel for both
+        rom, truth = _projected(space, density, (space.basis, space.plant_basis),
+                                actuation_ramp)
     measured = rom if truth is None else truth
     ref = space.reference
     Q0, _ = lqr_weights(measured, ControlWeights(c_q=1.0, c_r=ref.c_r))
@@ -510,6 +515,10 @@ def linear_continuation(final: float, steps: int) -> optax.Schedule:
     return schedule
 
 
+#: The loss weights of measures that need a finished run (a failed run makes the loss NaN).
+FINISHED_RUN_WEIGHTS = ("cost_weight", "residual_weight", "voltage_weight", "log_energy_weight")
+
+
 @dataclasses.dataclass(frozen=True)
 class OptimizeSettings:
     """Gradient descent on the closed-loop objectives (the optimiser: `optimize_layout`'s
@@ -550,8 +559,7 @@ class OptimizeSettings:
     def __post_init__(self):
         check_positive_integer("steps", self.steps)
         check_positive("learning_rate", self.learning_rate)
-        weights = ("cost_weight", "residual_weight", "voltage_weight", "log_energy_weight",
-                   "pass_rate_weight")
+        weights = (*FINISHED_RUN_WEIGHTS, "pass_rate_weight")
         for name in ("penalty", *weights):
             check_nonnegative(name, getattr(self, name))
         if not any(getattr(self, name) > 0 for name in weights):
@@ -617,8 +625,7 @@ def _loss_function(space: DesignSpace, settings: OptimizeSettings, density0, wei
     reference = closed_loop_objectives(space, density0, weights0, duration=settings.duration,
                                        final_window=settings.final_window,
                                        samples=settings.samples, settings=settings.settings)
-    finished_only = any(getattr(settings, name) > 0 for name in (
-        "cost_weight", "residual_weight", "voltage_weight", "log_energy_weight"))
+    finished_only = any(getattr(settings, name) > 0 for name in FINISHED_RUN_WEIGHTS)
     if finished_only and not bool(jnp.all(reference.success)):
         raise ValueError("the initial design's closed loop fails; change the conditions or "
                          "the settings")
@@ -635,7 +642,7 @@ def _loss_function(space: DesignSpace, settings: OptimizeSettings, density0, wei
                  (settings.voltage_weight, jnp.mean(o.v_peak) / space.v_max),
                  (settings.log_energy_weight, log_energy))
         value = sum(weight * term for weight, term in terms if weight > 0)
-        if any(weight > 0 for weight, _ in terms):  # measures of a finished run
+        if finished_only:  # measures of a finished run
             value = jnp.where(jnp.all(o.success), value, jnp.nan)
         value = value - settings.pass_rate_weight * jnp.mean(o.pass_score)
         cand = jnp.asarray(space.candidates)

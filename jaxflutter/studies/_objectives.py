@@ -84,8 +84,7 @@ def objective_correlation(space: DesignSpace, densities,
         try:
             row["lambda_max"] = robust_lambda_max(
                 rom, lambda_cr, v_max=space.v_max, yaw_deg=yaw, ca=ca, weights=space.reference,
-                phases=phases, points=points, growth=growth, rtol=rtol,
-                **({} if plant is None else {"plant": plant})).lambda_max
+                phases=phases, points=points, growth=growth, rtol=rtol, plant=plant).lambda_max
         except LambdaMaxNotFound as err:
             row["lambda_max"], row["error"] = None, str(err)
         rows.append(row)
