@@ -54,6 +54,7 @@ from .design import (  # noqa: E402
     design_plant_model as design_plant_model,
     design_space as design_space,
     linear_continuation as linear_continuation,
+    optimize_design as optimize_design,
     optimize_gains as optimize_gains,
     optimize_layout as optimize_layout,
     soft_pass_rate as soft_pass_rate,

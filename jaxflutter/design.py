@@ -778,7 +778,29 @@ def optimize_layout(space: DesignSpace, area_fraction: float,
     the optax transformation making the updates (default: `optax.adam(settings.learning_rate)`).
     `checkpoint`: a file written (atomically) after every step; a rerun with the same inputs
     resumes from it, a file of another run is an error and a corrupt one is discarded with a
-    warning."""
+    warning. The controller weights stay at `weights` (default: the space's reference);
+    `optimize_design` tunes them with the layout."""
+    return _optimize_layout(space, area_fraction, settings, weights, initial, symmetric,
+                            checkpoint, progress, optimizer, tune_gains=False)
+
+
+def optimize_design(space: DesignSpace, area_fraction: float,
+                    settings: OptimizeSettings = OptimizeSettings(), *,
+                    weights: DesignWeights | None = None, initial=None, symmetric: bool = False,
+                    checkpoint=None, progress: bool = True,
+                    optimizer: optax.GradientTransformation | None = None
+                    ) -> OptimizationResult:
+    """Layout and gains together: the densities (as `optimize_layout`, with its budget,
+    projection and continuation) and the controller weights (as `optimize_gains`: log c_R,
+    per-mode weights, log c_e, starting from `weights`) descend on one loss, with one
+    optimiser over both (`optimizer` gets the pytree (densities, `DesignWeights`); use
+    `optax.multi_transform` for separate rates). Arguments as `optimize_layout`."""
+    return _optimize_layout(space, area_fraction, settings, weights, initial, symmetric,
+                            checkpoint, progress, optimizer, tune_gains=True)
+
+
+def _optimize_layout(space, area_fraction, settings, weights, initial, symmetric, checkpoint,
+                     progress, optimizer, tune_gains: bool) -> OptimizationResult:
     budget = _check_budget(space, area_fraction)
     if symmetric and space.sensors.mesh[1] % 2 == 0 and budget % 2:
         raise ValueError(f"area budget: a mirror-symmetric layout needs an even number of "
@@ -789,22 +811,35 @@ def optimize_layout(space: DesignSpace, area_fraction: float,
     mask = jnp.asarray(space.candidates)
     mirror = _mirror(space)
 
-    def project(rho):
+    def project_density(rho):
         if symmetric:
             rho = 0.5 * (rho + rho[mirror])
         return project_to_budget(rho, float(budget), mask)
 
     rho0 = (jnp.where(mask, budget / float(space.candidates.sum()), 0.0) if initial is None
-            else project(jnp.asarray(initial, dtype=float)))
+            else project_density(jnp.asarray(initial, dtype=float)))
     loss = _loss_function(space, settings, rho0, weights)
-    grad = jax.jit(jax.value_and_grad(lambda rho, beta, q: loss(rho, weights, beta, q),
-                                      has_aux=True))
+    if tune_gains:
+        params = (rho0, weights)
+        grad = jax.jit(jax.value_and_grad(lambda p, beta, q: loss(p[0], p[1], beta, q),
+                                          has_aux=True))
+
+        def project(p):
+            return project_density(p[0]), p[1]
+    else:
+        params, project = rho0, project_density
+        grad = jax.jit(jax.value_and_grad(lambda rho, beta, q: loss(rho, weights, beta, q),
+                                          has_aux=True))
     key = _checkpoint_key(space, settings, {
-        "area": float(area_fraction), "symmetric": symmetric, "kind": "layout",
-        "initial": np.asarray(rho0).tolist(),
-        "optimizer": _optimizer_key(optimizer, settings, rho0)})
-    rho, history, stopped = _descend(grad, rho0, project, settings, checkpoint, key, progress,
-                                     "optimize layout", space.actuation_ramp, optimizer)
+        "area": float(area_fraction), "symmetric": symmetric,
+        "kind": "design" if tune_gains else "layout", "initial": np.asarray(rho0).tolist(),
+        "weights": [np.asarray(w).tolist() for w in jax.tree_util.tree_leaves(weights)],
+        "optimizer": _optimizer_key(optimizer, settings, params)})
+    params, history, stopped = _descend(grad, params, project, settings, checkpoint, key,
+                                        progress, "optimize design" if tune_gains
+                                        else "optimize layout", space.actuation_ramp,
+                                        optimizer)
+    rho, weights = params if tune_gains else (params, weights)
     return OptimizationResult(np.asarray(rho), binary_layout(space, rho, budget, symmetric),
                               weights, history, stopped, budget)
 

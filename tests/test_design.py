@@ -481,11 +481,12 @@ def test_checkpoint_is_atomic_and_a_damaged_one_is_discarded(tmp_path):
 
 @pytest.mark.slow
 def test_optimizers_run_projected_descent_and_resume(space, tmp_path, monkeypatch):
-    """`optimize_layout` and `optimize_gains` with an optax optimiser, on a stand-in loss (a
-    quadratic bowl, for speed: the closed-loop loss's gradients are tested above). Gradient
-    descent at step 1/2 on |ρ − t|² lands on t in one step, so the projected descent gives the
-    budget projection Π(t) of the target; a rerun resumes from the checkpoint (Adam's state
-    with it) to the same result; a run with another optimiser refuses that checkpoint."""
+    """`optimize_layout`, `optimize_gains` and `optimize_design` with an optax optimiser, on a
+    stand-in loss (a quadratic bowl, for speed: the closed-loop loss's gradients are tested
+    above). Gradient descent at step 1/2 on |ρ − t|² lands on t in one step, so the projected
+    descent gives the budget projection Π(t) of the target, and the joint descent gives both
+    targets at once; a rerun resumes from the checkpoint (Adam's state with it) to the same
+    result; a run with another optimiser, or of another kind, refuses that checkpoint."""
     rng = np.random.default_rng(3)
     target = jnp.asarray(rng.uniform(-0.5, 1.5, 36))
     w_target = design.DesignWeights(jnp.asarray(2.0), jnp.array([0.5, -1.0]), jnp.asarray(-3.0))
@@ -508,10 +509,17 @@ def test_optimizers_run_projected_descent_and_resume(space, tmp_path, monkeypatc
     gains = design.optimize_gains(space, sgd.density, settings, optimizer=optax.sgd(0.5),
                                   progress=False)
     assert bool(eqx.tree_equal(gains.weights, w_target, rtol=1e-12, atol=1e-12))
+    both = design.optimize_design(space, 6 / 36, settings, optimizer=optax.sgd(0.5),
+                                  progress=False)
+    np.testing.assert_allclose(both.density, sgd.density, atol=1e-12)
+    np.testing.assert_array_equal(both.binary, sgd.binary)
+    assert bool(eqx.tree_equal(both.weights, w_target, rtol=1e-12, atol=1e-12))
     for run, path in ((lambda **k: design.optimize_layout(space, 6 / 36, settings, **k),
                        tmp_path / "layout.ckpt"),
                       (lambda **k: design.optimize_gains(space, sgd.density, settings, **k),
-                       tmp_path / "gains.ckpt")):
+                       tmp_path / "gains.ckpt"),
+                      (lambda **k: design.optimize_design(space, 6 / 36, settings, **k),
+                       tmp_path / "design.ckpt")):
         direct = run(progress=False)
         first = run(checkpoint=path, progress=False)
         again = run(checkpoint=path, progress=False)  # resumed: nothing left to do
@@ -520,6 +528,9 @@ def test_optimizers_run_projected_descent_and_resume(space, tmp_path, monkeypatc
             assert bool(eqx.tree_equal(r.weights, direct.weights)) and r.history == direct.history
         with pytest.raises(ValueError, match="another design run"):
             run(checkpoint=path, progress=False, optimizer=optax.sgd(0.05))
+    with pytest.raises(ValueError, match="another design run"):  # a layout-only run's
+        design.optimize_design(space, 6 / 36, settings, checkpoint=tmp_path / "layout.ckpt",
+                               progress=False)
 
 
 @pytest.mark.parametrize("kwargs, field", [
