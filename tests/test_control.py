@@ -482,7 +482,9 @@ def test_spillover_study_linearises_the_loop_on_design_model_and_truth_plant(con
     """`spillover_study`: the rest growth on the design model (stabilised: negative) and on a
     6-AEM truth plant of the same patched panel, each the leading real part of
     `closed_loop_spectrum`; the 2-AEM controller with the default weights destabilises the
-    rest state of the 6-AEM plant at 1.2 λ_cr (measured +19.7 per τ at λ = 700)."""
+    rest state of the 6-AEM plant at 1.2 λ_cr (measured +20.5 per τ at λ = 704); with exact
+    state feedback instead of the filter, A − B K on the design model and the gain fed the
+    plant's first two coordinates on the truth plant."""
     from jaxflutter.piezo import actuator_coupling, sensor_coupling
 
     case, layout, model = patched
@@ -506,8 +508,24 @@ def test_spillover_study_linearises_the_loop_on_design_model_and_truth_plant(con
         controlled_rom.linear_state_matrix(lam, 0.0, CA))).imag).max()
     np.testing.assert_allclose(study.design_band[0], band, rtol=1e-9)
     assert study.rest_frequency["aem:6"][0] > 1.2 * band
+    # Exact state feedback: A − B K on the design model; on the plant, the gain fed the
+    # plant's first two coordinates, which are the design model's own AEMs.
+    A = np.asarray(controlled_rom.linear_state_matrix(lam, 0.0, CA))
+    B = np.asarray(controlled_rom.input_matrix())
+    np.testing.assert_allclose(study.state_feedback_growth["aem:2"][0],
+                               np.linalg.eigvals(A - B @ np.asarray(gain)).real.max(),
+                               rtol=1e-9)
+    picked = np.zeros((2, 6))
+    picked[[0, 1], [0, 1]] = 1.0
+    direct = np.linalg.eigvals(np.asarray(truth.linear_state_matrix(lam, 0.0, CA))
+                               - np.asarray(truth.input_matrix()) @ np.asarray(gain)
+                               @ np.kron(np.eye(2), picked)).real.max()
+    np.testing.assert_allclose(study.state_feedback_growth["aem:6"][0], direct, rtol=1e-7)
     record = json.loads(json.dumps(study.to_dict()))
     assert record["limits"] == {"aem:2": 2.0, "aem:6": None}
+    # Here the filter is what fails first: fed the exact state, the loop holds at 1.2 λ_cr
+    # (measured −1.01 per τ) and fails only at 2 λ_cr (+6.55).
+    assert record["state_feedback_limits"] == {"aem:2": 2.0, "aem:6": 1.2}
     with pytest.raises(ValueError, match="fractions"):
         jf.studies.spillover_study(case, patched=prebuilt, lambda_cr=lam_cr, fractions=(0.0,))
 

@@ -179,8 +179,12 @@ class SpilloverStudy:
     return to rest there. `rest_frequency[basis]`: |Im s| of that leading eigenvalue (rad per
     unit τ), beside `design_band`: the highest open-loop frequency of the design model at each
     λ — a leading eigenvalue far above it belongs to a mode the design model does not hold
-    (spillover onto the truncated modes). `basis` the design basis; `plants` the truth
-    plants' bases."""
+    (spillover onto the truncated modes). `state_feedback_growth[basis]`: the same with the
+    LQR gain fed the exact projection of the plant's state on the design basis (no filter;
+    q_design = (Φ_Lᵀ M_b Φ_R)⁻¹ Φ_Lᵀ M_b Φ_plant q with the design basis's vectors): where it
+    is positive the truncated model itself, not the estimator, limits the loop (the gain
+    drives modes the design model does not hold, and they couple back). `basis` the design
+    basis; `plants` the truth plants' bases."""
 
     case: str
     basis: str
@@ -192,12 +196,15 @@ class SpilloverStudy:
     inputs: dict
     rest_frequency: dict = dataclasses.field(default_factory=dict)
     design_band: tuple[float, ...] = ()
+    state_feedback_growth: dict = dataclasses.field(default_factory=dict)
 
-    def limit(self, plant: str) -> float | None:
+    def limit(self, plant: str, state_feedback: bool = False) -> float | None:
         """The largest fraction, from the first, up to which the rest state is stable on
-        `plant` (the basis, or the design `basis`); None if it is not stable at the first."""
+        `plant` (the basis, or the design `basis`), with the filter or (`state_feedback`)
+        with the exact projected state; None if it is not stable at the first."""
         last = None
-        for fraction, growth in zip(self.fractions, self.rest_growth[plant]):
+        growths = (self.state_feedback_growth if state_feedback else self.rest_growth)[plant]
+        for fraction, growth in zip(self.fractions, growths):
             if not growth < 0:
                 break
             last = fraction
@@ -210,6 +217,10 @@ class SpilloverStudy:
                 "rest_frequency": {k: list(v) for k, v in self.rest_frequency.items()},
                 "design_band": list(self.design_band),
                 "limits": {k: self.limit(k) for k in self.rest_growth},
+                "state_feedback_growth": {k: list(v)
+                                          for k, v in self.state_feedback_growth.items()},
+                "state_feedback_limits": {k: self.limit(k, True)
+                                          for k in self.state_feedback_growth},
                 "weights": dataclasses.asdict(self.weights), "inputs": self.inputs}
 
 
@@ -221,7 +232,8 @@ def spillover_study(case: Case, layout: PatchLayout | None = None, *, actuator: 
                     lambda_cr: float | None = None) -> SpilloverStudy:
     """Spillover of the controller designed on `case`'s basis (LQR at each λ, the steady
     Kalman gain): the growth rate of its loop linearised about rest on the design model and
-    on truth plants in the bases `plants` of the same patched panel (`SpilloverStudy`)."""
+    on truth plants in the bases `plants` of the same patched panel, with the filter and with
+    exact state feedback (`SpilloverStudy`)."""
     if not fractions or any(not f > 0 for f in fractions):
         raise ValueError(f"fractions must be positive, got {fractions!r}")
     patched, lambda_cr = _patched(case, layout, actuator, patched, lambda_cr)
@@ -229,20 +241,44 @@ def spillover_study(case: Case, layout: PatchLayout | None = None, *, actuator: 
     truth = {basis: patched.reduced_model(basis, yaw) for basis in plants}
     growth = {key: [] for key in (case.basis, *plants)}
     frequency = {key: [] for key in growth}
+    state_growth = {key: [] for key in growth}
+    rom = patched.rom
+    # The plant's state projected on the design coordinates (identity on the design model).
+    design_of = {key: np.linalg.solve(
+        np.asarray(patched.model.project("mass", rom.basis.left, rom.basis.right)),
+        np.asarray(patched.model.project("mass", rom.basis.left, plant.basis.right)))
+        for key, plant in truth.items()}
+    design_of[case.basis] = np.eye(rom.size)
     band = []
     for fraction in fractions:
         lam = fraction * lambda_cr
         open_loop = np.linalg.eigvals(np.asarray(patched.rom.linear_state_matrix(lam, yaw, ca)))
         band.append(float(np.max(np.abs(open_loop.imag))))
         try:
-            gain = controller_gain(patched.rom, lam, yaw, ca, weights)
-            leading = [complex(closed_loop_spectrum(patched.rom, gain, lam, yaw, ca,
-                                                    weights=weights, plant=truth.get(key))[0])
-                       for key in growth]
-        except ValueError:  # no stabilising LQR (or Kalman) gain on the design model
-            leading = [complex(np.nan, np.nan)] * len(growth)
-        for key, s in zip(growth, leading):
+            gain = controller_gain(rom, lam, yaw, ca, weights)
+        except ValueError:  # no stabilising LQR gain on the design model
+            gain = None
+        for key in growth:
+            plant = truth.get(key, rom)
+            s = complex(np.nan, np.nan)
+            if gain is not None:
+                try:
+                    s = complex(closed_loop_spectrum(rom, gain, lam, yaw, ca, weights=weights,
+                                                     plant=truth.get(key))[0])
+                except ValueError:  # no stabilising Kalman gain on the design model
+                    pass
             growth[key].append(s.real)
             frequency[key].append(abs(s.imag))
+            state_growth[key].append(float("nan") if gain is None else _state_feedback_growth(
+                plant, np.asarray(gain), design_of[key], lam, yaw, ca))
     return SpilloverStudy(case.name, case.basis, float(lambda_cr), tuple(map(float, fractions)),
-                          tuple(plants), growth, weights, case.inputs(), frequency, tuple(band))
+                          tuple(plants), growth, weights, case.inputs(), frequency, tuple(band),
+                          state_growth)
+
+
+def _state_feedback_growth(plant, gain, design_of, lam, yaw, ca) -> float:
+    """max Re eig(A_p − B_p K diag(T, T)) with T (n, m) the plant-to-design coordinates."""
+    coordinates = np.kron(np.eye(2), design_of)
+    loop = (np.asarray(plant.linear_state_matrix(lam, yaw, ca))
+            - np.asarray(plant.input_matrix()) @ gain @ coordinates)
+    return float(np.max(np.linalg.eigvals(loop).real))
