@@ -545,7 +545,10 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
               "the frequency |Im s| of that eigenvalue follows (rad per unit τ), and the design "
               "model's row gives its band (its highest open-loop frequency at that λ): an "
               "unstable eigenvalue above the band is a truncated mode the controller "
-              "destabilises through the actuators and sensors (spillover). — : no "
+              "destabilises through the actuators and sensors (spillover). A plant's "
+              "\"exact state\" row feeds the LQR gain the plant's state projected on the "
+              "design basis instead of the filter's estimate: positive there, the truncated "
+              "model itself fails, not the estimator. — : no "
               "stabilising LQR or Kalman gain on the design model.", "",
               "| case | actuator | plant | " + " | ".join(f"{f:g} λ_cr" for f in
                                                         SPILLOVER_FRACTIONS) + " |",
@@ -566,6 +569,11 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
                     cell += f" at {frequency[k]:.0f}"
                 cells.append(cell)
             lines.append(f"| {name} | {actuator} | {label} | " + " | ".join(cells) + " |")
+            # Rows cached before the exact-state growth was computed have none.
+            exact = spill.get("state_feedback_growth", {}).get(plant)
+            if exact is not None and not design:
+                lines.append(f"| {name} | {actuator} | {plant}, exact state | " + " | ".join(
+                    "—" if not np.isfinite(g) else f"{g:+.3g}" for g in exact) + " |")
     if all_cases:
         for yaw_design, yaw_test in ((60.0, 15.0), (-60.0, -15.0)):
             tag = _control_tag("composite-clamped-yaw", "mfc", yaw_design)

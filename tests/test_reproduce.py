@@ -79,8 +79,8 @@ def test_control_table_lists_spillover_from_stubbed_cases(tmp_path, monkeypatch)
     """The control study's tables (default mode: hours of runs, never whole in the suite) from
     stubbed cases: one λ_max row per case with the robust λ_max on both plants (a failed one
     listed with its reason) and, per case, a spillover row for the design model and each truth
-    plant, with — where the design model has no stabilising gain, the frequency of an unstable
-    leading eigenvalue and the design model's band."""
+    plant (and its exact-state-feedback row), with — where the design model has no stabilising
+    gain, the frequency of an unstable leading eigenvalue and the design model's band."""
     from jaxflutter import reproduce
 
     fractions = reproduce.SPILLOVER_FRACTIONS
@@ -99,7 +99,9 @@ def test_control_table_lists_spillover_from_stubbed_cases(tmp_path, monkeypatch)
                 "truth": {"error": "not suppressed at every switch-on state", "plant": "aem:12"},
                 "spillover": {"basis": design, "rest_growth": growth,
                               "rest_frequency": {k: [335.0] * len(fractions) for k in growth},
-                              "design_band": [97.0] * len(fractions)}}
+                              "design_band": [97.0] * len(fractions),
+                              "state_feedback_growth": {k: [-2.0] * len(fractions)
+                                                        for k in growth}}}
 
     monkeypatch.setattr(reproduce, "_control_case", fake)
     data, lines = reproduce._control_study(tmp_path, False)
@@ -111,7 +113,9 @@ def test_control_table_lists_spillover_from_stubbed_cases(tmp_path, monkeypatch)
     assert len(failed) == len(cases) and all("not suppressed" in f for f in failed)
     start = lines.index("### Spillover: the same controllers on truth plants")
     rows = [line for line in lines[start:] if line.startswith("| ") and "---" not in line][1:]
-    assert len(rows) == len(cases) * (1 + len(reproduce.SPILLOVER_PLANTS))
+    assert len(rows) == len(cases) * (1 + 2 * len(reproduce.SPILLOVER_PLANTS))
+    assert sum(r.endswith(", exact state | " + " | ".join(["-2"] * len(fractions)) + " |")
+               for r in rows) == len(cases) * len(reproduce.SPILLOVER_PLANTS)
     assert sum("(design) | " + " | ".join(["-1 (band 97)"] * len(fractions)) in r
                for r in rows) == len(cases)
     assert sum(r.endswith("+25 at 335 | — |") for r in rows) == len(cases) * len(
