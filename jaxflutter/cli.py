@@ -17,7 +17,7 @@ import numpy as np
 from . import studies
 from ._checks import check_positive_integer
 from .cases import CASES, Case, build_reduced_model, load_case
-from .control import ROBUST_PHASES, ClosedLoopNoise
+from .control import ROBUST_PHASES, ClosedLoopNoise, ControlWeights
 from .io import read_layout, write_layout
 from .simulate import LCOSettings, check_lco_inputs, lco_transient
 from .sweep import lco_sweep
@@ -150,13 +150,27 @@ def _cmd_sweep(args) -> int:
     return _emit(args, rows, "\n".join(text))
 
 
+#: The `ControlWeights` fields `control` and `lambda-max` take as flags (default: the class's).
+WEIGHT_FLAGS = {"--c-r": "c_r", "--c-e": "c_e", "--r-e-regularisation": "r_e_regularisation"}
+
+
+def _weights(args) -> ControlWeights:
+    given = {field: _parse_float(flag, getattr(args, field)) for flag, field in
+             WEIGHT_FLAGS.items() if getattr(args, field) is not None}
+    for flag, field in WEIGHT_FLAGS.items():
+        if field in given and not given[field] > 0:
+            raise ValueError(f"{flag} must be positive, got {given[field]:g}")
+    return ControlWeights(**given)
+
+
 def _cmd_control(args) -> int:
     case = _case(args)
     sigma = [_parse_float(flag, text, minimum=0.0) for flag, text in (
         ("--process-noise", args.process_noise), ("--measurement-noise", args.measurement_noise))]
     noise = ClosedLoopNoise(args.seed, *sigma) if any(s > 0 for s in sigma) else None
     study = studies.control_study(case, _parse_float("--lam", args.lam), _layout(args, case),
-                                  actuator=args.actuator, settings=_settings(args), noise=noise)
+                                  actuator=args.actuator, weights=_weights(args),
+                                  settings=_settings(args), noise=noise)
     r = study.to_dict()
     if args.plot:
         r["plot"] = str(_plotting().plot_control(study.response, study.v_max, args.plot,
@@ -178,11 +192,13 @@ def _cmd_lambda_max(args) -> int:
     case, lam = _case(args), _parse_float("--design-lam", args.design_lam)
     if args.plant is not None and not args.sweep:
         raise ValueError("--plant: judge on a truth plant with --sweep K")
+    weights = _weights(args)
     study = (studies.robust_lambda_max_study(case, _layout(args, case), actuator=args.actuator,
-                                             design_lam=lam, phases=args.sweep,
+                                             weights=weights, design_lam=lam, phases=args.sweep,
                                              plant_basis=args.plant) if args.sweep
              else studies.lambda_max_study(case, _layout(args, case), actuator=args.actuator,
-                                           design_lam=lam, check_points=args.check,
+                                           weights=weights, design_lam=lam,
+                                           check_points=args.check,
                                            switch_on_phases=args.phases))
     r = study.to_dict()
     if args.plot and args.sweep:
@@ -285,6 +301,12 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--layout", help="a TOML layout file (default: the case file's "
                                             "[patches], else the preset's default layout)")
 
+    def weights(p):
+        defaults = ControlWeights()
+        for flag, field in WEIGHT_FLAGS.items():
+            p.add_argument(flag, dest=field, help=f"controller weight {field} "
+                                                  f"(default {getattr(defaults, field):g})")
+
     p = command("flutter", "linear flutter boundaries", _cmd_flutter, basis=False, plot=False)
     p.add_argument("--meshes", help="N1,N2,...: a mesh convergence study on n x n meshes "
                                     "(Richardson estimate from the last three)")
@@ -298,11 +320,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("control", "LQR + EKF suppression of the LCO with piezo patches", _cmd_control,
                 duration=True, lam="dynamic pressure lambda")
     actuator(p)
+    weights(p)
     p.add_argument("--process-noise", default="0", help="on the modal accelerations, /sqrt(tau)")
     p.add_argument("--measurement-noise", default="0", help="on the charges, in units of R_e")
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     p = command("lambda-max", "maximum flutter-free lambda with control", _cmd_lambda_max)
     actuator(p)
+    weights(p)
     p.add_argument("--sweep", type=int, default=0, help="K switch-on states per lambda, swept")
     p.add_argument("--plant", help="with --sweep: the truth plant's basis (e.g. aem:12); the "
                    "controller stays on the case's basis")

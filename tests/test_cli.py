@@ -225,6 +225,8 @@ def test_bad_control_noise(capsys, extra, field):
 @pytest.mark.parametrize("extra, field", [
     (["--design-lam=-5"], "design_lam"),
     (["--layout", "no-such-layout.toml"], "layout"),
+    (["--c-r", "0"], "--c-r"), (["--c-e", "nan"], "--c-e"),
+    (["--r-e-regularisation=-1"], "--r-e-regularisation"),
 ])
 def test_bad_lambda_max_arguments(capsys, extra, field):
     assert cli.main(["lambda-max", "isotropic-ss", "--actuator", "pzt5a", *extra]) == 2
@@ -234,7 +236,8 @@ def test_bad_lambda_max_arguments(capsys, extra, field):
 
 def test_lambda_max_sweep_json_and_pass_rate_figure(tmp_path, capsys, monkeypatch):
     """`lambda-max --sweep K`: the robust study's record (its solve stubbed: the control tests
-    check it) as JSON with every λ's pass rate and outcomes, and the pass-rate figure."""
+    check it) as JSON with every λ's pass rate and outcomes, and the pass-rate figure; the
+    weight flags reach the solve, the others at their defaults."""
     from jaxflutter.studies import _lambda_max
 
     seen = {}
@@ -251,9 +254,11 @@ def test_lambda_max_sweep_json_and_pass_rate_figure(tmp_path, capsys, monkeypatc
     monkeypatch.setattr(_lambda_max, "robust_lambda_max", stub)
     figure = tmp_path / "pass.png"
     assert cli.main(["lambda-max", "isotropic-ss", "--actuator", "pzt5a", "--sweep", "3",
-                     "--plant", "aem:3", "--json", "--plot", str(figure)]) == 0
+                     "--plant", "aem:3", "--json", "--plot", str(figure), "--c-r", "100",
+                     "--r-e-regularisation", "1"]) == 0
     r = json.loads(capsys.readouterr().out)
     assert seen["phases"] == 3 and r["lambda_cr"] == seen["lambda_cr"]
+    assert seen["weights"] == jf.ControlWeights(c_r=100.0, r_e_regularisation=1.0)
     assert seen["plant"].size == 3 and r["choices"]["plant"] == "aem:3"
     assert r["lambda_max"] == 700.0 and r["choices"]["switch_on_states"] == 3
     assert [p["pass_rate"] for p in r["points"]] == [1.0, 2 / 3]
