@@ -28,7 +28,9 @@ mean log energy ⟨ln(E(τ)/E(0) + ε)⟩ over the horizon, E = XᵀQ₀X, ε = 
 pass score (`pass_score`: the λ_max rule's margin through a sigmoid; its mean over switch-on
 phases is the soft pass rate, `soft_pass_rate`). With a truth plant (`DesignSpace.plant_basis`)
 the controller is designed on the fixed basis and every run and objective is the plant's: the
-design model alone does not see the loop's spillover into the modes it leaves out.
+design model alone does not see the loop's spillover into the modes it leaves out. Without a
+run: the rest growth (`rest_growth`), the largest real part of the loop linearised about rest,
+on the plant — phase-free and cheap, it says whether any run can return to rest at λ.
 
 **Why the log energy.** λ_max is decided by *how fast* the saturated loop suppresses the LCO,
 judged after a fixed settle time. The LQR cost is dominated by the first, saturated periods,
@@ -82,7 +84,10 @@ from .control import (
     SWEEP_PHASES,
     WINDOW_PERIODS,
     ControlWeights,
+    _closed_loop_spectrum,
     _gain_or_none,
+    _kalman_gain,
+    _weights_fields,
     closed_loop,
     lqr_weights,
     phase_states,
@@ -355,6 +360,36 @@ def closed_loop_objectives(space: DesignSpace, density, weights: DesignWeights, 
     return Objectives(*jax.vmap(one)(space.lams, space.yaws, space.x_on))
 
 
+def rest_growth(space: DesignSpace, density, weights: DesignWeights, *,
+                actuation_ramp=None) -> Float[Array, " m"]:
+    """The rest growth at every condition (λ, yaw) of `space` (m,): the largest real part, per
+    unit τ, of the LQR + Kalman loop linearised about rest (`jaxflutter.closed_loop_spectrum`)
+    — the LQR gain of `weights` and the steady Kalman gain of their c_e, both designed on the
+    space's basis — acting on the space's truth plant where it has one (`plant_basis`), else
+    on the design model. Negative: the loop returns to rest from small states; positive: no
+    run can, whatever the saturation does further out. No closed-loop run is made.
+    Differentiable in the densities and the weights where the leading eigenvalue is simple;
+    NaN where the design model has no stabilising Kalman gain."""
+    if space.plant_basis is None:
+        rom = design_reduced_model(space, density, actuation_ramp)
+        plant = rom
+    else:
+        rom, plant = _projected(space, density, (space.basis, space.plant_basis),
+                                actuation_ramp)
+    ref = space.reference
+    kalman = _weights_fields(ControlWeights(
+        c_q=1.0, c_r=ref.c_r, c_e=jnp.exp(weights.log_c_e),
+        r_e_regularisation=ref.r_e_regularisation, p0=ref.p0))
+
+    def one(lam, yaw):
+        gain = design_gain(rom, weights, lam, yaw, space.ca)
+        L, detectable = _kalman_gain(rom, lam, yaw, space.ca, kalman)
+        leading = _closed_loop_spectrum(rom, gain, L, lam, yaw, space.ca, plant)[0].real
+        return jnp.where(detectable, leading, jnp.nan)
+
+    return jax.vmap(one)(space.lams, space.yaws)
+
+
 class SoftPassRate(NamedTuple):
     """`rate` the mean of `scores` (K,), the runs' `pass_score`s from K switch-on states;
     `outcomes` (K,) their `Outcome` names (the run's own verdict at the fixed step, for
@@ -530,7 +565,9 @@ class OptimizeSettings:
     `residual_weight` × the mean residual RMS w/h + `voltage_weight` × the mean peak voltage /
     V_max + `log_energy_weight` × the mean log energy (`Objectives`; the suppression-speed
     objective, see the module docstring) − `pass_rate_weight` × the mean `pass_score` (the soft
-    pass rate over the conditions; with it alone a run that diverges is scored, not a NaN);
+    pass rate over the conditions; with it alone a run that diverges is scored, not a NaN)
+    + `rest_growth_weight` × the mean `rest_growth` (on the truth plant where the space has one;
+    with it alone no closed-loop run is made);
     `duration`, `final_window` (τ) and `samples` of each closed-loop run; `settings` the solver
     tolerances (`LCOSettings.rtol`, `atol`, `max_steps`); `ramp_continuation`: grow the RAMP q
     of the actuation linearly from 0 at the first step to the space's `actuation_ramp` at the
@@ -548,6 +585,7 @@ class OptimizeSettings:
     voltage_weight: float = 0.0
     log_energy_weight: float = 0.0
     pass_rate_weight: float = 0.0
+    rest_growth_weight: float = 0.0
     duration: float = 2.0
     final_window: float = 0.5
     samples: int = 800
@@ -559,7 +597,7 @@ class OptimizeSettings:
     def __post_init__(self):
         check_positive_integer("steps", self.steps)
         check_positive("learning_rate", self.learning_rate)
-        weights = (*FINISHED_RUN_WEIGHTS, "pass_rate_weight")
+        weights = (*FINISHED_RUN_WEIGHTS, "pass_rate_weight", "rest_growth_weight")
         for name in ("penalty", *weights):
             check_nonnegative(name, getattr(self, name))
         if not any(getattr(self, name) > 0 for name in weights):
@@ -621,34 +659,44 @@ def _loss_function(space: DesignSpace, settings: OptimizeSettings, density0, wei
     """loss(density, weights, penalty_weight, actuation_ramp) → (scalar, (mean cost ratio,
     mean residual, mean log energy)), the cost normalised by that of the initial design
     (`density0`, `weights0`, the space's own ramp), whose closed loop must succeed unless the
-    soft pass rate is the only objective."""
-    reference = closed_loop_objectives(space, density0, weights0, duration=settings.duration,
-                                       final_window=settings.final_window,
-                                       samples=settings.samples, settings=settings.settings)
+    soft pass rate is the only objective of a run; with the rest growth alone no run is made
+    (and the three measures are NaN)."""
     finished_only = any(getattr(settings, name) > 0 for name in FINISHED_RUN_WEIGHTS)
-    if finished_only and not bool(jnp.all(reference.success)):
-        raise ValueError("the initial design's closed loop fails; change the conditions or "
-                         "the settings")
-    reference_cost = reference.cost
+    runs = finished_only or settings.pass_rate_weight > 0
+    if runs:
+        reference = closed_loop_objectives(space, density0, weights0,
+                                           duration=settings.duration,
+                                           final_window=settings.final_window,
+                                           samples=settings.samples, settings=settings.settings)
+        if finished_only and not bool(jnp.all(reference.success)):
+            raise ValueError("the initial design's closed loop fails; change the conditions "
+                             "or the settings")
+        reference_cost = reference.cost
 
     def loss(density, weights, beta, ramp):
-        o = closed_loop_objectives(space, density, weights, duration=settings.duration,
-                                   final_window=settings.final_window, samples=settings.samples,
-                                   settings=settings.settings, actuation_ramp=ramp)
-        cost = jnp.mean(o.cost / reference_cost)
-        residual = jnp.mean(o.residual)
-        log_energy = jnp.mean(o.log_energy)
-        terms = ((settings.cost_weight, cost), (settings.residual_weight, residual),
-                 (settings.voltage_weight, jnp.mean(o.v_peak) / space.v_max),
-                 (settings.log_energy_weight, log_energy))
-        value = sum(weight * term for weight, term in terms if weight > 0)
-        if finished_only:  # measures of a finished run
-            value = jnp.where(jnp.all(o.success), value, jnp.nan)
-        value = value - settings.pass_rate_weight * jnp.mean(o.pass_score)
+        value, measures = 0.0, (jnp.nan, jnp.nan, jnp.nan)
+        if runs:
+            o = closed_loop_objectives(space, density, weights, duration=settings.duration,
+                                       final_window=settings.final_window,
+                                       samples=settings.samples, settings=settings.settings,
+                                       actuation_ramp=ramp)
+            measures = cost, residual, log_energy = (
+                jnp.mean(o.cost / reference_cost), jnp.mean(o.residual),
+                jnp.mean(o.log_energy))
+            terms = ((settings.cost_weight, cost), (settings.residual_weight, residual),
+                     (settings.voltage_weight, jnp.mean(o.v_peak) / space.v_max),
+                     (settings.log_energy_weight, log_energy))
+            value = sum(weight * term for weight, term in terms if weight > 0)
+            if finished_only:  # measures of a finished run
+                value = jnp.where(jnp.all(o.success), value, jnp.nan)
+            value = value - settings.pass_rate_weight * jnp.mean(o.pass_score)
+        if settings.rest_growth_weight > 0:
+            value = value + settings.rest_growth_weight * jnp.mean(
+                rest_growth(space, density, weights, actuation_ramp=ramp))
         cand = jnp.asarray(space.candidates)
         binary = jnp.sum(jnp.where(cand, density * (1 - density), 0.0))
         value = value + beta * binary / jnp.maximum(jnp.sum(jnp.where(cand, density, 0.0)), 1.0)
-        return value, (cost, residual, log_energy)
+        return value, measures
 
     return loss
 

@@ -14,7 +14,7 @@ import pytest
 import scipy.optimize
 
 import jaxflutter as jf
-from jaxflutter import design
+from jaxflutter import control, design
 from jaxflutter.piezo import layout_from_dict, layout_to_dict
 
 
@@ -87,6 +87,48 @@ def test_objectives_on_a_truth_plant(space):
     o = design.closed_loop_objectives(truth, rho, w0, **kw)
     assert bool(o.success[0]) and np.isfinite(float(o.cost[0]))
     assert abs(float(o.cost[0]) / float(own.cost[0]) - 1) > 1e-3  # another panel's runs
+
+
+@pytest.mark.slow
+def test_rest_growth_is_the_linearised_loop_on_the_plant(space, monkeypatch):
+    """`rest_growth` on a 6-AEM truth plant: the leading real part of `closed_loop_spectrum`
+    with the same controller (the design weights' LQR gain, the Kalman gain of their c_e);
+    its derivative along a direction in (a density, log c_R, log c_e) matches central
+    differences; a loss of the rest growth alone is its mean, with no closed-loop run."""
+    rho = jnp.where(jnp.asarray(space.candidates), 0.5, 0.0)
+    w0 = design.DesignWeights.from_control_weights(jf.ControlWeights(), 2)
+    six = jf.aeroelastic_modes(jf.assemble(space.panel), 6, 0.0)
+    truth = eqx.tree_at(lambda s: s.plant_basis, space, six, is_leaf=lambda x: x is None)
+
+    def growth(x):
+        weights = design.DesignWeights(x[1], w0.log_mode_weights, x[2])
+        return design.rest_growth(truth, rho.at[0].set(x[0]), weights)[0]
+
+    x0 = jnp.array([0.5, w0.log_c_r, w0.log_c_e])
+    value = jax.jit(growth)
+    rom = design.design_reduced_model(truth, rho)
+    gain = design.design_gain(rom, w0, 1000.0, 0.0, float(space.ca))
+    direct = control.closed_loop_spectrum(rom, gain, 1000.0, 0.0, float(space.ca),
+                                          weights=w0.to_control_weights(space.reference),
+                                          plant=design.design_plant_model(truth, rho))
+    np.testing.assert_allclose(float(value(x0)), float(direct[0].real), rtol=1e-9)
+    assert float(value(x0)) > 0  # the 2-AEM controller spills over into the 6-AEM plant
+    direction = jnp.array([0.3, -0.5, 0.8])
+    h = 1e-5
+    central = (value(x0 + h * direction) - value(x0 - h * direction)) / (2 * h)
+    derivative = jax.jit(jax.grad(growth))(x0) @ direction
+    np.testing.assert_allclose(float(derivative), float(central), rtol=1e-5)
+
+    def no_runs(*args, **kwargs):
+        raise AssertionError("the rest growth alone needs no closed-loop run")
+
+    monkeypatch.setattr(design, "closed_loop_objectives", no_runs)
+    settings = design.OptimizeSettings(cost_weight=0.0, residual_weight=0.0,
+                                       rest_growth_weight=2.0)
+    loss = design._loss_function(truth, settings, rho, w0)
+    total, measures = jax.jit(loss)(rho, w0, 0.0, truth.actuation_ramp)
+    np.testing.assert_allclose(float(total), 2.0 * float(value(x0)), rtol=1e-9)
+    assert all(np.isnan(float(m)) for m in measures)
 
 
 def test_control_weights_carry_the_design_weights(space):
@@ -538,6 +580,7 @@ def test_optimizers_run_projected_descent_and_resume(space, tmp_path, monkeypatc
     ({"learning_rate": -1.0}, "learning_rate"), ({"penalty": -1.0}, "penalty"),
     ({"log_energy_weight": -1.0}, "log_energy_weight"),
     ({"pass_rate_weight": -1.0}, "pass_rate_weight"),
+    ({"rest_growth_weight": -1.0}, "rest_growth_weight"),
     ({"cost_weight": 0.0, "residual_weight": 0.0}, "must be positive")])
 def test_bad_settings(kwargs, field):
     with pytest.raises(ValueError, match=field):
