@@ -5,11 +5,12 @@ import dataclasses
 import json
 import os
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import jaxflutter as jf
-from jaxflutter import io, studies
+from jaxflutter import design, io, studies
 from jaxflutter.cases import load_case
 from jaxflutter.laminate import Laminate, Ply
 from jaxflutter.piezo import patch_layout
@@ -119,3 +120,36 @@ def test_convergence_study_is_a_flutter_study_per_mesh(isotropic_case):
     assert set(study.to_dict()) == {"case", "meshes", "studies", "extrapolated"}
     with pytest.raises(ValueError, match="meshes"):
         jf.studies.convergence_study(isotropic_case, (8, 4, 16))
+
+
+@pytest.mark.slow
+def test_layout_design_space_starts_from_the_layout_itself():
+    """`layout_design_space` keeps the layout's material, fibre angle, sensors and embedding:
+    its 0/1 densities of an embedded MFC layout on a 6 × 6 composite give the patched model's
+    own reduced matrices (before, the sensors' layout dropped the embedding and the fibre
+    angle: the design space bonded the patches on the faces, another, thicker panel, and the
+    sensors' charges were those of 0° fibres)."""
+    from jaxflutter.piezo import actuator_coupling, assemble_with_patches, sensor_coupling
+
+    case = load_case("composite-clamped").replace(mesh=(6, 6), basis="aem:2")
+    layout = jf.patch_layout((6, 6), jf.mfc(), [[(1, 1), (1, 2)], [(4, 1), (4, 2)]],
+                             [[(3, 3)]], fibre_angle=30.0, embedded_depth=0.0)
+    model = assemble_with_patches(case.panel, layout)
+    rom = jf.reduced_model(model, jf.aeroelastic_modes(model, 2, 0.0),
+                           actuator_coupling=actuator_coupling(model, layout),
+                           sensor_coupling=sensor_coupling(model, layout))
+    patched = jf.studies.PatchedModel(layout, model, rom)
+    lam = 1.5 * float(jf.critical_pressure(rom, 0.0, float(case.ca)))
+    space, act = jf.studies.layout_design_space(
+        case, patched, [lam], settings=jf.LCOSettings(duration=20.0, window=2.0, samples=256))
+    np.testing.assert_array_equal(act, np.asarray(layout.actuator_channel) >= 0)
+    assert space.layout(act).embedded_depth == 0.0
+    assert float(space.layout(act).fibre_angle) == 30.0
+    same = design.design_reduced_model(space, jnp.asarray(act, dtype=float))
+    for name in ("actuation", "sensing"):
+        np.testing.assert_allclose(getattr(same, name), getattr(rom, name), rtol=1e-9,
+                                   atol=1e-12 * float(jnp.max(jnp.abs(getattr(rom, name)))))
+    for lam_ in (0.0, lam):
+        np.testing.assert_allclose(same.linear_state_matrix(lam_, 0.0, float(case.ca)),
+                                   rom.linear_state_matrix(lam_, 0.0, float(case.ca)),
+                                   rtol=1e-9, atol=1e-9)

@@ -12,13 +12,15 @@ and writes files only where a checkpoint path is given.
   `robust_lambda_max_study` judges it at K switch-on states per λ on sweeps;
   `spillover_study` linearises the loop about rest on truth plants (spillover).
 - `compare_layouts`: gradient-designed actuator layouts against the gain-norm layout;
-  `objective_correlation` how well a candidate design objective ranks layouts by λ_max.
+  `objective_correlation` how well a candidate design objective ranks layouts by λ_max;
+  `layout_design_space` the design space around a given layout.
 """
 
 from ._compare import OBJECTIVES as OBJECTIVES
 from ._compare import LayoutComparison as LayoutComparison
 from ._compare import compare_layouts as compare_layouts
 from ._compare import design_settings as design_settings
+from ._compare import layout_design_space as layout_design_space
 from ._compare import refine_start as refine_start
 from ._control import ControlStudy as ControlStudy
 from ._control import control_study as control_study

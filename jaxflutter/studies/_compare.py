@@ -30,7 +30,6 @@ from ..design import (
     design_space,
     optimize_layout,
 )
-from ..materials import material
 from ..piezo import layout_to_dict, patch_layout
 from ..refine import RefineSettings, layout_margin, refine_layout
 from ..rom import modal_basis
@@ -38,7 +37,7 @@ from ..simulate import lco_batch
 from ._common import finite_or_none
 from ._control import ControlStudy, control_study
 from ._lambda_max import LambdaMaxStudy, lambda_max_study
-from ._patched import check_actuator, patched_reduced_model
+from ._patched import PatchedModel, check_actuator, patched_reduced_model
 from ._placement import PlacementStudy, placement_study
 
 #: The design objectives `compare_layouts` offers (`design_settings`).
@@ -149,6 +148,32 @@ class LayoutComparison:
             "swap_rounds": self.swap_rounds, "refine": self.refine, "inputs": self.inputs}
 
 
+def layout_design_space(case: Case, patched: PatchedModel, lams, **kwargs
+                        ) -> tuple[DesignSpace, np.ndarray]:
+    """The design space around the layout of `patched` at the design λ `lams` and the case's
+    yaw and C_a, and the layout's actuators (nelem,) bool: its sensors, material, fibre angle
+    and embedding kept; every other element a candidate on the channel of the nearest
+    actuator (so the layout keeps its channels exactly and a design has as many); the fixed
+    basis `patched.rom.basis` (the layout's 0/1 densities give `patched.rom` itself).
+    `kwargs` go to `jaxflutter.design.design_space` (e.g. `plant_basis`, `reference`)."""
+    layout = patched.layout
+    nx, ny = case.panel.mesh
+    sensors = patch_layout((nx, ny), layout.material, [],
+                           [[tuple(p) for p in g] for g in layout_to_dict(layout)["sensors"]],
+                           float(layout.fibre_angle), embedded_depth=layout.embedded_depth)
+    gain_norm_channel = np.asarray(layout.actuator_channel)
+    act = gain_norm_channel >= 0
+    e = np.arange(nx * ny)
+    centres = np.stack([e % nx, e // nx], axis=1)
+    nearest = np.argmin(np.linalg.norm(centres[:, None] - centres[act][None], axis=2), axis=1)
+    channel = gain_norm_channel[act][nearest]
+    channel[sensors.covered] = -1
+    space = design_space(case.panel, patched.rom.basis, layout.material, channel, sensors,
+                         lams, float(case.yaw), float(case.ca), initial_density=act.astype(float),
+                         fibre_angle=float(layout.fibre_angle), **kwargs)
+    return space, act
+
+
 def compare_layouts(case: Case, actuator: str, area: float, steps: int, *,
                     settings: OptimizeSettings | None = None, optimizer=None,
                     actuation_ramp: float = 0.0, ramp_continuation: bool = False,
@@ -198,27 +223,14 @@ def compare_layouts(case: Case, actuator: str, area: float, steps: int, *,
     patched = patched_reduced_model(case, placed.layout)
     lambda_cr = patched.lambda_cr(case)
     gain_norm = lambda_max_study(case, patched=patched, lambda_cr=lambda_cr)
-    layout = patched.layout
-    nx, ny = case.panel.mesh
-    sensors = patch_layout((nx, ny), layout.material, [],
-                           [[tuple(p) for p in g] for g in layout_to_dict(layout)["sensors"]])
-    # Every candidate takes the channel of the nearest gain-norm actuator: the starting layout
-    # keeps its channels exactly and the design has the same number of them.
-    gain_norm_channel = np.asarray(layout.actuator_channel)
-    act = gain_norm_channel >= 0
-    e = np.arange(nx * ny)
-    centres = np.stack([e % nx, e // nx], axis=1)
-    nearest = np.argmin(np.linalg.norm(centres[:, None] - centres[act][None], axis=2), axis=1)
-    channel = gain_norm_channel[act][nearest]
-    channel[sensors.covered] = -1
     lams = fractions * gain_norm.lambda_max
     lam = float(lams[0])
     if settings is None:
         settings = design_settings(patched.rom, lams, yaw, ca, steps, objective,
                                    ramp_continuation)
-    space = design_space(case.panel, patched.rom.basis, material(actuator), channel, sensors,
-                         lams, yaw, ca, initial_density=act.astype(float),
-                         actuation_ramp=actuation_ramp, switch_on_phases=switch_on_phases)
+    space, act = layout_design_space(case, patched, lams, actuation_ramp=actuation_ramp,
+                                     switch_on_phases=switch_on_phases)
+    nx, ny = case.panel.mesh
     initial = np.where(space.candidates, 0.7 * act + 0.3 * act.sum() / space.candidates.sum(),
                        0.0)
     descent = optimize_layout(space, act.sum() / (nx * ny), settings, initial=initial,
