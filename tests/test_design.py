@@ -105,7 +105,11 @@ def test_rest_growth_is_the_linearised_loop_on_the_plant(space, monkeypatch):
         return design.rest_growth(truth, rho.at[0].set(x[0]), weights)[0]
 
     x0 = jnp.array([0.5, w0.log_c_r, w0.log_c_e])
-    value = jax.jit(growth)
+    value_and_grad = jax.jit(jax.value_and_grad(growth))  # one compilation for both
+
+    def value(x):
+        return value_and_grad(x)[0]
+
     rom = design.design_reduced_model(truth, rho)
     gain = design.design_gain(rom, w0, 1000.0, 0.0, float(space.ca))
     direct = control.closed_loop_spectrum(rom, gain, 1000.0, 0.0, float(space.ca),
@@ -116,7 +120,7 @@ def test_rest_growth_is_the_linearised_loop_on_the_plant(space, monkeypatch):
     direction = jnp.array([0.3, -0.5, 0.8])
     h = 1e-5
     central = (value(x0 + h * direction) - value(x0 - h * direction)) / (2 * h)
-    derivative = jax.jit(jax.grad(growth))(x0) @ direction
+    derivative = value_and_grad(x0)[1] @ direction
     np.testing.assert_allclose(float(derivative), float(central), rtol=1e-5)
 
     def no_runs(*args, **kwargs):
