@@ -63,8 +63,10 @@ from .refine import (  # noqa: E402
     LayoutMargin as LayoutMargin,
     RefineResult as RefineResult,
     RefineSettings as RefineSettings,
+    RestGrowthRefinement as RestGrowthRefinement,
     layout_margin as layout_margin,
     ranked_swaps as ranked_swaps,
+    refine_by_rest_growth as refine_by_rest_growth,
     refine_layout as refine_layout,
 )
 from .element import (  # noqa: E402

@@ -769,8 +769,8 @@ def _descend(value_and_grad, params, project, settings: OptimizeSettings, checkp
             finite = bool(jnp.isfinite(value)) and all(
                 bool(jnp.all(jnp.isfinite(g))) for g in jax.tree_util.tree_leaves(grads))
             if not finite:
-                stopped = (f"the loss or its gradient became NaN at step {step} (a closed-loop "
-                           "run failed); the last good design is kept")
+                stopped = (f"the loss or its gradient became NaN at step {step} "
+                           f"({_nan_cause(settings)}); the last good design is kept")
                 params = good
                 break
             good = params
@@ -783,6 +783,17 @@ def _descend(value_and_grad, params, project, settings: OptimizeSettings, checkp
                 save_tree(path, {"key": key, "step": step + 1, "history": history},
                           (params, state))
     return params, history, stopped
+
+
+def _nan_cause(settings: OptimizeSettings) -> str:
+    """What can make `_loss_function` NaN under `settings`, for the message that stops a run."""
+    causes = []
+    if any(getattr(settings, name) > 0 for name in FINISHED_RUN_WEIGHTS):
+        causes.append("a closed-loop run failed")
+    if settings.rest_growth_weight > 0:
+        causes.append("the rest growth has no stabilising Kalman gain: the Kalman Riccati "
+                      "equation of the design model has no stabilising solution at a condition")
+    return " or ".join(causes) or "a closed-loop run's pass score"
 
 
 def _check_budget(space: DesignSpace, area_fraction) -> int:

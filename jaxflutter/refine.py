@@ -41,6 +41,11 @@ model's open loop qualitatively: a layout judged on the fixed basis can suppress
 model diverges, and a layout's own basis can miss the flutter mode, "suppressing" with nothing
 to suppress. A layout whose reduced model does not flutter at the λ judged therefore fails the
 test (`LayoutMargin.flutters`), and `lambda_max` refuses such a boundary.
+
+**By the rest growth** (`refine_by_rest_growth`). The same swap moves, ranked by the gradient of
+the truth loop's rest growth (`jaxflutter.design.rest_growth`) and judged by its exact value: a
+linear measure, seconds per round, that the 0/1 continuation of the descent can lose and a
+swap search cannot. It sees spillover, not the saturated loop: check its layouts by λ_max.
 """
 
 from __future__ import annotations
@@ -73,6 +78,7 @@ from .design import (
     design_panel_model,
     design_plant_model,
     design_reduced_model,
+    rest_growth,
 )
 from .rom import flutters
 from .simulate import LCOSettings
@@ -274,6 +280,16 @@ def ranked_swaps(gradient, binary, channel, orbits) -> list[tuple[tuple, tuple]]
     return [(a, b) for _, a, b in swaps]
 
 
+def _checked_binary(space: DesignSpace, binary) -> np.ndarray:
+    """A copy of the 0/1 layout `binary`, checked against the space's candidates."""
+    current = np.asarray(binary, dtype=bool).copy()
+    if current.shape != space.candidates.shape:
+        raise ValueError(f"binary must have shape {space.candidates.shape}, got {current.shape}")
+    if np.any(current & ~space.candidates):
+        raise ValueError("binary: an actuator element is not an actuator candidate")
+    return current
+
+
 def _swapped(binary, off, on):
     out = binary.copy()
     out[list(off)], out[list(on)] = False, True
@@ -311,11 +327,7 @@ def refine_layout(space: DesignSpace, binary, lam: float,
     a rerun with the same inputs resumes from it, a file of another run is an error and a
     corrupt one is discarded with a warning."""
     check_positive("lam", lam)
-    current = np.asarray(binary, dtype=bool).copy()
-    if current.shape != space.candidates.shape:
-        raise ValueError(f"binary must have shape {space.candidates.shape}, got {current.shape}")
-    if np.any(current & ~space.candidates):
-        raise ValueError("binary: an actuator element is not an actuator candidate")
+    current = _checked_binary(space, binary)
     n = space.basis.right.shape[1]
     weights = (DesignWeights.from_control_weights(space.reference, n) if weights is None
                else weights)
@@ -418,3 +430,78 @@ def refine_layout(space: DesignSpace, binary, lam: float,
         score = float(margin_of(jnp.asarray(current[None], dtype=float),
                                 jnp.asarray(lam)).score[0])
     return RefineResult(current, judged, score, history, stopped, current_max)
+
+
+@dataclasses.dataclass(frozen=True)
+class RestGrowthRefinement:
+    """`refine_by_rest_growth`'s result: `binary` (nelem,) bool the refined layout; `growth`
+    and `start_growth` its and the starting layout's worst rest growth over the space's
+    conditions (per unit τ); `history` one entry per round (the current growth, the swap kept
+    as [off elements, on elements] or None, the swaps judged as [off, on, their growth], NaN
+    where no Kalman gain exists);
+    `stopped` why the search ended before `rounds`, or None."""
+
+    binary: np.ndarray
+    growth: float
+    start_growth: float
+    history: list
+    stopped: str | None
+
+
+def refine_by_rest_growth(space: DesignSpace, binary, weights: DesignWeights | None = None, *,
+                          rounds: int = 8, moves: int = 12, patience: int = 1,
+                          symmetric: bool = False,
+                          progress: bool = True) -> RestGrowthRefinement:
+    """Refine the 0/1 layout `binary` (nelem,) by swap moves that lower its worst rest growth
+    over the space's conditions (`jaxflutter.design.rest_growth`: the LQR + Kalman loop of
+    `weights`, default the space's reference, linearised about rest, on the space's truth
+    plant where it has one). Each round ranks every swap (`ranked_swaps`, mirror pairs when
+    `symmetric`) by the growth's gradient at the current layout, computes the exact growth of
+    the next `moves` ranked swaps, and keeps the best if it is lower than the current one;
+    after `patience` batches without one the search ends. Linear and seconds per round: no
+    closed-loop run, so it does not see the saturated loop. A swap whose model has no
+    stabilising Kalman gain counts as no improvement. Raises if the starting layout has
+    none."""
+    for name, value in (("rounds", rounds), ("moves", moves), ("patience", patience)):
+        check_positive_integer(name, value)
+    current = _checked_binary(space, binary)
+    n = space.basis.right.shape[1]
+    weights = (DesignWeights.from_control_weights(space.reference, n) if weights is None
+               else weights)
+
+    def worst(rho):
+        return jnp.max(rest_growth(space, rho, weights))
+
+    growth_and_gradient = jax.jit(jax.value_and_grad(worst))
+    growth = jax.jit(worst)
+    value, gradient = growth_and_gradient(jnp.asarray(current, dtype=float))
+    if not np.isfinite(float(value)):
+        raise ValueError("binary: the starting layout's rest growth is undefined (no "
+                         "stabilising Kalman gain at a condition of the space)")
+    start = value = float(value)
+    orbits, channel = _orbits(space, symmetric), np.asarray(space.actuator_channel)
+    history, stopped = [], None
+    for step in tqdm(range(rounds), desc="rest-growth swaps", unit="round",
+                     disable=not progress):
+        ranking = ranked_swaps(gradient, current, channel, orbits)
+        best, judged = None, []
+        for batch in range(patience):
+            for off, on in ranking[batch * moves:(batch + 1) * moves]:
+                swapped = _swapped(current, off, on)
+                g = float(growth(jnp.asarray(swapped, dtype=float)))
+                judged.append([list(off), list(on), g])
+                if np.isfinite(g) and (best is None or g < best[0]):
+                    best = (g, swapped, off, on)
+            if best is not None and best[0] < value:
+                break
+        kept = best is not None and best[0] < value
+        history.append({"round": step, "growth": value,
+                        "swap": [list(best[2]), list(best[3])] if kept else None,
+                        "judged": judged})
+        if not kept:
+            stopped = (f"no swap among the {len(judged)} best ranked lowers the rest growth "
+                       f"{value:.4g}")
+            break
+        value, current = best[0], best[1]
+        gradient = growth_and_gradient(jnp.asarray(current, dtype=float))[1]
+    return RestGrowthRefinement(current, value, start, history, stopped)

@@ -135,6 +135,26 @@ def test_rest_growth_is_the_linearised_loop_on_the_plant(space, monkeypatch):
     assert all(np.isnan(float(m)) for m in measures)
 
 
+def test_a_nan_loss_stops_the_descent_naming_its_cause():
+    """A NaN loss ends `_descend` with the last good design, and the message names what can
+    make the loss NaN under the settings: a closed-loop run, or the rest growth's Kalman
+    gain."""
+    def nan_loss(params, beta, ramp):
+        return (jnp.nan, (jnp.nan,) * 3), jnp.zeros(2)
+
+    def stopped(**kwargs):
+        settings = design.OptimizeSettings(steps=2, **kwargs)
+        params, history, why = design._descend(nan_loss, jnp.ones(2), lambda p: p, settings,
+                                               None, "", False, "")
+        np.testing.assert_array_equal(params, jnp.ones(2))
+        assert history == []
+        return why
+
+    assert "a closed-loop run failed" in stopped() and "Kalman" not in stopped()
+    why = stopped(cost_weight=0.0, residual_weight=0.0, rest_growth_weight=1.0)
+    assert "no stabilising Kalman gain" in why and "closed-loop run failed" not in why
+
+
 def test_control_weights_carry_the_design_weights(space):
     """`DesignWeights.to_control_weights`: the same LQR gain through `jaxflutter.control`
     (per-mode `mode_weights`) as the design's, and back; a soft-pass-rate-only loss is minus
