@@ -374,16 +374,17 @@ def test_suppression_margin_is_the_riccati_level_set_against_the_lco(controlled_
 def test_robust_lambda_max_is_stable(controlled_rom):
     """The default λ_max (K = 8 switch-on states, the decay rule) of the 2-AEM isotropic
     controller (PZT5A) moves by < 2 % when the switch-on states are shifted by half their
-    spacing and when λ_cr is perturbed by 1e-9 relative (measured: 2915.88, 2910.20 (−0.19 %);
+    spacing and when λ_cr is perturbed by 1e-9 relative (measured: 2915.88, shifted 2910.62
+    (−0.18 %), perturbed 2913.52 (−0.08 %);
     with the threshold rule alone it was 1016.44 and 1048.68, +3.2 %). The two variants are
-    searched from 0.8 × the default's λ_max with 12-point sweeps (the same growth and rtol):
-    their first failure is bracketed as finely, at two thirds of the default search's runs; below
-    that start the default's record passes everywhere."""
+    searched from 0.9 × the default's λ_max with 6-point sweeps (the same growth and rtol):
+    their first failure is bracketed as finely, at a quarter of the default search's runs;
+    below that start the default's record passes everywhere."""
     rom = controlled_rom
     lam_cr = jf.critical_pressure(rom, 0.0, CA)
     base = jf.robust_lambda_max(rom, lam_cr, v_max=820.0, ca=CA)
-    assert all(p.pass_rate == 1.0 for p in base.points if p.lam < 0.8 * base.lambda_max)
-    near = dict(v_max=820.0, ca=CA, points=12, start=0.8 * base.lambda_max / float(lam_cr))
+    assert all(p.pass_rate == 1.0 for p in base.points if p.lam < 0.9 * base.lambda_max)
+    near = dict(v_max=820.0, ca=CA, points=6, start=0.9 * base.lambda_max / float(lam_cr))
     shifted = jf.robust_lambda_max(rom, lam_cr, phase_offset=0.5, **near).lambda_max
     perturbed = jf.robust_lambda_max(rom, lam_cr * (1 + 1e-9), **near).lambda_max
     print(f"robust lambda_max {base.lambda_max:.2f}, shifted {shifted:.2f}, "

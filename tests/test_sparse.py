@@ -24,6 +24,18 @@ def model(request):
                                     "unsymmetric": "unsymmetric_8"}[request.param])
 
 
+_DENSE_BOUNDARIES = {}
+
+
+def _dense_boundary(model, yaw, ca):
+    """The dense oracle's flutter boundary, computed once per model and flow (two tests ask
+    for the composite's at 30°; it costs tens of seconds)."""
+    key = (id(model), yaw, ca)
+    if key not in _DENSE_BOUNDARIES:
+        _DENSE_BOUNDARIES[key] = model, jf.flutter_boundary(model, yaw, ca, eigensolver="dense")
+    return _DENSE_BOUNDARIES[key][1]
+
+
 def _nearest_relative_error(found, reference):
     return max(np.min(np.abs(found - r)) / abs(r) for r in reference)
 
@@ -78,7 +90,7 @@ def test_damped_crossing_is_the_dense_onset(model, composite_case):
     returns, the dense spectrum has an eigenvalue on the imaginary axis at its s, and its ∂s/∂λ
     is the dense eigenvalue's central difference."""
     sm, ca, yaw = sparse.sparse_matrices(model), float(composite_case.ca), 30.0
-    lam_cr = jf.flutter_boundary(model, yaw, ca, eigensolver="dense").lambda_cr
+    lam_cr = _dense_boundary(model, yaw, ca).lambda_cr
     s_dense = np.asarray(jf.aeroelastic_eigenvalues(model, lam_cr, yaw, ca))
     s0 = s_dense[np.argmax(s_dense.real)]
     K = np.asarray(model.linear_stiffness + lam_cr * model.d110 / model.a**3
@@ -146,7 +158,7 @@ def test_flutter_boundaries_match_the_dense_solve(which, yaw, request, composite
     model = request.getfixturevalue(which)
     ca = float(composite_case.ca)
     fast = jf.flutter_boundary(model, yaw, ca, eigensolver="sparse")
-    reference = jf.flutter_boundary(model, yaw, ca, eigensolver="dense")
+    reference = _dense_boundary(model, yaw, ca)
     for name in ("lambda_coalescence", "coalescence_omega_rad_s", "lambda_cr",
                  "cr_omega_rad_s"):
         assert getattr(fast, name) == pytest.approx(getattr(reference, name), rel=1e-8), name
