@@ -1,7 +1,8 @@
 """The `jaxflutter` command line: parses, calls the library (`jaxflutter.studies`), prints.
 
-Subcommands: `flutter`, `lco`, `sweep`, `control`, `placement`, `lambda-max`, `optimize` and
-`reproduce` (the main job). Every error a user can cause ends in exit status 2 and one line.
+Subcommands: `flutter`, `lco`, `sweep`, `control`, `placement`, `lambda-max`, `optimize`,
+`design` and `reproduce` (the main job). Every error a user can cause ends in exit status 2
+and one line.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import numpy as np
 from . import studies
 from ._checks import check_positive_integer
 from .cases import CASES, Case, build_reduced_model, load_case
-from .control import ROBUST_PHASES, ClosedLoopNoise, ControlWeights
+from .control import ROBUST_PHASES, SWEEP_PHASES, ClosedLoopNoise, ControlWeights
 from .io import read_layout, write_layout
 from .simulate import LCOSettings, check_lco_inputs, lco_transient
 from .sweep import lco_sweep
@@ -256,6 +257,33 @@ def _cmd_optimize(args) -> int:
                  f"{r['lambda_max_optimized_robust']:.1f}")
 
 
+def _cmd_design(args) -> int:
+    case = _case(args)
+    check_positive_integer("--rounds", args.rounds)
+    if args.judge < 0:
+        raise ValueError(f"--judge must be a non-negative integer, got {args.judge}")
+    study = studies.rest_growth_design(
+        case, _layout(args, case), actuator=args.actuator, plant_basis=args.plant,
+        weights=_weights(args), fraction=_parse_float("--fraction", args.fraction),
+        rounds=args.rounds, judge_phases=args.judge or None)
+    r = study.to_dict()
+    if args.out:
+        r["out"] = str(write_layout(args.out, study.designed_layout))
+    growth = r["rest_growth"]
+    text = [f"case {case.name}, {args.actuator}, controller on {case.basis}, plant "
+            f"{args.plant}: design lambda {r['design_lambda']:.2f} "
+            f"({r['design_lambda'] / r['lambda_cr']:.2f} lambda_cr); rest growth "
+            f"{growth['gain_norm']:.4g} -> {growth['designed']:.4g} per tau, "
+            f"{r['moved_elements']} elements moved"]
+    for name, j in r["judged"].items():
+        text.append(f"  {name}: " + (j["error"] if "error" in j else
+                                     f"lambda_cr {j['lambda_cr']:.2f}, lambda_max "
+                                     f"{j['lambda_max']:.2f} ({j['ratio']:.3f} lambda_cr)"))
+    if args.out:
+        text.append(f"designed layout written to {args.out}")
+    return _emit(args, r, "\n".join(text))
+
+
 def _cmd_reproduce(args) -> int:
     from .reproduce import reproduce  # the paper study, imported for this command only
     reproduce(Path(args.out), quick=args.quick, all_cases=args.all, design=args.design,
@@ -354,6 +382,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--swap-rounds", type=int, default=0,
                    help=f"refine by N rounds of swaps judged by the {ROBUST_PHASES}-phase "
                         "lambda_max")
+
+    p = command("design", "layout by swaps lowering the truth loop's rest growth, judged by "
+                "lambda_max on the truth plant", _cmd_design, plot=False)
+    actuator(p)
+    weights(p)
+    p.add_argument("--plant", default="aem:24", help="the truth plant's basis (default "
+                   "aem:24); the controller stays on the case's basis (--basis)")
+    p.add_argument("--fraction", help="design lambda / lambda_cr (default: just past the "
+                   "layout's rest-stable limit on the plant)")
+    p.add_argument("--rounds", type=int, default=8, help="swap rounds (default 8)")
+    p.add_argument("--judge", type=int, default=SWEEP_PHASES,
+                   help=f"K switch-on states of each layout's lambda_max on the plant "
+                        f"(default {SWEEP_PHASES}; 0: not judged)")
+    p.add_argument("--out", metavar="LAYOUT.toml", help="write the designed layout")
 
     p = sub.add_parser("reproduce", help="the paper's study on the built-in cases")
     p.add_argument("--out", default="reproduce-out", help="output folder")

@@ -7,6 +7,7 @@ import pytest
 import jaxflutter as jf
 from jaxflutter import cli
 from jaxflutter.cases import case_from_dict, load_case
+from jaxflutter.io import read_layout
 from jaxflutter.studies import compare_layouts, refine_start
 
 SMALL_CASE = """
@@ -307,3 +308,40 @@ def test_refinement_start_never_below_the_gain_norm_lambda_max():
     assert refine_start([0.1, 0.1], [950.0, 892.9], 892.9) == 1
     with pytest.raises(ValueError, match="reference lambda_max"):
         refine_start([0.1], [1.0], 2.0)
+
+
+def test_design_passes_its_flags_and_writes_the_layout(tmp_path, capsys, monkeypatch):
+    """`design`: the flags reach `rest_growth_design` (the study stubbed: test_studies checks
+    it), the designed layout is written with `--out`, and bad flags are one line, exit 2."""
+    from types import SimpleNamespace
+
+    from jaxflutter.piezo import patch_layout
+
+    seen = {}
+    designed = patch_layout((12, 12), jf.pzt5a(), [[(1, 1)]], [[(4, 4)]])
+
+    def stub(case, layout, **kwargs):
+        seen.update(kwargs, case=case, layout=layout)
+        report = {"lambda_cr": 600.0, "design_lambda": 1200.0, "moved_elements": 2,
+                  "rest_growth": {"gain_norm": 0.5, "designed": -1.0},
+                  "judged": {"gain_norm": {"lambda_cr": 600.0, "lambda_max": 1100.0,
+                                           "ratio": 1.83},
+                             "designed": {"error": "not suppressed at the first λ"}}}
+        return SimpleNamespace(to_dict=lambda: dict(report), designed_layout=designed)
+
+    monkeypatch.setattr(cli.studies, "rest_growth_design", stub)
+    out = tmp_path / "designed.toml"
+    assert cli.main(["design", "isotropic-ss", "--actuator", "pzt5a", "--basis", "aem:12",
+                     "--c-r", "100", "--fraction", "2", "--rounds", "3", "--judge", "0",
+                     "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert seen["plant_basis"] == "aem:24" and seen["fraction"] == 2.0
+    assert seen["rounds"] == 3 and seen["judge_phases"] is None
+    assert seen["weights"] == jf.ControlWeights(c_r=100.0) and seen["case"].basis == "aem:12"
+    assert "lambda_max 1100.00" in text and "not suppressed at the first λ" in text
+    assert read_layout(out, (12, 12), "pzt5a").n_actuators == 1
+    for extra, field in ((["--rounds", "0"], "--rounds"), (["--judge=-1"], "--judge"),
+                         (["--fraction", "x"], "--fraction")):
+        assert cli.main(["design", "isotropic-ss", "--actuator", "pzt5a", *extra]) == 2
+        err = capsys.readouterr().err.strip()
+        assert field in err and len(err.splitlines()) == 1

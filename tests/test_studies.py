@@ -153,3 +153,64 @@ def test_layout_design_space_starts_from_the_layout_itself():
         np.testing.assert_allclose(same.linear_state_matrix(lam_, 0.0, float(case.ca)),
                                    rom.linear_state_matrix(lam_, 0.0, float(case.ca)),
                                    rtol=1e-9, atol=1e-9)
+
+
+def test_rest_growth_design_refines_past_the_rest_stable_limit_and_judges_both(monkeypatch):
+    """`rest_growth_design` on the 6 × 6 panel (2-AEM controller, 6-AEM truth plant): the design
+    λ is the first `REST_SCAN` point where the start's loop is unstable about rest on the plant
+    (its rest growth there is positive, one point below negative); the refined layout keeps the
+    area, channels and sensors and has a lower growth; each layout is judged on its own model
+    (the judge stubbed), a `LambdaMaxNotFound` recorded as its message."""
+    from types import SimpleNamespace
+
+    from jaxflutter import control
+    from jaxflutter.studies import _rest_growth
+
+    case = load_case("isotropic-ss").replace(mesh=(6, 6), basis="aem:2")
+    layout = patch_layout((6, 6), jf.pzt5a(), [[(1, 1), (1, 4)], [(2, 1), (2, 4)]],
+                          [[(4, 2), (4, 3)]])
+    weights = jf.ControlWeights(c_r=100.0, c_e=1e3, r_e_regularisation=1.0)
+    judged = []
+
+    def judge(case, on, **kwargs):
+        judged.append((on, kwargs))
+        if len(judged) == 2:
+            raise control.LambdaMaxNotFound("not suppressed at the first λ")
+        point = SimpleNamespace(lam=900.0, v_peak_demanded=40.0)
+        return SimpleNamespace(
+            record=SimpleNamespace(points=(point,), lambda_max=900.0, phases=3),
+            to_dict=lambda: {"lambda_cr": 631.0, "lambda_max": 900.0, "ratio": 1.43,
+                             "lambda_fail": 905.0, "points": []})
+
+    monkeypatch.setattr(_rest_growth, "robust_lambda_max_study", judge)
+    r = studies.rest_growth_design(case, layout, plant_basis="aem:6", weights=weights,
+                                   rounds=3, moves=4, judge_phases=3)
+    patched = studies.patched_reduced_model(case, layout)
+    plant = patched.reduced_model("aem:6", 0.0)
+
+    def growth(fraction):
+        lam = fraction * r.lambda_cr
+        gain = jf.controller_gain(patched.rom, lam, 0.0, float(case.ca), weights)
+        return float(jf.closed_loop_spectrum(patched.rom, gain, lam, 0.0, float(case.ca),
+                                             weights=weights, plant=plant)[0].real)
+
+    fraction = r.design_lambda / r.lambda_cr
+    assert fraction == pytest.approx(r.rest_stable_limit + 0.1)
+    assert growth(fraction) > 0 > growth(r.rest_stable_limit)
+    np.testing.assert_allclose(r.refinement.start_growth, growth(fraction), rtol=1e-8)
+    assert r.refinement.growth < 0 < r.refinement.start_growth
+    before, after = (np.asarray(x.actuator_channel) for x in (layout, r.designed_layout))
+    assert (before >= 0).sum() == (after >= 0).sum() and set(before) == set(after)
+    np.testing.assert_array_equal(r.designed_layout.sensor_channel, layout.sensor_channel)
+    assert judged[0][0] is layout and judged[0][1]["patched"] is not None
+    assert judged[1][0] is r.designed_layout and judged[1][1]["patched"] is None
+    assert all(k["plant_basis"] == "aem:6" and k["phases"] == 3 for _, k in judged)
+    d = r.to_dict()
+    assert d["judged"]["gain_norm"]["v_peak_demanded_at_lambda_max"] == 40.0
+    assert d["judged"]["designed"] == {"error": "not suppressed at the first λ"}
+    assert d["moved_elements"] == int(((before >= 0) & (after < 0)).sum()) > 0
+    json.dumps(d)
+    with pytest.raises(ValueError, match="judge_phases"):
+        studies.rest_growth_design(case, layout, judge_phases=0)
+    with pytest.raises(ValueError, match="fraction"):
+        studies.rest_growth_design(case, layout, fraction=-1.0)

@@ -14,6 +14,8 @@ and writes files only where a checkpoint path is given.
 - `compare_layouts`: gradient-designed actuator layouts against the gain-norm layout;
   `objective_correlation` how well a candidate design objective ranks layouts by λ_max;
   `layout_design_space` the design space around a given layout.
+- `rest_growth_design`: a layout refined by the truth loop's rest growth against the gain-norm
+  layout, both judged by the robust λ_max on the truth plant.
 """
 
 from ._compare import OBJECTIVES as OBJECTIVES
@@ -46,3 +48,6 @@ from ._patched import PatchedModel as PatchedModel
 from ._patched import patched_reduced_model as patched_reduced_model
 from ._placement import PlacementStudy as PlacementStudy
 from ._placement import placement_study as placement_study
+from ._rest_growth import REST_SCAN as REST_SCAN
+from ._rest_growth import RestGrowthDesign as RestGrowthDesign
+from ._rest_growth import rest_growth_design as rest_growth_design
