@@ -6,9 +6,6 @@ checks."""
 import itertools
 import json
 
-import equinox as eqx
-import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -234,40 +231,3 @@ def test_bad_start_layout(space):
     with pytest.raises(ValueError, match="binary"):
         refine.refine_layout(space, np.ones(35, dtype=bool), LAM, progress=False)
 
-
-def test_rest_growth_swaps_lower_the_exact_growth(space, monkeypatch):
-    """`refine_by_rest_growth` on a 6-AEM truth plant: the growths it judged are
-    `rest_growth`'s, each kept swap is the lowest of its batch and lower than the round
-    before, a round without one ends the search; the result keeps the area and the channels;
-    a start without a Kalman gain is refused."""
-    six = jf.aeroelastic_modes(jf.assemble(space.panel), 6, 0.0)
-    truth = eqx.tree_at(lambda s: s.plant_basis, space, six, is_leaf=lambda x: x is None)
-    start = _layout(space, [0, 6, 12, 5, 11, 17])
-    weights = design.DesignWeights.from_control_weights(space.reference, 2)
-    r = refine.refine_by_rest_growth(truth, start, rounds=3, moves=3, progress=False)
-    growth = jax.jit(lambda rho: jnp.max(design.rest_growth(truth, rho, weights)))
-
-    np.testing.assert_allclose(r.start_growth, float(growth(jnp.asarray(start, float))),
-                               rtol=1e-9)
-    np.testing.assert_allclose(r.growth, float(growth(jnp.asarray(r.binary, float))),
-                               rtol=1e-9)
-    assert r.binary.sum() == start.sum()
-    channel = np.asarray(space.actuator_channel)
-    assert set(channel[r.binary]) == set(channel[start])
-    current, value = start, r.start_growth
-    for h in r.history:
-        assert h["growth"] == value and len(h["judged"]) == 3
-        off, on, g = h["judged"][0]  # one judged swap recomputed
-        np.testing.assert_allclose(
-            g, float(growth(jnp.asarray(refine._swapped(current, off, on), float))), rtol=1e-9)
-        lowest = min(h["judged"], key=lambda j: j[2])
-        if h["swap"] is None:
-            assert lowest[2] >= value and r.stopped and h is r.history[-1]
-            break
-        assert h["swap"] == lowest[:2] and lowest[2] < value
-        current, value = refine._swapped(current, *h["swap"]), lowest[2]
-    assert any(h["swap"] for h in r.history) and r.growth < r.start_growth
-    np.testing.assert_array_equal(current, r.binary)
-    monkeypatch.setattr(refine, "rest_growth", lambda *a, **k: jnp.full(1, jnp.nan))
-    with pytest.raises(ValueError, match="binary: the starting layout's rest growth"):
-        refine.refine_by_rest_growth(truth, start, progress=False)

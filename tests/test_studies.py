@@ -5,12 +5,13 @@ import dataclasses
 import json
 import os
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import jaxflutter as jf
-from jaxflutter import design, io, studies
+from jaxflutter import design, io, refine, studies
 from jaxflutter.cases import load_case
 from jaxflutter.laminate import Laminate, Ply
 from jaxflutter.piezo import patch_layout
@@ -159,8 +160,10 @@ def test_rest_growth_design_refines_past_the_rest_stable_limit_and_judges_both(m
     """`rest_growth_design` on the 6 × 6 panel (2-AEM controller, 6-AEM truth plant): the design
     λ is the first `REST_SCAN` point where the start's loop is unstable about rest on the plant
     (its rest growth there is positive, one point below negative); the refined layout keeps the
-    area, channels and sensors and has a lower growth; each layout is judged on its own model
-    (the judge stubbed), a `LambdaMaxNotFound` recorded as its message."""
+    area, channels and sensors and has a lower growth, found by swaps each the lowest exact
+    growth of its gradient-ranked batch; each layout is judged on its own model (the judge
+    stubbed), a `LambdaMaxNotFound` recorded as its message; a start without a Kalman gain is
+    refused."""
     from types import SimpleNamespace
 
     from jaxflutter import control
@@ -199,6 +202,26 @@ def test_rest_growth_design_refines_past_the_rest_stable_limit_and_judges_both(m
     assert growth(fraction) > 0 > growth(r.rest_stable_limit)
     np.testing.assert_allclose(r.refinement.start_growth, growth(fraction), rtol=1e-8)
     assert r.refinement.growth < 0 < r.refinement.start_growth
+    # The search (`refine_by_rest_growth`): the growths it judged are `rest_growth`'s, each
+    # kept swap the lowest of its batch and lower than the round before.
+    dw = design.DesignWeights.from_control_weights(weights, 2)
+    exact = jax.jit(lambda rho: jnp.max(design.rest_growth(r.space, rho, dw)))
+    current = np.asarray(layout.actuator_channel) >= 0
+    value = r.refinement.start_growth
+    for h in r.refinement.history:
+        assert h["growth"] == value and len(h["judged"]) == 4
+        off, on, g = h["judged"][0]
+        np.testing.assert_allclose(
+            g, float(exact(jnp.asarray(refine._swapped(current, off, on), float))), rtol=1e-9)
+        lowest = min(h["judged"], key=lambda j: j[2])
+        if h["swap"] is None:
+            assert lowest[2] >= value and r.refinement.stopped and h is r.refinement.history[-1]
+            break
+        assert h["swap"] == lowest[:2] and lowest[2] < value
+        current, value = refine._swapped(current, *h["swap"]), lowest[2]
+    np.testing.assert_array_equal(current, np.asarray(r.designed_layout.actuator_channel) >= 0)
+    np.testing.assert_allclose(r.refinement.growth, float(exact(jnp.asarray(current, float))),
+                               rtol=1e-9)
     before, after = (np.asarray(x.actuator_channel) for x in (layout, r.designed_layout))
     assert (before >= 0).sum() == (after >= 0).sum() and set(before) == set(after)
     np.testing.assert_array_equal(r.designed_layout.sensor_channel, layout.sensor_channel)
@@ -210,6 +233,9 @@ def test_rest_growth_design_refines_past_the_rest_stable_limit_and_judges_both(m
     assert d["judged"]["designed"] == {"error": "not suppressed at the first λ"}
     assert d["moved_elements"] == int(((before >= 0) & (after < 0)).sum()) > 0
     json.dumps(d)
+    monkeypatch.setattr(refine, "rest_growth", lambda *a, **k: jnp.full(1, jnp.nan))
+    with pytest.raises(ValueError, match="binary: the starting layout's rest growth"):
+        refine.refine_by_rest_growth(r.space, current)
     with pytest.raises(ValueError, match="judge_phases"):
         studies.rest_growth_design(case, layout, judge_phases=0)
     with pytest.raises(ValueError, match="fraction"):

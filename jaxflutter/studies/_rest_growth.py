@@ -18,7 +18,7 @@ import numpy as np
 from .._checks import check_positive_integer
 from ..cases import Case
 from ..control import BRACKET_START, SWEEP_PHASES, ControlWeights, LambdaMaxNotFound
-from ..design import DesignWeights
+from ..design import DesignSpace, DesignWeights
 from ..piezo import PatchLayout, layout_to_dict
 from ..refine import RestGrowthRefinement, refine_by_rest_growth
 from ..rom import modal_basis
@@ -37,8 +37,9 @@ class RestGrowthDesign:
     """What `rest_growth_design` found: `lambda_cr` (FE, the gain-norm layout on),
     `rest_stable_limit` the largest λ/λ_cr of `REST_SCAN`, from the first, at which the
     gain-norm layout's loop is stable about rest on the plant (None: not even at the first;
-    not scanned when `fraction` was given), `design_lambda`, `refinement` the swap search,
-    `gain_norm_layout` and `designed_layout`; `judged` per layout ("gain_norm", "designed")
+    not scanned when `fraction` was given), `design_lambda`, `space` the design space there
+    (truth plant included), `refinement` the swap search, `gain_norm_layout` and
+    `designed_layout`; `judged` per layout ("gain_norm", "designed")
     its `RobustLambdaMaxStudy` on the plant, or the message of the `LambdaMaxNotFound` it
     raised (empty when not judged)."""
 
@@ -48,6 +49,7 @@ class RestGrowthDesign:
     lambda_cr: float
     rest_stable_limit: float | None
     design_lambda: float
+    space: DesignSpace
     refinement: RestGrowthRefinement
     gain_norm_layout: PatchLayout
     designed_layout: PatchLayout
@@ -134,4 +136,4 @@ def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
             except LambdaMaxNotFound as err:
                 judged[name] = str(err)
     return RestGrowthDesign(case.name, plant_basis, weights, lambda_cr, limit, design_lambda,
-                            refinement, patched.layout, designed, judged, case.inputs())
+                            space, refinement, patched.layout, designed, judged, case.inputs())
