@@ -450,7 +450,7 @@ class RestGrowthRefinement:
 
 def refine_by_rest_growth(space: DesignSpace, binary, weights: DesignWeights | None = None, *,
                           rounds: int = 8, moves: int = 12, patience: int = 1,
-                          symmetric: bool = False,
+                          symmetric: bool = False, bases_of=None,
                           progress: bool = True) -> RestGrowthRefinement:
     """Refine the 0/1 layout `binary` (nelem,) by swap moves that lower its worst rest growth
     over the space's conditions (`jaxflutter.design.rest_growth`: the LQR + Kalman loop of
@@ -458,10 +458,13 @@ def refine_by_rest_growth(space: DesignSpace, binary, weights: DesignWeights | N
     plant where it has one). Each round ranks every swap (`ranked_swaps`, mirror pairs when
     `symmetric`) by the growth's gradient at the current layout, computes the exact growth of
     the next `moves` ranked swaps, and keeps the best if it is lower than the current one;
-    after `patience` batches without one the search ends. Linear and seconds per round: no
-    closed-loop run, so it does not see the saturated loop. A swap whose model has no
-    stabilising Kalman gain counts as no improvement. Raises if the starting layout has
-    none."""
+    after `patience` batches without one the search ends. `bases_of` (FE model → (design
+    basis, plant basis)): each layout's growth on its own bases, as its λ_max is judged (the
+    space's fixed bases are another panel's: a layout far from the start can look better on
+    them than it is); default the space's. Linear and seconds per round (own bases: a basis
+    pair per swap judged): no closed-loop run, so it does not see the saturated loop. A swap
+    whose model has no stabilising Kalman gain counts as no improvement. Raises if the
+    starting layout has none."""
     for name, value in (("rounds", rounds), ("moves", moves), ("patience", patience)):
         check_positive_integer(name, value)
     current = _checked_binary(space, binary)
@@ -469,12 +472,21 @@ def refine_by_rest_growth(space: DesignSpace, binary, weights: DesignWeights | N
     weights = (DesignWeights.from_control_weights(space.reference, n) if weights is None
                else weights)
 
-    def worst(rho):
-        return jnp.max(rest_growth(space, rho, weights))
+    def worst(rho, bases):  # the space's layout data stay concrete; the bases are traced
+        at = eqx.tree_at(lambda s: (s.basis, s.plant_basis), space, bases,
+                         is_leaf=lambda x: x is None)
+        return jnp.max(rest_growth(at, rho, weights))
 
-    growth_and_gradient = jax.jit(jax.value_and_grad(worst))
-    growth = jax.jit(worst)
-    value, gradient = growth_and_gradient(jnp.asarray(current, dtype=float))
+    growth_and_gradient = eqx.filter_jit(jax.value_and_grad(worst))
+    growth = eqx.filter_jit(worst)
+
+    def bases(binary):
+        if bases_of is None:
+            return space.basis, space.plant_basis
+        return bases_of(design_panel_model(space, jnp.asarray(binary, dtype=float)))
+
+    current_bases = bases(current)
+    value, gradient = growth_and_gradient(jnp.asarray(current, dtype=float), current_bases)
     if not np.isfinite(float(value)):
         raise ValueError("binary: the starting layout's rest growth is undefined (no "
                          "stabilising Kalman gain at a condition of the space)")
@@ -488,10 +500,11 @@ def refine_by_rest_growth(space: DesignSpace, binary, weights: DesignWeights | N
         for batch in range(patience):
             for off, on in ranking[batch * moves:(batch + 1) * moves]:
                 swapped = _swapped(current, off, on)
-                g = float(growth(jnp.asarray(swapped, dtype=float)))
+                own = bases(swapped)
+                g = float(growth(jnp.asarray(swapped, dtype=float), own))
                 judged.append([list(off), list(on), g])
                 if np.isfinite(g) and (best is None or g < best[0]):
-                    best = (g, swapped, off, on)
+                    best = (g, swapped, off, on, own)
             if best is not None and best[0] < value:
                 break
         kept = best is not None and best[0] < value
@@ -502,6 +515,6 @@ def refine_by_rest_growth(space: DesignSpace, binary, weights: DesignWeights | N
             stopped = (f"no swap among the {len(judged)} best ranked lowers the rest growth "
                        f"{value:.4g}")
             break
-        value, current = best[0], best[1]
-        gradient = growth_and_gradient(jnp.asarray(current, dtype=float))[1]
+        value, current, current_bases = best[0], best[1], best[4]
+        gradient = growth_and_gradient(jnp.asarray(current, dtype=float), current_bases)[1]
     return RestGrowthRefinement(current, value, start, history, stopped)

@@ -5,7 +5,7 @@ import dataclasses
 import json
 import os
 
-import jax
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -187,7 +187,7 @@ def test_rest_growth_design_refines_past_the_rest_stable_limit_and_judges_both(m
 
     monkeypatch.setattr(_rest_growth, "robust_lambda_max_study", judge)
     r = studies.rest_growth_design(case, layout, plant_basis="aem:6", weights=weights,
-                                   rounds=3, moves=4, judge_phases=3)
+                                   rounds=2, moves=3, judge_phases=3)
     patched = studies.patched_reduced_model(case, layout)
     plant = patched.reduced_model("aem:6", 0.0)
 
@@ -202,17 +202,27 @@ def test_rest_growth_design_refines_past_the_rest_stable_limit_and_judges_both(m
     assert growth(fraction) > 0 > growth(r.rest_stable_limit)
     np.testing.assert_allclose(r.refinement.start_growth, growth(fraction), rtol=1e-8)
     assert r.refinement.growth < 0 < r.refinement.start_growth
-    # The search (`refine_by_rest_growth`): the growths it judged are `rest_growth`'s, each
-    # kept swap the lowest of its batch and lower than the round before.
+    # The search (`refine_by_rest_growth`): the growths it judged are `rest_growth`'s on each
+    # layout's own bases, each kept swap the lowest of its batch and lower than the round before.
     dw = design.DesignWeights.from_control_weights(weights, 2)
-    exact = jax.jit(lambda rho: jnp.max(design.rest_growth(r.space, rho, dw)))
+
+    @eqx.filter_jit
+    def growth_on(rho, bases):
+        own = eqx.tree_at(lambda s: (s.basis, s.plant_basis), r.space, bases)
+        return jnp.max(design.rest_growth(own, rho, dw))
+
+    def exact(binary):  # on the layout's own bases
+        rho = jnp.asarray(binary, float)
+        model = design.design_panel_model(r.space, rho)
+        return growth_on(rho, tuple(jf.modal_basis(model, b, 0.0) for b in ("aem:2", "aem:6")))
+
     current = np.asarray(layout.actuator_channel) >= 0
     value = r.refinement.start_growth
     for h in r.refinement.history:
-        assert h["growth"] == value and len(h["judged"]) == 4
+        assert h["growth"] == value and len(h["judged"]) == 3
         off, on, g = h["judged"][0]
         np.testing.assert_allclose(
-            g, float(exact(jnp.asarray(refine._swapped(current, off, on), float))), rtol=1e-9)
+            g, float(exact(refine._swapped(current, off, on))), rtol=1e-9)
         lowest = min(h["judged"], key=lambda j: j[2])
         if h["swap"] is None:
             assert lowest[2] >= value and r.refinement.stopped and h is r.refinement.history[-1]
@@ -220,8 +230,7 @@ def test_rest_growth_design_refines_past_the_rest_stable_limit_and_judges_both(m
         assert h["swap"] == lowest[:2] and lowest[2] < value
         current, value = refine._swapped(current, *h["swap"]), lowest[2]
     np.testing.assert_array_equal(current, np.asarray(r.designed_layout.actuator_channel) >= 0)
-    np.testing.assert_allclose(r.refinement.growth, float(exact(jnp.asarray(current, float))),
-                               rtol=1e-9)
+    np.testing.assert_allclose(r.refinement.growth, float(exact(current)), rtol=1e-9)
     before, after = (np.asarray(x.actuator_channel) for x in (layout, r.designed_layout))
     assert (before >= 0).sum() == (after >= 0).sum() and set(before) == set(after)
     np.testing.assert_array_equal(r.designed_layout.sensor_channel, layout.sensor_channel)

@@ -5,8 +5,8 @@ The controller (LQR + Kalman filter) is designed on the case's basis; the plant 
 the patched panel in a larger basis (`plant_basis`). Where that loop is unstable about rest, no
 switch-on state is suppressed, so a layout that moves the rest-stable limit up can raise
 λ_max (`jaxflutter.refine.refine_by_rest_growth`). The design λ is just past the gain-norm
-layout's rest-stable limit unless given. The search is linear, seconds a round; the robust
-λ_max judges what it found, each layout on its own bases (as a layout file is judged).
+layout's rest-stable limit unless given. The search is linear, seconds a round; it judges each
+swap and the robust λ_max each layout on its own bases (as a layout file is judged).
 """
 
 from __future__ import annotations
@@ -88,6 +88,7 @@ def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
                        actuator: str = "pzt5a", plant_basis: str = "aem:24",
                        weights: ControlWeights = ControlWeights(),
                        fraction: float | None = None, rounds: int = 8, moves: int = 12,
+                       own_bases: bool = True,
                        judge_phases: int | None = SWEEP_PHASES) -> RestGrowthDesign:
     """Refine `layout` (default: the case's default layout for `actuator`) by swap moves that
     lower the rest growth of the loop of `weights` (designed on the case's basis) on the truth
@@ -95,7 +96,9 @@ def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
     of `REST_SCAN` at which the layout's loop is unstable about rest there); then judge both
     layouts by `robust_lambda_max_study` with `judge_phases` switch-on states on the plant
     (None: not judged). Mirror-symmetric moves where the case is. `rounds`, `moves`: the
-    search's (`refine_by_rest_growth`)."""
+    search's (`refine_by_rest_growth`); `own_bases`: each swap's growth with the controller's
+    and the plant's bases recomputed on its own panel, as λ_max judges it (False: the start
+    layout's bases, cheaper and biased for layouts far from it)."""
     check_positive_integer("rounds", rounds)
     check_positive_integer("moves", moves)
     if judge_phases is not None and (isinstance(judge_phases, bool)
@@ -120,9 +123,13 @@ def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
     design_lambda = float(fraction) * lambda_cr
     space, start = layout_design_space(case, patched, [design_lambda], reference=weights,
                                        plant_basis=modal_basis(patched.model, plant_basis, yaw))
+    def bases_of(model):
+        return modal_basis(model, case.basis, yaw), modal_basis(model, plant_basis, yaw)
+
     refinement = refine_by_rest_growth(
         space, start, DesignWeights.from_control_weights(weights, patched.rom.size),
-        rounds=rounds, moves=moves, symmetric=case.mirror_symmetric, progress=False)
+        rounds=rounds, moves=moves, symmetric=case.mirror_symmetric,
+        bases_of=bases_of if own_bases else None, progress=False)
     designed = space.layout(refinement.binary)
     judged = {}
     if judge_phases is not None:
