@@ -464,8 +464,8 @@ def _yaw_robustness(out: Path, layout_file: Path, yaw_design: float, yaw_test: f
         by_weight[weights.c_r] = runs
     runs = by_weight[ControlWeights().c_r]
     return {"lam": lam, "yaw_design": yaw_design, "yaw_test": yaw_test,
-            "basis": case.basis, "basis_size": rom.size, "truth_plant": TRUTH_PLANT,
-            **runs["unchanged"], "runs": runs,
+            "basis": case.basis, "basis_size": rom.size,
+            **runs["unchanged"], "truth_plant": TRUTH_PLANT, "runs": runs,
             "runs_by_c_r": {f"{c:g}": v for c, v in by_weight.items()}}
 
 
@@ -590,7 +590,7 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
                       f"({y['basis_size']} modes on the patched panel: one basis for both "
                       "yaws, as the paper's; less accurate at Λ = 60° than the 7 AEMs at the "
                       "flight yaw of the λ_max table), on that basis and on the truth plant "
-                      f"{y['truth_plant']} at the yaw of the run (the controller's LQR gain "
+                      f"{TRUTH_PLANT} at the yaw of the run (the controller's LQR gain "
                       "and EKF on the basis; the EKF's model at the yaw of the run), W_max/h "
                       "open loop → closed loop:"]
             labels = {"unchanged": f"Λ = {yaw_design:g}° controller, unchanged, at "
@@ -600,8 +600,10 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
             for i, (c_r, runs) in enumerate(y["runs_by_c_r"].items()):
                 lines.append(f"- c_R = {c_r}" + (" (the default)" if i == 0 else "") + ":")
                 for k, label in labels.items():
+                    # The truth plant is the cache key's `TRUTH_PLANT` (rows cached before
+                    # this fix hold the headline's truth-plant run under "truth_plant").
                     for plant, r in ((y["basis"], runs[k]),
-                                     (y["truth_plant"], runs[k]["truth_plant"])):
+                                     (TRUTH_PLANT, runs[k]["truth_plant"])):
                         lines.append(f"  - {label}, plant {plant}: "
                                      f"{_fmt(r['w_max_over_h_open_loop'])} → "
                                      f"{_fmt(r['w_max_over_h_controlled'], '.2e')} "

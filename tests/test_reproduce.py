@@ -125,7 +125,8 @@ def test_control_table_lists_spillover_from_stubbed_cases(tmp_path, monkeypatch)
 
 def test_fig13_lines_from_stubbed_runs(tmp_path, monkeypatch):
     """`--all`'s Fig. 13 lines (the yaw-robustness check) from stubbed runs: each run on the
-    basis and on the truth plant, a failed truth-plant run's missing measures as —."""
+    basis and on the truth plant (named by `TRUTH_PLANT`, also for rows cached when a run
+    overwrote the name), a failed truth-plant run's missing measures as —."""
     from jaxflutter import reproduce
 
     def case(out, name, actuator, area, yaw=None, basis=None):
@@ -139,8 +140,10 @@ def test_fig13_lines_from_stubbed_runs(tmp_path, monkeypatch):
     def robustness(out, layout_file, yaw_design, yaw_test, lam=600.0):
         runs = {k: {**run("suppressed", 1e-6), "truth_plant": run("diverged", float("nan"))}
                 for k in ("unchanged", "redesigned", "at_design_yaw")}
+        # As rows cached before the fix: the headline run's "truth_plant" (a run) overwrote
+        # the plant's name.
         return {"lam": lam, "basis": "span:2@0", "basis_size": 7, "truth_plant": "aem:12",
-                "runs_by_c_r": {"0.0001": runs, "0.001": runs}}
+                **runs["unchanged"], "runs_by_c_r": {"0.0001": runs, "0.001": runs}}
 
     monkeypatch.setattr(reproduce, "_control_case", case)
     monkeypatch.setattr(reproduce, "_yaw_robustness", robustness)
@@ -152,6 +155,9 @@ def test_fig13_lines_from_stubbed_runs(tmp_path, monkeypatch):
     assert len(truth) == len(runs) // 2
     assert all("1.7000 → — (diverged), peak voltage — V (demanded 900 V)" in line
                and line.endswith("max Re s 13.8.") for line in truth)
+    headers = [line for line in lines if line.startswith("Paper Fig. 13")]
+    assert len(headers) == 2 and all("on the truth plant aem:12 at the yaw" in h
+                                     for h in headers)
 
 
 def test_all_studies_are_cached_for_a_rerun(tmp_path):
