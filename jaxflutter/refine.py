@@ -463,8 +463,9 @@ def refine_by_rest_growth(space: DesignSpace, binary, weights: DesignWeights | N
     space's fixed bases are another panel's: a layout far from the start can look better on
     them than it is); default the space's. Linear and seconds per round (own bases: a basis
     pair per swap judged): no closed-loop run, so it does not see the saturated loop. A swap
-    whose model has no stabilising Kalman gain counts as no improvement. Raises if the
-    starting layout has none."""
+    whose model has no stabilising Kalman gain, or whose bases `bases_of` cannot compute (a
+    ValueError), counts as no improvement (growth NaN in the history). Raises if the starting
+    layout has none."""
     for name, value in (("rounds", rounds), ("moves", moves), ("patience", patience)):
         check_positive_integer(name, value)
     current = _checked_binary(space, binary)
@@ -500,8 +501,12 @@ def refine_by_rest_growth(space: DesignSpace, binary, weights: DesignWeights | N
         for batch in range(patience):
             for off, on in ranking[batch * moves:(batch + 1) * moves]:
                 swapped = _swapped(current, off, on)
-                own = bases(swapped)
-                g = float(growth(jnp.asarray(swapped, dtype=float), own))
+                try:
+                    own = bases(swapped)
+                except ValueError:  # e.g. no AEMs at its λ0: the swap is not judged
+                    own, g = None, float("nan")
+                else:
+                    g = float(growth(jnp.asarray(swapped, dtype=float), own))
                 judged.append([list(off), list(on), g])
                 if np.isfinite(g) and (best is None or g < best[0]):
                     best = (g, swapped, off, on, own)

@@ -162,8 +162,8 @@ def test_rest_growth_design_refines_past_the_rest_stable_limit_and_judges_both(m
     (its rest growth there is positive, one point below negative); the refined layout keeps the
     area, channels and sensors and has a lower growth, found by swaps each the lowest exact
     growth of its gradient-ranked batch; each layout is judged on its own model (the judge
-    stubbed), a `LambdaMaxNotFound` recorded as its message; a start without a Kalman gain is
-    refused."""
+    stubbed), a `LambdaMaxNotFound` recorded as its message; a swap whose bases fail is not
+    judged; a start without a Kalman gain is refused."""
     from types import SimpleNamespace
 
     from jaxflutter import control
@@ -242,6 +242,17 @@ def test_rest_growth_design_refines_past_the_rest_stable_limit_and_judges_both(m
     assert d["judged"]["designed"] == {"error": "not suppressed at the first λ"}
     assert d["moved_elements"] == int(((before >= 0) & (after < 0)).sum()) > 0
     json.dumps(d)
+    def failing(model):  # the start's own bases, then none for any swap
+        if failing.calls:
+            raise ValueError("lam0: the aeroelastic frequencies are complex")
+        failing.calls += 1
+        return r.space.basis, r.space.plant_basis
+
+    failing.calls = 0
+    none = refine.refine_by_rest_growth(r.space, current, rounds=1, moves=2,
+                                        bases_of=failing, progress=False)
+    assert [np.isnan(g) for *_, g in none.history[0]["judged"]] == [True, True]
+    assert none.history[0]["swap"] is None and "no swap among the 2" in none.stopped
     monkeypatch.setattr(refine, "rest_growth", lambda *a, **k: jnp.full(1, jnp.nan))
     with pytest.raises(ValueError, match="binary: the starting layout's rest growth"):
         refine.refine_by_rest_growth(r.space, current)
