@@ -1,8 +1,8 @@
 """The `jaxflutter` command line: parses, calls the library (`jaxflutter.studies`), prints.
 
 Subcommands: `flutter`, `lco`, `sweep`, `control`, `placement`, `lambda-max`, `optimize`,
-`design` and `reproduce` (the main job). Every error a user can cause ends in exit status 2
-and one line.
+`design`, `weights` and `reproduce` (the main job). Every error a user can cause ends in exit
+status 2 and one line.
 """
 
 from __future__ import annotations
@@ -284,6 +284,44 @@ def _cmd_design(args) -> int:
     return _emit(args, r, "\n".join(text))
 
 
+def _parse_floats(name: str, text: str) -> tuple[float, ...]:
+    values = tuple(_parse_float(name, part.strip()) for part in text.split(","))
+    if not all(v > 0 for v in values):
+        raise ValueError(f"{name} must be positive numbers separated by commas, got {text!r}")
+    return values
+
+
+def _cmd_weights(args) -> int:
+    case = _case(args)
+    check_positive_integer("--sweep", args.sweep)
+    eps = _parse_float("--r-e-regularisation", args.r_e_regularisation, minimum=0.0)
+    study = studies.weights_study(
+        case, _layout(args, case), actuator=args.actuator, plant_basis=args.plant,
+        c_q=_parse_floats("--c-q", args.c_q), c_r=_parse_floats("--c-r", args.c_r),
+        c_e=_parse_floats("--c-e", args.c_e), r_e_regularisation=eps, phases=args.sweep,
+        checkpoint=args.checkpoint, progress=not args.json)
+    r = study.to_dict()
+    text = [f"case {case.name}, {args.actuator}, controller on {case.basis}, plant "
+            f"{args.plant}, K = {args.sweep}, lambda_cr {r['lambda_cr']:.2f}, eps {eps:g}",
+            f"{'c_q':>8} {'c_r':>8} {'c_e':>8} {'lambda_max':>11} {'/lambda_cr':>10} "
+            f"{'V_peak dem.':>11} {'energy V^2 s':>12}"]
+    for row in r["rows"]:
+        head = f"{row['c_q']:8.3g} {row['c_r']:8.3g} {row['c_e']:8.3g} "
+        text.append(head + (row["error"] if row["error"] else
+                            f"{row['lambda_max']:11.2f} {row['ratio']:10.3f} "
+                            f"{row['v_peak_demanded']:11.4g} {row['control_energy']:12.4g}"))
+    best = r["best"]
+    if best is not None:
+        text.append(f"largest lambda_max: c_q {best['c_q']:g}, c_r {best['c_r']:g}, c_e "
+                    f"{best['c_e']:g}")
+    if args.plot:
+        r["plot"] = str(_plotting().plot_weights(study, args.plot,
+                                                 f"{case.name}, {args.actuator}, plant "
+                                                 f"{args.plant}, K = {args.sweep}"))
+        text.append(f"figure written to {args.plot}")
+    return _emit(args, r, "\n".join(text))
+
+
 def _cmd_reproduce(args) -> int:
     from .reproduce import reproduce  # the paper study, imported for this command only
     reproduce(Path(args.out), quick=args.quick, all_cases=args.all, design=args.design,
@@ -396,6 +434,21 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"K switch-on states of each layout's lambda_max on the plant "
                         f"(default {SWEEP_PHASES}; 0: not judged)")
     p.add_argument("--out", metavar="LAYOUT.toml", help="write the designed layout")
+
+    p = command("weights", "lambda_max on the truth plant over a grid of controller weights",
+                _cmd_weights)
+    actuator(p)
+    grid = studies.WEIGHT_GRID
+    for flag, field in (("--c-q", "c_q"), ("--c-r", "c_r"), ("--c-e", "c_e")):
+        p.add_argument(flag, dest=field, default=",".join(f"{v:g}" for v in grid[field]),
+                       help=f"comma-separated {field} values (default "
+                            f"{','.join(f'{v:g}' for v in grid[field])})")
+    p.add_argument("--r-e-regularisation", default="1", help="epsilon of R_e (default 1)")
+    p.add_argument("--plant", default="aem:24", help="the truth plant's basis (default "
+                   "aem:24); the controller stays on the case's basis (--basis)")
+    p.add_argument("--sweep", type=int, default=SWEEP_PHASES,
+                   help=f"K switch-on states per lambda (default {SWEEP_PHASES})")
+    p.add_argument("--checkpoint", help="a JSON file: written as weight sets finish, resumed")
 
     p = sub.add_parser("reproduce", help="the paper's study on the built-in cases")
     p.add_argument("--out", default="reproduce-out", help="output folder")

@@ -922,7 +922,9 @@ class SweepPoint(NamedTuple):
     linearised about rest on the plant the runs used (`closed_loop_spectrum`; NaN where no
     stabilising LQR gain or Kalman gain exists). A λ with `rest_growth` ≥ 0 is not suppressed
     whatever its switch-on state; its runs are not made (outcomes `rest_unstable`, pass rate
-    0, W/h and V NaN)."""
+    0, W/h and V NaN). `control_energy`: the largest of the runs' ∫ Σ_k V_k² dt (V² s, from
+    switch-on to the end of the judged window: `ClosedLoopResponse.control_energy`; NaN if a
+    run failed)."""
 
     lam: float
     pass_rate: float
@@ -930,6 +932,7 @@ class SweepPoint(NamedTuple):
     v_peak_demanded: float
     outcomes: tuple[str, ...]
     rest_growth: float = float("nan")
+    control_energy: float = float("nan")
 
 
 class LambdaMaxNotFound(ValueError):
@@ -983,9 +986,9 @@ def _decaying(r: ClosedLoopResponse, window, v_max, ratio) -> Array:
 @eqx.filter_jit
 def _switch_on_sweep(rom, lams, design_lam, yaw_deg, ca, weights, v_max, phases, offset,
                      run_options, plant=None):
-    """Outcomes (m, phases), controlled W/h and demanded peaks of the closed loop switched on
-    at `phases` states of the developed open loop (of `plant`, default `rom`), at every λ of
-    `lams` (one vmapped solve)."""
+    """Outcomes (m, phases), controlled W/h, demanded peaks and control energies of the closed
+    loop switched on at `phases` states of the developed open loop (of `plant`, default
+    `rom`), at every λ of `lams` (one vmapped solve)."""
     weights = ControlWeights(*weights)
     truth = rom if plant is None else plant
     options = dict(run_options)
@@ -1008,7 +1011,9 @@ def _switch_on_sweep(rom, lams, design_lam, yaw_deg, ca, weights, v_max, phases,
             outcome = Outcome.where(stabilisable, _after_open_loop(developed.outcome, r.outcome),
                                     Outcome.not_stabilisable)
             panel = r.w_max_over_h_panel_controlled
-            return outcome, jnp.where(is_failure(outcome), jnp.nan, panel), r.v_peak_demanded
+            failed = is_failure(outcome)
+            return (outcome, jnp.where(failed, jnp.nan, panel), r.v_peak_demanded,
+                    jnp.where(failed, jnp.nan, r.control_energy(rom.omega0)))
 
         return jax.vmap(run)(x_on)
 
@@ -1074,21 +1079,22 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
         run = [lam for lam, bad in zip(lams, unstable) if not bad]
         if run:
             batch = [lam if not bad else run[0] for lam, bad in zip(lams, unstable)]
-            outcome, w, v = _switch_on_sweep(rom, jnp.asarray(batch), design,
+            outcome, w, v, e = _switch_on_sweep(rom, jnp.asarray(batch), design,
                                              *_floats(yaw_deg, ca), _weights_fields(weights),
                                              *_floats(v_max), phases, float(phase_offset),
                                              options, plant)
             names = np.asarray(outcome_name(outcome), dtype=object).reshape(len(lams), phases)
-            w, v = np.asarray(w), np.asarray(v)
+            w, v, e = np.asarray(w), np.asarray(v), np.asarray(e)
         for k, lam in enumerate(lams):
             if unstable[k]:
                 tried[float(lam)] = SweepPoint(float(lam), 0.0, float("nan"), float("nan"),
-                                               ("rest_unstable",) * phases, growth[k])
+                                               ("rest_unstable",) * phases, growth[k],
+                                               float("nan"))
                 continue
             passed = names[k] == "suppressed"
             tried[float(lam)] = SweepPoint(float(lam), float(passed.mean()),
                                            float(np.max(w[k])), float(np.max(v[k])),
-                                           tuple(names[k]), growth[k])
+                                           tuple(names[k]), growth[k], float(np.max(e[k])))
 
     def rest_growth(lam):
         return float(_rest_growth(rom, rom if plant is None else plant,

@@ -189,3 +189,33 @@ def plot_pass_rate(record: RobustLambdaMax, path, title: str = "") -> Path:
     ax.legend(loc="lower left")
     ax.set_title(title)
     return _save(fig, path)
+
+
+def plot_weights(study, path, title: str = "") -> Path:
+    """λ_max/λ_cr of a `jaxflutter.studies.weights_study` against the demanded peak voltage and
+    the control energy at λ_max (log axes), one marker per c_e, each point labelled by c_R/c_Q;
+    weight sets without a λ_max are listed in the title's second line."""
+    rows = [r for r in study.rows if r["lambda_max"] is not None]
+    missing = [r for r in study.rows if r["lambda_max"] is None]
+    fig, axes = plt.subplots(1, 2, figsize=(9.6, 3.8), sharey=True)
+    markers = "osD^v<>p*h"
+    for k, c_e in enumerate(sorted({r["c_e"] for r in rows})):
+        group = [r for r in rows if r["c_e"] == c_e]
+        for ax, field in zip(axes, ("v_peak_demanded", "control_energy")):
+            x = [r[field] for r in group]
+            ax.plot(x, [r["ratio"] for r in group], markers[k % len(markers)], ls="none",
+                    label=f"c_e = {c_e:g}")
+            for r, xi in zip(group, x):
+                ax.annotate(f"{r['c_r'] / r['c_q']:g}", (xi, r["ratio"]), fontsize=7,
+                            xytext=(3, 3), textcoords="offset points")
+    axes[0].set_xlabel("demanded peak voltage at λ_max (V)")
+    axes[1].set_xlabel("control energy at λ_max (V² s)")
+    axes[0].set_ylabel("λ_max / λ_cr (labels: c_R / c_Q)")
+    for ax in axes:
+        ax.set_xscale("log")
+    axes[0].legend(loc="best", fontsize=8)
+    if missing:
+        title += "\nno λ_max: " + ", ".join(f"c_R/c_Q {r['c_r'] / r['c_q']:g}, c_e {r['c_e']:g}"
+                                             for r in missing)
+    fig.suptitle(title, fontsize=9)
+    return _save(fig, path)

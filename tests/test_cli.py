@@ -267,6 +267,53 @@ def test_lambda_max_sweep_json_and_pass_rate_figure(tmp_path, capsys, monkeypatc
     assert figure.stat().st_size > 0 and r["plot"] == str(figure)
 
 
+def test_weights_grid_resumes_and_reports_each_weight_set(tmp_path, capsys, monkeypatch):
+    """`weights` (`weights_study`, `robust_lambda_max` stubbed): one row per weight set of
+    c_Q × c_R × c_e in that order with λ_max, the demanded peak voltage and control energy at
+    λ_max; a weight set without a λ_max keeps its message; with `--checkpoint` a rerun solves
+    nothing again; the figure is written; a bad grid is one line, exit 2."""
+    from jaxflutter.studies import _lambda_max
+
+    calls = []
+
+    def stub(rom, lambda_cr, *, weights, plant, **kwargs):
+        calls.append((weights.c_q, weights.c_r, weights.c_e, plant.size))
+        if weights.c_r == 1e4 and weights.c_e == 10.0:
+            raise jf.LambdaMaxNotFound("not suppressed at every switch-on state even at 1.1")
+        lam = 700.0 + weights.c_r / weights.c_q + weights.c_e / 100
+        point = jf.SweepPoint(lam, 1.0, 0.001, 70.0 * weights.c_e, ("suppressed",) * 2,
+                              -0.1, 3.0 * weights.c_r)
+        return jf.RobustLambdaMax(lam, 1.01 * lam, lambda_cr, lam / lambda_cr,
+                                  kwargs["phases"], 0.0, True, None, (point,))
+
+    monkeypatch.setattr(_lambda_max, "robust_lambda_max", stub)
+    checkpoint, figure = tmp_path / "grid.json", tmp_path / "grid.png"
+    # The lambda-max test's case and plant: the compiled model builds are shared.
+    argv = ["weights", "isotropic-ss", "--actuator", "pzt5a", "--plant", "aem:3",
+            "--c-r", "1,1e4", "--c-e", "10,1e3", "--sweep", "2", "--json",
+            "--checkpoint", str(checkpoint), "--plot", str(figure)]
+    assert cli.main(argv) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert calls == [(1.0, 1.0, 10.0, 3), (1.0, 1.0, 1e3, 3), (1.0, 1e4, 10.0, 3),
+                     (1.0, 1e4, 1e3, 3)]
+    rows = r["rows"]
+    assert [(row["c_r"], row["c_e"]) for row in rows] == [(1.0, 10.0), (1.0, 1e3),
+                                                          (1e4, 10.0), (1e4, 1e3)]
+    assert rows[2]["lambda_max"] is None and "not suppressed" in rows[2]["error"]
+    assert rows[3]["lambda_max"] == 700.0 + 1e4 + 10 and rows[3]["r_e_regularisation"] == 1.0
+    assert rows[3]["v_peak_demanded"] == 7e4 and rows[3]["control_energy"] == 3e4
+    assert r["best"] == rows[3] and r["plant_basis"] == "aem:3" and r["phases"] == 2
+    assert figure.stat().st_size > 0
+    calls.clear()
+    assert cli.main(argv) == 0 and not calls
+    assert json.loads(capsys.readouterr().out)["rows"] == rows
+    for extra, field in ((["--c-r", "1,-2"], "--c-r"), (["--c-e", "x"], "--c-e"),
+                         (["--sweep", "0"], "--sweep")):
+        assert cli.main(["weights", "isotropic-ss", "--actuator", "pzt5a", *extra]) == 2
+        err = capsys.readouterr().err.strip()
+        assert field in err and len(err.splitlines()) == 1
+
+
 def test_truth_plant_needs_the_sweep(capsys):
     assert cli.main(["lambda-max", "isotropic-ss", "--actuator", "pzt5a", "--plant", "aem:12"]) == 2
     err = capsys.readouterr().err.strip()

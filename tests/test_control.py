@@ -258,16 +258,22 @@ def test_robust_lambda_max_is_the_last_lambda_every_switch_on_state_passes(contr
     np.testing.assert_allclose(fail.rest_growth, float(control.closed_loop_spectrum(
         rom, gain, r.lambda_fail, 0.0, CA)[0].real), rtol=1e-9)
     developed, period, states = control.switch_on_points(rom, r.lambda_fail, 0.0, CA, phases=2)
+    energies = []
     for x_on, name in zip(states, fail.outcomes):
         single = control.closed_loop(rom, gain, r.lambda_fail, 0.0, CA, v_max=820.0,
                                      duration=22 * period, settle_window=2 * period,
                                      samples=1500, x_on=x_on)
+        energies.append(float(single.control_energy(rom.omega0)))
         panel = float(single.w_max_over_h_panel_controlled)
         assert panel >= float(single.w_max_over_h_controlled) - 1e-12
         returning = bool(control._decaying(single, 2 * period, 820.0, control.DECAY_RATIO))
         expected = ("suppressed" if panel < control.SUPPRESSED_TOLERANCE or returning
                     else "not_suppressed")
         assert name == (expected if bool(single.success) else single.outcome_name)
+    # The sweep's control energy is the largest of those single runs' (NaN if one failed).
+    if all(name in ("suppressed", "not_suppressed") for name in fail.outcomes):
+        np.testing.assert_allclose(fail.control_energy, max(energies), rtol=1e-6)
+    assert all(p.control_energy > 0 for p in r.points if p.lam <= r.lambda_max)
     record = json.loads(json.dumps(r.to_dict()))
     assert len(record["points"]) == len(r.points) and record["phases"] == 2
     assert all(len(p["outcomes"]) == 2 and "rest_growth" in p for p in record["points"])
@@ -281,6 +287,15 @@ def test_robust_lambda_max_is_the_last_lambda_every_switch_on_state_passes(contr
                           ({"points": 0}, "points"), ({"decay_ratio": 1.0}, "decay_ratio")):
         with pytest.raises(ValueError, match=field):
             jf.robust_lambda_max(rom, lam_cr, v_max=820.0, ca=CA, **kwargs)
+
+
+def test_lqr_gain_depends_on_the_ratio_of_its_weights_alone(controlled_rom):
+    """Q = c_Q diag(ω̂, ω̂), R = c_R I: scaling both scales P and leaves K = R⁻¹BᵀP, so a
+    grid over c_Q repeats one over c_R (`jaxflutter.studies.weights_study`)."""
+    base = control.controller_gain(controlled_rom, 1400.0, 0.0, CA)
+    scaled = control.controller_gain(controlled_rom, 1400.0, 0.0, CA,
+                                     jf.ControlWeights(c_q=10.0, c_r=1e-3))
+    np.testing.assert_allclose(scaled, base, rtol=1e-8)
 
 
 def test_robust_lambda_max_does_not_run_a_lambda_whose_rest_state_is_unstable(controlled_rom,
