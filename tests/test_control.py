@@ -273,6 +273,8 @@ def test_robust_lambda_max_is_the_last_lambda_every_switch_on_state_passes(contr
     # The sweep's control energy is the largest of those single runs' (NaN if one failed).
     if all(name in ("suppressed", "not_suppressed") for name in fail.outcomes):
         np.testing.assert_allclose(fail.control_energy, max(energies), rtol=1e-6)
+    else:
+        assert np.isnan(fail.control_energy)
     assert all(p.control_energy > 0 for p in r.points if p.lam <= r.lambda_max)
     record = json.loads(json.dumps(r.to_dict()))
     assert len(record["points"]) == len(r.points) and record["phases"] == 2
