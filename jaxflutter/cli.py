@@ -265,7 +265,8 @@ def _cmd_design(args) -> int:
     study = studies.rest_growth_design(
         case, _layout(args, case), actuator=args.actuator, plant_basis=args.plant,
         weights=_weights(args), fraction=_parse_float("--fraction", args.fraction),
-        rounds=args.rounds, judge_phases=args.judge or None)
+        rounds=args.rounds, judge_phases=args.judge or None,
+        checkpoint=args.checkpoint or f"design-{case.name}-{args.actuator}.json")
     r = study.to_dict()
     if args.out:
         r["out"] = str(write_layout(args.out, study.designed_layout))
@@ -275,10 +276,14 @@ def _cmd_design(args) -> int:
             f"({r['design_lambda'] / r['lambda_cr']:.2f} lambda_cr); rest growth "
             f"{growth['gain_norm']:.4g} -> {growth['designed']:.4g} per tau, "
             f"{r['moved_elements']} elements moved"]
+    wall = r.get("wall_s", {})
+    if "search" in wall:
+        text.append(f"  search: {wall['search']:.0f} s")
     for name, j in r["judged"].items():
         text.append(f"  {name}: " + (j["error"] if "error" in j else
                                      f"lambda_cr {j['lambda_cr']:.2f}, lambda_max "
-                                     f"{j['lambda_max']:.2f} ({j['ratio']:.3f} lambda_cr)"))
+                                     f"{j['lambda_max']:.2f} ({j['ratio']:.3f} lambda_cr)")
+                    + (f"; judged in {wall[name]:.0f} s" if name in wall else ""))
     if args.out:
         text.append(f"designed layout written to {args.out}")
     return _emit(args, r, "\n".join(text))
@@ -434,6 +439,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"K switch-on states of each layout's lambda_max on the plant "
                         f"(default {SWEEP_PHASES}; 0: not judged)")
     p.add_argument("--out", metavar="LAYOUT.toml", help="write the designed layout")
+    p.add_argument("--checkpoint", help="a JSON file: the search and each judged layout "
+                   "written as they finish, resumed (default design-CASE-A.json)")
 
     p = command("weights", "lambda_max on the truth plant over a grid of controller weights",
                 _cmd_weights)

@@ -384,6 +384,7 @@ def test_design_passes_its_flags_and_writes_the_layout(tmp_path, capsys, monkeyp
     text = capsys.readouterr().out
     assert seen["plant_basis"] == "aem:24" and seen["fraction"] == 2.0
     assert seen["rounds"] == 3 and seen["judge_phases"] is None
+    assert seen["checkpoint"] == "design-isotropic-ss-pzt5a.json"
     assert seen["weights"] == jf.ControlWeights(c_r=100.0) and seen["case"].basis == "aem:12"
     assert "lambda_max 1100.00" in text and "not suppressed at the first λ" in text
     assert read_layout(out, (12, 12), "pzt5a").n_actuators == 1

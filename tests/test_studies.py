@@ -156,14 +156,16 @@ def test_layout_design_space_starts_from_the_layout_itself():
                                    rtol=1e-9, atol=1e-9)
 
 
-def test_rest_growth_design_refines_past_the_rest_stable_limit_and_judges_both(monkeypatch):
+def test_rest_growth_design_refines_past_the_rest_stable_limit_and_judges_both(monkeypatch,
+                                                                              tmp_path):
     """`rest_growth_design` on the 6 × 6 panel (2-AEM controller, 6-AEM truth plant): the design
     λ is the first `REST_SCAN` point where the start's loop is unstable about rest on the plant
     (its rest growth there is positive, one point below negative); the refined layout keeps the
     area, channels and sensors and has a lower growth, found by swaps each the lowest exact
     growth of its gradient-ranked batch; each layout is judged on its own model (the judge
     stubbed), a `LambdaMaxNotFound` recorded as its message; a swap whose bases fail is not
-    judged; a start without a Kalman gain is refused."""
+    judged; a start without a Kalman gain is refused; with a checkpoint a rerun repeats
+    nothing."""
     from types import SimpleNamespace
 
     from jaxflutter import control
@@ -179,15 +181,14 @@ def test_rest_growth_design_refines_past_the_rest_stable_limit_and_judges_both(m
         judged.append((on, kwargs))
         if len(judged) == 2:
             raise control.LambdaMaxNotFound("not suppressed at the first λ")
-        point = SimpleNamespace(lam=900.0, v_peak_demanded=40.0)
-        return SimpleNamespace(
-            record=SimpleNamespace(points=(point,), lambda_max=900.0, phases=3),
-            to_dict=lambda: {"lambda_cr": 631.0, "lambda_max": 900.0, "ratio": 1.43,
-                             "lambda_fail": 905.0, "points": []})
+        point = jf.SweepPoint(900.0, 1.0, 0.001, 40.0, ("suppressed",) * 3, -0.1, 12.0)
+        return SimpleNamespace(lambda_cr=631.0, record=jf.RobustLambdaMax(
+            900.0, 905.0, 631.0, 900.0 / 631.0, 3, 0.0, True, None, (point,)))
 
     monkeypatch.setattr(_rest_growth, "robust_lambda_max_study", judge)
+    checkpoint = tmp_path / "design.json"
     r = studies.rest_growth_design(case, layout, plant_basis="aem:6", weights=weights,
-                                   rounds=2, moves=3, judge_phases=3)
+                                   rounds=2, moves=3, judge_phases=3, checkpoint=checkpoint)
     patched = studies.patched_reduced_model(case, layout)
     plant = patched.reduced_model("aem:6", 0.0)
 
@@ -241,7 +242,15 @@ def test_rest_growth_design_refines_past_the_rest_stable_limit_and_judges_both(m
     assert d["judged"]["gain_norm"]["v_peak_demanded_at_lambda_max"] == 40.0
     assert d["judged"]["designed"] == {"error": "not suppressed at the first λ"}
     assert d["moved_elements"] == int(((before >= 0) & (after < 0)).sum()) > 0
+    assert d["judged"]["gain_norm"]["lambda_max"] == 900.0 and set(d["wall_s"]) == {
+        "search", "gain_norm", "designed"}
     json.dumps(d)
+    # Resumed: neither the search nor a judge runs again; the same result.
+    monkeypatch.setattr(_rest_growth, "refine_by_rest_growth", None)
+    again = studies.rest_growth_design(case, layout, plant_basis="aem:6", weights=weights,
+                                       rounds=2, moves=3, judge_phases=3, checkpoint=checkpoint)
+    assert len(judged) == 2
+    assert json.dumps(again.to_dict()) == json.dumps(json.loads(json.dumps(d)))
     def failing(model):  # the start's own bases, then none for any swap
         if failing.calls:
             raise ValueError("lam0: the aeroelastic frequencies are complex")

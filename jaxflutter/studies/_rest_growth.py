@@ -12,12 +12,23 @@ swap and the robust λ_max each layout on its own bases (as a layout file is jud
 from __future__ import annotations
 
 import dataclasses
+import json
+import time
+from pathlib import Path
 
 import numpy as np
 
+from .._checkpoint import load_json, save_json
 from .._checks import check_positive_integer
 from ..cases import Case
-from ..control import BRACKET_START, SWEEP_PHASES, ControlWeights, LambdaMaxNotFound
+from ..control import (
+    BRACKET_START,
+    SWEEP_PHASES,
+    ControlWeights,
+    LambdaMaxNotFound,
+    RobustLambdaMax,
+    SweepPoint,
+)
 from ..design import DesignSpace, DesignWeights
 from ..piezo import PatchLayout, layout_to_dict
 from ..refine import RestGrowthRefinement, refine_by_rest_growth
@@ -41,7 +52,8 @@ class RestGrowthDesign:
     (truth plant included), `refinement` the swap search, `gain_norm_layout` and
     `designed_layout`; `judged` per layout ("gain_norm", "designed")
     its `RobustLambdaMaxStudy` on the plant, or the message of the `LambdaMaxNotFound` it
-    raised (empty when not judged)."""
+    raised (empty when not judged); `wall_s` the seconds each stage took ("search", and per
+    judged layout; a stage resumed from a checkpoint keeps its first run's)."""
 
     case: str
     plant_basis: str
@@ -55,6 +67,7 @@ class RestGrowthDesign:
     designed_layout: PatchLayout
     judged: dict[str, RobustLambdaMaxStudy | str]
     inputs: dict
+    wall_s: dict = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict:
         judged = {}
@@ -81,7 +94,13 @@ class RestGrowthDesign:
                 "history": r.history, "stopped": r.stopped,
                 "gain_norm_layout": layout_to_dict(self.gain_norm_layout),
                 "designed_layout": layout_to_dict(self.designed_layout),
-                "judged": judged, "inputs": self.inputs}
+                "judged": judged, "wall_s": self.wall_s, "inputs": self.inputs}
+
+
+def _record_from_dict(d: dict) -> RobustLambdaMax:
+    """`RobustLambdaMax.to_dict` read back (a checkpoint's)."""
+    points = tuple(SweepPoint(**{**p, "outcomes": tuple(p["outcomes"])}) for p in d["points"])
+    return RobustLambdaMax(**{**d, "points": points})
 
 
 def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
@@ -89,7 +108,8 @@ def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
                        weights: ControlWeights = ControlWeights(),
                        fraction: float | None = None, rounds: int = 8, moves: int = 12,
                        own_bases: bool = True,
-                       judge_phases: int | None = SWEEP_PHASES) -> RestGrowthDesign:
+                       judge_phases: int | None = SWEEP_PHASES,
+                       checkpoint: str | Path | None = None) -> RestGrowthDesign:
     """Refine `layout` (default: the case's default layout for `actuator`) by swap moves that
     lower the rest growth of the loop of `weights` (designed on the case's basis) on the truth
     plant `plant_basis` of the patched panel, at `fraction` × λ_cr (default: the first λ/λ_cr
@@ -98,7 +118,9 @@ def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
     (None: not judged). Mirror-symmetric moves where the case is. `rounds`, `moves`: the
     search's (`refine_by_rest_growth`); `own_bases`: each swap's growth with the controller's
     and the plant's bases recomputed on its own panel, as λ_max judges it (False: the start
-    layout's bases, cheaper and biased for layouts far from it)."""
+    layout's bases, cheaper and biased for layouts far from it). With `checkpoint` (a JSON
+    file), the search and each judged layout are written as they finish and a rerun with the
+    same inputs resumes after the last."""
     check_positive_integer("rounds", rounds)
     check_positive_integer("moves", moves)
     if judge_phases is not None and (isinstance(judge_phases, bool)
@@ -109,6 +131,73 @@ def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
         raise ValueError(f"fraction must be a positive number, got {fraction!r}")
     yaw = float(case.yaw)
     patched = patched_reduced_model(case, layout, actuator)
+    key = json.dumps({"case": case.inputs(), "actuator": actuator, "plant": plant_basis,
+                      "weights": dataclasses.asdict(weights), "fraction": fraction,
+                      "rounds": rounds, "moves": moves, "own_bases": own_bases,
+                      "judge_phases": judge_phases, "layout": layout_to_dict(patched.layout)},
+                     sort_keys=True)
+    path = None if checkpoint is None else Path(checkpoint)
+    saved = (None if path is None else load_json(path, key, "design run", ("search",)))
+    saved = saved or {"key": key, "search": None, "judged": {}}
+
+    def save():
+        if path is not None:
+            save_json(path, saved)
+
+    space = None
+
+    if saved["search"] is None:
+        saved["search"], space = _search(case, patched, actuator, plant_basis, weights,
+                                         fraction, rounds, moves, own_bases)
+        save()
+    found = saved["search"]
+    lambda_cr, limit = found["lambda_cr"], found["rest_stable_limit"]
+    design_lambda = found["design_lambda"]
+    if space is None:  # resumed: the design space of the search, rebuilt
+        space, _ = layout_design_space(case, patched, [design_lambda], reference=weights,
+                                       plant_basis=modal_basis(patched.model, plant_basis, yaw))
+    refinement = RestGrowthRefinement(np.asarray(found["binary"], dtype=bool),
+                                      *(found[k] for k in ("growth", "start_growth", "history",
+                                                           "stopped")))
+    designed = space.layout(refinement.binary)
+    judged, wall = {}, {"search": found["wall_s"]}
+    if judge_phases is not None:
+        for name, on, known in (("gain_norm", patched.layout, patched),
+                                ("designed", designed, None)):
+            if name not in saved["judged"]:
+                start = time.perf_counter()
+                try:
+                    study = robust_lambda_max_study(
+                        case, on, actuator=actuator, weights=weights, phases=judge_phases,
+                        patched=known, lambda_cr=lambda_cr if known is not None else None,
+                        plant_basis=plant_basis)
+                    entry = {"record": study.record.to_dict(), "lambda_cr": study.lambda_cr}
+                except LambdaMaxNotFound as err:
+                    entry = {"error": str(err)}
+                saved["judged"][name] = {**entry, "wall_s": time.perf_counter() - start}
+                save()
+            entry = saved["judged"][name]
+            wall[name] = entry["wall_s"]
+            if "error" in entry:
+                judged[name] = entry["error"]
+                continue
+            judged[name] = RobustLambdaMaxStudy(
+                case.name, known if known is not None else patched_reduced_model(case, on,
+                                                                                 actuator),
+                _record_from_dict(entry["record"]), entry["lambda_cr"], weights, case.inputs(),
+                plant_basis)
+    return RestGrowthDesign(case.name, plant_basis, weights, lambda_cr, limit, design_lambda,
+                            space, refinement, patched.layout, designed, judged, case.inputs(),
+                            wall)
+
+
+def _search(case, patched, actuator, plant_basis, weights, fraction, rounds, moves,
+            own_bases) -> tuple[dict, DesignSpace]:
+    """`rest_growth_design`'s search stage as plain data (a checkpoint's: λ_cr, the
+    rest-stable limit, the design λ, the refinement's fields and its wall time) and the
+    design space it searched."""
+    start_time = time.perf_counter()
+    yaw = float(case.yaw)
     lambda_cr = float(patched.lambda_cr(case))
     limit = None
     if fraction is None:
@@ -130,17 +219,9 @@ def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
         space, start, DesignWeights.from_control_weights(weights, patched.rom.size),
         rounds=rounds, moves=moves, symmetric=case.mirror_symmetric,
         bases_of=bases_of if own_bases else None, progress=False)
-    designed = space.layout(refinement.binary)
-    judged = {}
-    if judge_phases is not None:
-        for name, on, known in (("gain_norm", patched.layout, patched),
-                                ("designed", designed, None)):
-            try:
-                judged[name] = robust_lambda_max_study(
-                    case, on, actuator=actuator, weights=weights, phases=judge_phases,
-                    patched=known, lambda_cr=lambda_cr if known is not None else None,
-                    plant_basis=plant_basis)
-            except LambdaMaxNotFound as err:
-                judged[name] = str(err)
-    return RestGrowthDesign(case.name, plant_basis, weights, lambda_cr, limit, design_lambda,
-                            space, refinement, patched.layout, designed, judged, case.inputs())
+    return json.loads(json.dumps({
+        "lambda_cr": lambda_cr, "rest_stable_limit": limit, "design_lambda": design_lambda,
+        "binary": np.asarray(refinement.binary, dtype=bool).tolist(),
+        "growth": refinement.growth, "start_growth": refinement.start_growth,
+        "history": refinement.history, "stopped": refinement.stopped,
+        "wall_s": time.perf_counter() - start_time})), space
