@@ -315,7 +315,8 @@ def test_robust_lambda_max_does_not_run_a_lambda_whose_rest_state_is_unstable(co
         batches.append(np.asarray(lams))
         index = int(outcome_index(Outcome.suppressed))
         shape = (len(lams), 2)
-        return outcome_from_index(np.full(shape, index)), np.zeros(shape), np.zeros(shape)
+        return (outcome_from_index(np.full(shape, index)), np.zeros(shape), np.zeros(shape),
+                np.ones(shape))
 
     monkeypatch.setattr(control, "_switch_on_sweep", everything_passes)
     monkeypatch.setattr(control, "_rest_growth", lambda rom_, plant, lam, *a: lam - threshold)
