@@ -240,6 +240,7 @@ def test_rest_growth_design_refines_past_the_rest_stable_limit_and_judges_both(m
     assert all(k["plant_basis"] == "aem:6" and k["phases"] == 3 for _, k in judged)
     d = r.to_dict()
     assert d["judged"]["gain_norm"]["v_peak_demanded_at_lambda_max"] == 40.0
+    assert d["judged"]["gain_norm"]["control_energy_at_lambda_max"] == 12.0
     assert d["judged"]["designed"] == {"error": "not suppressed at the first λ"}
     assert d["moved_elements"] == int(((before >= 0) & (after < 0)).sum()) > 0
     assert d["judged"]["gain_norm"]["lambda_max"] == 900.0 and set(d["wall_s"]) == {

@@ -80,6 +80,7 @@ class RestGrowthDesign:
             judged[name] = {**{k: d[k] for k in ("lambda_cr", "lambda_max", "ratio",
                                                   "lambda_fail")},
                             "v_peak_demanded_at_lambda_max": best.v_peak_demanded,
+                            "control_energy_at_lambda_max": best.control_energy,
                             "switch_on_states": study.record.phases,
                             "points": d.get("points")}
         r = self.refinement
