@@ -970,6 +970,13 @@ class RobustLambdaMax:
         out["points"] = [p._asdict() for p in self.points]
         return out
 
+    @classmethod
+    def from_dict(cls, data: dict) -> RobustLambdaMax:
+        """`to_dict`'s output (e.g. read back from JSON) as a `RobustLambdaMax`."""
+        points = tuple(SweepPoint(**{**p, "outcomes": tuple(p["outcomes"])})
+                       for p in data["points"])
+        return cls(**{**data, "points": points})
+
 
 def _decaying(r: ClosedLoopResponse, window, v_max, ratio) -> Array:
     """Whether a closed-loop run is returning to rest: over its final `window` (τ) the

@@ -27,7 +27,6 @@ from ..control import (
     ControlWeights,
     LambdaMaxNotFound,
     RobustLambdaMax,
-    SweepPoint,
 )
 from ..design import DesignSpace, DesignWeights
 from ..piezo import PatchLayout, layout_to_dict
@@ -96,12 +95,6 @@ class RestGrowthDesign:
                 "gain_norm_layout": layout_to_dict(self.gain_norm_layout),
                 "designed_layout": layout_to_dict(self.designed_layout),
                 "judged": judged, "wall_s": self.wall_s, "inputs": self.inputs}
-
-
-def _record_from_dict(d: dict) -> RobustLambdaMax:
-    """`RobustLambdaMax.to_dict` read back (a checkpoint's)."""
-    points = tuple(SweepPoint(**{**p, "outcomes": tuple(p["outcomes"])}) for p in d["points"])
-    return RobustLambdaMax(**{**d, "points": points})
 
 
 def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
@@ -182,11 +175,10 @@ def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
             if "error" in entry:
                 judged[name] = entry["error"]
                 continue
+            model = known if known is not None else patched_reduced_model(case, on, actuator)
             judged[name] = RobustLambdaMaxStudy(
-                case.name, known if known is not None else patched_reduced_model(case, on,
-                                                                                 actuator),
-                _record_from_dict(entry["record"]), entry["lambda_cr"], weights, case.inputs(),
-                plant_basis)
+                case.name, model, RobustLambdaMax.from_dict(entry["record"]),
+                entry["lambda_cr"], weights, case.inputs(), plant_basis)
     return RestGrowthDesign(case.name, plant_basis, weights, lambda_cr, limit, design_lambda,
                             space, refinement, patched.layout, designed, judged, case.inputs(),
                             wall)
