@@ -58,6 +58,7 @@ from .outcome import (
     Outcome,
     is_failure,
     outcome_from_diffrax,
+    outcome_index,
     outcome_name,
     raise_failures,
 )
@@ -107,6 +108,18 @@ class ControlWeights:
                 raise ValueError("mode_weights: empty; give one factor per mode, or None")
             check_positive("mode_weights", np.asarray(weights))
             object.__setattr__(self, "mode_weights", weights)  # hashable: a static argument
+
+
+#: The weights of a controller designed on a reduced model and judged on a truth plant (the
+#: defaults of `jaxflutter.studies.rest_growth_design` and of the CLI's `design` and
+#: `lambda-max --plant`): c_R = 100, c_e = 1e3, ε = 1. Why, from `weights_study` of the
+#: `isotropic-ss` layout placed by the gain norms (PZT5A, 12-AEM controller, 24-AEM plant,
+#: K = 4; docs/conventions.md): λ_max/λ_cr 1.98 here against 1.95 at c_R = 1e4 or c_e = 10, and
+#: none at c_R = 1 or c_e = 1e5 (the loop is unstable about rest from 1.1 λ_cr: the gain or
+#: the filter is fast enough to drive the modes the controller does not hold). The demanded
+#: peak at λ_max is 34 V of V_max = 820 V: spillover, not the clip, limits these loops.
+#: ControlWeights()'s c_R = 1e-4 is unstable about rest on every truth plant measured.
+TRUTH_PLANT_WEIGHTS = ControlWeights(c_r=100.0, c_e=1e3, r_e_regularisation=1.0)
 
 
 def _weights_fields(weights: ControlWeights) -> tuple:
@@ -991,11 +1004,19 @@ def _decaying(r: ClosedLoopResponse, window, v_max, ratio) -> Array:
 
 
 @eqx.filter_jit
-def _switch_on_sweep(rom, lams, design_lam, yaw_deg, ca, weights, v_max, phases, offset,
-                     run_options, plant=None):
+def _switch_on_sweep(rom, lams, active, design_lam, yaw_deg, ca, weights, v_max, phases,
+                     offset, run_options, plant=None, batch=1):
     """Outcomes (m, phases), controlled W/h, demanded peaks and control energies of the closed
     loop switched on at `phases` states of the developed open loop (of `plant`, default
-    `rom`), at every λ of `lams` (one vmapped solve)."""
+    `rom`), at every λ of `lams` where `active` (m,) is True (elsewhere the outputs are
+    placeholders: outcome `not_stabilisable`, NaN).
+
+    The λ are run `batch` at a time (a divisor of m, `_lambdas_per_batch`; `lax.map`), each
+    batch's λ × `phases` runs as one vmapped solve. A vmapped adaptive solve steps every
+    member until the slowest is done, and the runs of a sweep differ several times in steps
+    (a run blowing up stiffens as it grows), so one batch charges every λ the steps of the
+    worst; but a batch of small models is cheap per member, and there the solver loop's
+    fixed cost per step dominates."""
     weights = ControlWeights(*weights)
     truth = rom if plant is None else plant
     options = dict(run_options)
@@ -1024,7 +1045,39 @@ def _switch_on_sweep(rom, lams, design_lam, yaw_deg, ca, weights, v_max, phases,
 
         return jax.vmap(run)(x_on)
 
-    return jax.vmap(one)(lams)
+    def skipped(lam):
+        nan = jnp.full(phases, jnp.nan)
+        return jax.vmap(lambda _: Outcome.not_stabilisable)(nan), nan, nan, nan
+
+    def placeholders(outputs):
+        outcome, *values = outputs
+        index = outcome_index(Outcome.not_stabilisable)
+        return (jax.tree_util.tree_map(lambda i: jnp.where(active[:, None], i, index), outcome),
+                *(jnp.where(active[:, None], v, jnp.nan) for v in values))
+
+    if batch == 1:  # one λ at a time: an inactive one is skipped
+        return jax.lax.map(lambda args: jax.lax.cond(args[1], one, skipped, args[0]),
+                           (lams, active))
+    # In a batch every member is run: an inactive λ repeats an active one (a cheap run, where
+    # its own, e.g. unstable about rest, may be the batch's slowest).
+    lams = jnp.where(active, lams, lams[jnp.argmax(active)])
+    return placeholders(jax.lax.map(one, lams, batch_size=batch))
+
+
+#: The state values (plant, estimate, covariance, per run) one vmapped batch of
+#: `_switch_on_sweep` holds at most. Measured on 2 cores with two other jobs running
+#: (`benchmarks/bench_judge.py`): the 2-AEM loop (24 values a run, 12 λ × 8) was 2.3× faster
+#: in one batch than λ by λ; the 12-AEM controller on the 24-AEM plant (648 a run, 3 λ × 2)
+#: 2.4× faster λ by λ.
+JUDGE_BATCH_VALUES = 4096
+
+
+def _lambdas_per_batch(rom: ReducedModel, plant: ReducedModel, m: int, phases: int) -> int:
+    """The largest divisor of `m` (λ per sweep) whose batch of λ × `phases` runs holds at most
+    `JUDGE_BATCH_VALUES` state values (at least 1)."""
+    n, n_plant = rom.size, plant.size
+    fit = JUDGE_BATCH_VALUES // (phases * (2 * n_plant + 2 * n + 4 * n * n))
+    return max(b for b in range(1, m + 1) if m % b == 0 and b <= max(fit, 1))
 
 
 def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
@@ -1076,20 +1129,19 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
     _check_decay_ratio(decay_ratio)
     options = tuple(sorted({**run_options, "decay_ratio": decay_ratio}.items()))
     tried: dict[float, SweepPoint] = {}
+    truth = rom if plant is None else plant
 
     def sweep(lams):
         growth = [rest_growth(float(lam)) for lam in lams]
         # A λ whose loop is unstable about rest is not run (NaN, no gain, is left to the runs,
-        # which say `not_stabilisable`); its batch slots repeat a λ that is run, so the
-        # compiled shape stays.
+        # which say `not_stabilisable`).
         unstable = [g >= 0.0 for g in growth]
-        run = [lam for lam, bad in zip(lams, unstable) if not bad]
-        if run:
-            batch = [lam if not bad else run[0] for lam, bad in zip(lams, unstable)]
-            outcome, w, v, e = _switch_on_sweep(rom, jnp.asarray(batch), design,
-                                             *_floats(yaw_deg, ca), _weights_fields(weights),
-                                             *_floats(v_max), phases, float(phase_offset),
-                                             options, plant)
+        if not all(unstable):
+            outcome, w, v, e = _switch_on_sweep(
+                rom, jnp.asarray(lams), jnp.asarray([not bad for bad in unstable]), design,
+                *_floats(yaw_deg, ca), _weights_fields(weights), *_floats(v_max), phases,
+                float(phase_offset), options, plant,
+                batch=_lambdas_per_batch(rom, truth, len(lams), phases))
             names = np.asarray(outcome_name(outcome), dtype=object).reshape(len(lams), phases)
             w, v, e = np.asarray(w), np.asarray(v), np.asarray(e)
         for k, lam in enumerate(lams):
@@ -1104,7 +1156,7 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
                                            tuple(names[k]), growth[k], float(np.max(e[k])))
 
     def rest_growth(lam):
-        return float(_rest_growth(rom, rom if plant is None else plant,
+        return float(_rest_growth(rom, truth,
                                   *_floats(lam, lam if design_lam is None else design_lam,
                                            yaw_deg, ca), _weights_fields(weights)))
 
@@ -1142,7 +1194,7 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
     while hi - lo > rtol * lo:
         sweep(lo * (hi / lo) ** (np.arange(1, points + 1) / (points + 1)))
         lo, hi = bracket()
-    if not bool(flutters(rom if plant is None else plant, lo, yaw_deg, ca)):
+    if not bool(flutters(truth, lo, yaw_deg, ca)):
         raise LambdaMaxNotFound(f"the reduced model does not flutter at lambda_max = {lo:g} "
                                 f"(the FE model's lambda_cr = {lambda_cr:g}): its basis misses "
                                 "the flutter mode; choose a larger basis", record())

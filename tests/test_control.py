@@ -276,6 +276,21 @@ def test_robust_lambda_max_is_the_last_lambda_every_switch_on_state_passes(contr
     else:
         assert np.isnan(fail.control_energy)
     assert all(p.control_energy > 0 for p in r.points if p.lam <= r.lambda_max)
+    # The sweep runs only the λ it is told to (the others are placeholders) and gives the
+    # record's outcomes there, in one batch (as the sweep above: the 2-AEM loop is small) and
+    # one λ at a time (as on a truth plant).
+    assert control._lambdas_per_batch(rom, rom, 6, 2) == 6
+    options = (("decay_ratio", control.DECAY_RATIO), ("samples", 1500))
+    lams = np.full(6, r.lambda_fail)
+    lams[:5] = [p.lam for p in r.points[:5]]
+    for batch in (6, 1):
+        outcome, w, _, _ = control._switch_on_sweep(
+            rom, jnp.asarray(lams), jnp.arange(6) == 5, None, 0.0, CA,
+            control._weights_fields(control.ControlWeights()), 820.0, 2, 0.0, options,
+            batch=batch)
+        names = np.asarray(jf.outcome_name(outcome), dtype=object)
+        assert np.all(names[:5] == "not_stabilisable") and np.all(np.isnan(np.asarray(w)[:5]))
+        assert tuple(names[5]) == fail.outcomes
     record = json.loads(json.dumps(r.to_dict()))
     assert len(record["points"]) == len(r.points) and record["phases"] == 2
     assert all(len(p["outcomes"]) == 2 and "rest_growth" in p for p in record["points"])
@@ -303,16 +318,16 @@ def test_lqr_gain_depends_on_the_ratio_of_its_weights_alone(controlled_rom):
 def test_robust_lambda_max_does_not_run_a_lambda_whose_rest_state_is_unstable(controlled_rom,
                                                                               monkeypatch):
     """A λ whose loop is unstable about rest is not suppressed, whatever the runs would show:
-    it is left out of the batch (the slots repeat a λ that is run) and recorded
-    `rest_unstable` at every switch-on state; λ_max is the last λ below it."""
+    it is masked out of the batch (not run) and recorded `rest_unstable` at every switch-on
+    state; λ_max is the last λ below it."""
     from jaxflutter.outcome import Outcome, outcome_from_index, outcome_index
 
     rom, lam_cr = controlled_rom, 586.36
     threshold = 1.5 * lam_cr
     batches = []
 
-    def everything_passes(rom_, lams, *args):
-        batches.append(np.asarray(lams))
+    def everything_passes(rom_, lams, active, *args, batch):
+        batches.append((np.asarray(lams), np.asarray(active)))
         index = int(outcome_index(Outcome.suppressed))
         shape = (len(lams), 2)
         return (outcome_from_index(np.full(shape, index)), np.zeros(shape), np.zeros(shape),
@@ -323,7 +338,8 @@ def test_robust_lambda_max_does_not_run_a_lambda_whose_rest_state_is_unstable(co
     r = jf.robust_lambda_max(rom, lam_cr, v_max=820.0, ca=CA, phases=2, points=6,
                              growth=1.25, rtol=0.05)
     assert r.lambda_max < threshold <= r.lambda_fail <= 1.05 * r.lambda_max
-    assert all(b.shape == (6,) and np.all(b < threshold) for b in batches)
+    assert all(lams.shape == active.shape == (6,) and np.all(active == (lams < threshold))
+               for lams, active in batches)
     for p in r.points:
         if p.lam >= threshold:
             assert p.outcomes == ("rest_unstable",) * 2 and p.pass_rate == 0.0
