@@ -24,6 +24,7 @@ from ..cases import Case
 from ..control import (
     BRACKET_START,
     SWEEP_PHASES,
+    TRUTH_PLANT_WEIGHTS,
     ControlWeights,
     LambdaMaxNotFound,
     RobustLambdaMax,
@@ -99,13 +100,14 @@ class RestGrowthDesign:
 
 def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
                        actuator: str = "pzt5a", plant_basis: str = "aem:24",
-                       weights: ControlWeights = ControlWeights(),
+                       weights: ControlWeights = TRUTH_PLANT_WEIGHTS,
                        fraction: float | None = None, rounds: int = 8, moves: int = 12,
                        own_bases: bool = True,
                        judge_phases: int | None = SWEEP_PHASES,
                        checkpoint: str | Path | None = None) -> RestGrowthDesign:
     """Refine `layout` (default: the case's default layout for `actuator`) by swap moves that
-    lower the rest growth of the loop of `weights` (designed on the case's basis) on the truth
+    lower the rest growth of the loop of `weights` (default `TRUTH_PLANT_WEIGHTS`; designed on
+    the case's basis) on the truth
     plant `plant_basis` of the patched panel, at `fraction` × λ_cr (default: the first λ/λ_cr
     of `REST_SCAN` at which the layout's loop is unstable about rest there); then judge both
     layouts by `robust_lambda_max_study` with `judge_phases` switch-on states on the plant
@@ -166,6 +168,7 @@ def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
                         patched=known, lambda_cr=lambda_cr if known is not None else None,
                         plant_basis=plant_basis)
                     entry = {"record": study.record.to_dict(), "lambda_cr": study.lambda_cr}
+                    known = study.patched  # the judge built the designed panel: keep it
                 except LambdaMaxNotFound as err:
                     entry = {"error": str(err)}
                 saved["judged"][name] = {**entry, "wall_s": time.perf_counter() - start}
