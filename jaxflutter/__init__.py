@@ -35,6 +35,7 @@ from .control import (  # noqa: E402
     SweepPoint as SweepPoint,
     SuppressionMargin as SuppressionMargin,
     SuppressionSweep as SuppressionSweep,
+    TRUTH_PLANT_WEIGHTS as TRUTH_PLANT_WEIGHTS,
     closed_loop as closed_loop,
     closed_loop_spectrum as closed_loop_spectrum,
     controller_gain as controller_gain,

@@ -8,6 +8,7 @@ status 2 and one line.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -18,7 +19,13 @@ import numpy as np
 from . import studies
 from ._checks import check_positive_integer
 from .cases import CASES, Case, build_reduced_model, load_case
-from .control import ROBUST_PHASES, SWEEP_PHASES, ClosedLoopNoise, ControlWeights
+from .control import (
+    ROBUST_PHASES,
+    SWEEP_PHASES,
+    TRUTH_PLANT_WEIGHTS,
+    ClosedLoopNoise,
+    ControlWeights,
+)
 from .io import read_layout, write_layout
 from .simulate import LCOSettings, check_lco_inputs, lco_transient
 from .sweep import lco_sweep
@@ -151,17 +158,20 @@ def _cmd_sweep(args) -> int:
     return _emit(args, rows, "\n".join(text))
 
 
-#: The `ControlWeights` fields `control` and `lambda-max` take as flags (default: the class's).
+#: The `ControlWeights` fields `control`, `lambda-max` and `design` take as flags (`_weights`).
 WEIGHT_FLAGS = {"--c-r": "c_r", "--c-e": "c_e", "--r-e-regularisation": "r_e_regularisation"}
 
 
-def _weights(args) -> ControlWeights:
+def _weights(args, truth_plant: bool = False) -> ControlWeights:
+    """The flags' weights over the defaults: `TRUTH_PLANT_WEIGHTS` for a loop judged on a
+    truth plant, else `ControlWeights()` (the paper's look)."""
     given = {field: _parse_float(flag, getattr(args, field)) for flag, field in
              WEIGHT_FLAGS.items() if getattr(args, field) is not None}
     for flag, field in WEIGHT_FLAGS.items():
         if field in given and not given[field] > 0:
             raise ValueError(f"{flag} must be positive, got {given[field]:g}")
-    return ControlWeights(**given)
+    return dataclasses.replace(TRUTH_PLANT_WEIGHTS if truth_plant else ControlWeights(),
+                               **given)
 
 
 def _cmd_control(args) -> int:
@@ -193,7 +203,7 @@ def _cmd_lambda_max(args) -> int:
     case, lam = _case(args), _parse_float("--design-lam", args.design_lam)
     if args.plant is not None and not args.sweep:
         raise ValueError("--plant: judge on a truth plant with --sweep K")
-    weights = _weights(args)
+    weights = _weights(args, truth_plant=args.plant is not None)
     study = (studies.robust_lambda_max_study(case, _layout(args, case), actuator=args.actuator,
                                              weights=weights, design_lam=lam, phases=args.sweep,
                                              plant_basis=args.plant) if args.sweep
@@ -264,7 +274,8 @@ def _cmd_design(args) -> int:
         raise ValueError(f"--judge must be a non-negative integer, got {args.judge}")
     study = studies.rest_growth_design(
         case, _layout(args, case), actuator=args.actuator, plant_basis=args.plant,
-        weights=_weights(args), fraction=_parse_float("--fraction", args.fraction),
+        weights=_weights(args, truth_plant=True),
+        fraction=_parse_float("--fraction", args.fraction),
         rounds=args.rounds, judge_phases=args.judge or None,
         checkpoint=args.checkpoint or f"design-{case.name}-{args.actuator}.json")
     r = study.to_dict()
@@ -372,11 +383,14 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--layout", help="a TOML layout file (default: the case file's "
                                             "[patches], else the preset's default layout)")
 
-    def weights(p):
-        defaults = ControlWeights()
+    def weights(p, truth_plant=None):
+        """`truth_plant`: None (the paper's defaults), "always" or "with --plant"."""
         for flag, field in WEIGHT_FLAGS.items():
+            paper, truth = (getattr(w, field) for w in (ControlWeights(), TRUTH_PLANT_WEIGHTS))
+            default = {None: f"{paper:g}", "always": f"{truth:g}",
+                       "with --plant": f"{paper:g}; {truth:g} with --plant"}[truth_plant]
             p.add_argument(flag, dest=field, help=f"controller weight {field} "
-                                                  f"(default {getattr(defaults, field):g})")
+                                                  f"(default {default})")
 
     p = command("flutter", "linear flutter boundaries", _cmd_flutter, basis=False, plot=False)
     p.add_argument("--meshes", help="N1,N2,...: a mesh convergence study on n x n meshes "
@@ -397,7 +411,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     p = command("lambda-max", "maximum flutter-free lambda with control", _cmd_lambda_max)
     actuator(p)
-    weights(p)
+    weights(p, "with --plant")
     p.add_argument("--sweep", type=int, default=0, help="K switch-on states per lambda, swept")
     p.add_argument("--plant", help="with --sweep: the truth plant's basis (e.g. aem:12); the "
                    "controller stays on the case's basis")
@@ -429,7 +443,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("design", "layout by swaps lowering the truth loop's rest growth, judged by "
                 "lambda_max on the truth plant", _cmd_design, plot=False)
     actuator(p)
-    weights(p)
+    weights(p, "always")
     p.add_argument("--plant", default="aem:24", help="the truth plant's basis (default "
                    "aem:24); the controller stays on the case's basis (--basis)")
     p.add_argument("--fraction", help="design lambda / lambda_cr (default: just past the "

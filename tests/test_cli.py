@@ -1,5 +1,6 @@
 """The command line and case files: JSON output, and one clear message for bad input."""
 
+import dataclasses
 import json
 
 import pytest
@@ -255,11 +256,11 @@ def test_lambda_max_sweep_json_and_pass_rate_figure(tmp_path, capsys, monkeypatc
     monkeypatch.setattr(_lambda_max, "robust_lambda_max", stub)
     figure = tmp_path / "pass.png"
     assert cli.main(["lambda-max", "isotropic-ss", "--actuator", "pzt5a", "--sweep", "3",
-                     "--plant", "aem:3", "--json", "--plot", str(figure), "--c-r", "100",
-                     "--r-e-regularisation", "1"]) == 0
+                     "--plant", "aem:3", "--json", "--plot", str(figure), "--c-e", "10"]) == 0
     r = json.loads(capsys.readouterr().out)
     assert seen["phases"] == 3 and r["lambda_cr"] == seen["lambda_cr"]
-    assert seen["weights"] == jf.ControlWeights(c_r=100.0, r_e_regularisation=1.0)
+    # On a truth plant the flags default to TRUTH_PLANT_WEIGHTS, not the paper's.
+    assert seen["weights"] == dataclasses.replace(jf.TRUTH_PLANT_WEIGHTS, c_e=10.0)
     assert seen["plant"].size == 3 and r["choices"]["plant"] == "aem:3"
     assert r["lambda_max"] == 700.0 and r["choices"]["switch_on_states"] == 3
     assert [p["pass_rate"] for p in r["points"]] == [1.0, 2 / 3]
@@ -379,13 +380,14 @@ def test_design_passes_its_flags_and_writes_the_layout(tmp_path, capsys, monkeyp
     monkeypatch.setattr(cli.studies, "rest_growth_design", stub)
     out = tmp_path / "designed.toml"
     assert cli.main(["design", "isotropic-ss", "--actuator", "pzt5a", "--basis", "aem:12",
-                     "--c-r", "100", "--fraction", "2", "--rounds", "3", "--judge", "0",
+                     "--c-r", "10", "--fraction", "2", "--rounds", "3", "--judge", "0",
                      "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert seen["plant_basis"] == "aem:24" and seen["fraction"] == 2.0
     assert seen["rounds"] == 3 and seen["judge_phases"] is None
     assert seen["checkpoint"] == "design-isotropic-ss-pzt5a.json"
-    assert seen["weights"] == jf.ControlWeights(c_r=100.0) and seen["case"].basis == "aem:12"
+    assert seen["weights"] == dataclasses.replace(jf.TRUTH_PLANT_WEIGHTS, c_r=10.0)
+    assert seen["case"].basis == "aem:12"
     assert "lambda_max 1100.00" in text and "not suppressed at the first λ" in text
     assert read_layout(out, (12, 12), "pzt5a").n_actuators == 1
     for extra, field in ((["--rounds", "0"], "--rounds"), (["--judge=-1"], "--judge"),
