@@ -15,6 +15,7 @@ except ModuleNotFoundError as err:  # the core library does not need it
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib import ticker  # noqa: E402
 
 from .assembly import FEModel, deflection_matrix  # noqa: E402
 from .control import ClosedLoopResponse, RobustLambdaMax  # noqa: E402
@@ -213,6 +214,10 @@ def plot_weights(study, path, title: str = "") -> Path:
     axes[0].set_ylabel("λ_max / λ_cr (labels: c_R / c_Q)")
     for ax in axes:
         ax.set_xscale("log")
+        # Within a decade the minor ticks carry the labels, which then overlap: plain numbers.
+        ax.xaxis.set_major_formatter(ticker.FormatStrFormatter("%g"))
+        ax.xaxis.set_minor_formatter(ticker.FormatStrFormatter("%g"))
+        ax.tick_params(axis="x", which="minor", labelsize=7)
     axes[0].legend(loc="best", fontsize=8)
     if missing:
         title += "\nno λ_max: " + ", ".join(f"c_R/c_Q {r['c_r'] / r['c_q']:g}, c_e {r['c_e']:g}"
