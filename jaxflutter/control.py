@@ -1066,7 +1066,7 @@ def _switch_on_sweep(rom, lams, active, design_lam, yaw_deg, ca, weights, v_max,
 
 #: The state values (plant, estimate, covariance, per run) one vmapped batch of
 #: `_switch_on_sweep` holds at most. Measured on 2 cores with two other jobs running
-#: (`benchmarks/bench_judge.py`): the 2-AEM loop (24 values a run, 12 λ × 8) was 2.3× faster
+#: (`benchmarks/bench_judge.py`): the 2-AEM loop (24 values a run, 12 λ × 8) was 2.9× faster
 #: in one batch than λ by λ; the 12-AEM controller on the 24-AEM plant (648 a run, 3 λ × 2)
 #: 2.4× faster λ by λ.
 JUDGE_BATCH_VALUES = 4096
