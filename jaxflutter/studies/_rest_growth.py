@@ -105,18 +105,17 @@ def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
                        own_bases: bool = True,
                        judge_phases: int | None = SWEEP_PHASES,
                        checkpoint: str | Path | None = None) -> RestGrowthDesign:
-    """Refine `layout` (default: the case's default layout for `actuator`) by swap moves that
-    lower the rest growth of the loop of `weights` (default `TRUTH_PLANT_WEIGHTS`; designed on
-    the case's basis) on the truth
-    plant `plant_basis` of the patched panel, at `fraction` × λ_cr (default: the first λ/λ_cr
-    of `REST_SCAN` at which the layout's loop is unstable about rest there); then judge both
-    layouts by `robust_lambda_max_study` with `judge_phases` switch-on states on the plant
-    (None: not judged). Mirror-symmetric moves where the case is. `rounds`, `moves`: the
-    search's (`refine_by_rest_growth`); `own_bases`: each swap's growth with the controller's
-    and the plant's bases recomputed on its own panel, as λ_max judges it (False: the start
-    layout's bases, cheaper and biased for layouts far from it). With `checkpoint` (a JSON
-    file), the search and each judged layout are written as they finish and a rerun with the
-    same inputs resumes after the last."""
+    """Refine `layout` (default: the case's default layout for `actuator`) by swap moves that lower
+    the rest growth of the loop of `weights` (default `TRUTH_PLANT_WEIGHTS`; designed on the
+    case's basis) on the truth plant `plant_basis` of the patched panel, at `fraction` × λ_cr
+    (default: the first λ/λ_cr of `REST_SCAN` at which the layout's loop is unstable about rest
+    there); then judge both layouts by `robust_lambda_max_study` with `judge_phases` switch-on
+    states on the plant (None: not judged). Mirror-symmetric moves where the case is. `rounds`,
+    `moves`: the search's (`refine_by_rest_growth`); `own_bases`: each swap's growth with the
+    controller's and the plant's bases recomputed on its own panel, as λ_max judges it (False:
+    the start layout's bases, cheaper and biased for layouts far from it). With `checkpoint` (a
+    JSON file), the search and each judged layout are written as they finish and a rerun with
+    the same inputs resumes after the last."""
     check_positive_integer("rounds", rounds)
     check_positive_integer("moves", moves)
     if judge_phases is not None and (isinstance(judge_phases, bool)
