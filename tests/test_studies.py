@@ -182,8 +182,9 @@ def test_rest_growth_design_refines_past_the_rest_stable_limit_and_judges_both(m
         if len(judged) == 2:
             raise control.LambdaMaxNotFound("not suppressed at the first λ")
         point = jf.SweepPoint(900.0, 1.0, 0.001, 40.0, ("suppressed",) * 3, -0.1, 12.0)
-        return SimpleNamespace(lambda_cr=631.0, record=jf.RobustLambdaMax(
-            900.0, 905.0, 631.0, 900.0 / 631.0, 3, 0.0, True, None, (point,)))
+        record = jf.RobustLambdaMax(900.0, 905.0, 631.0, 900.0 / 631.0, 3, 0.0, True, None,
+                                    (point,))
+        return SimpleNamespace(lambda_cr=631.0, patched=kwargs["patched"], record=record)
 
     monkeypatch.setattr(_rest_growth, "robust_lambda_max_study", judge)
     checkpoint = tmp_path / "design.json"
