@@ -42,18 +42,21 @@ settings.register_profile("ci", max_examples=150, deadline=5000, derandomize=Tru
 settings.register_profile("fuzz", max_examples=2000, deadline=5000, print_blob=True)
 settings.load_profile(os.environ.get("JAXFLUTTER_FUZZ_PROFILE", "ci"))
 
-#: Seconds per test module, one core each (`pytest -n 2 --durations=0`, 2026-12-16), and per
-#: example (each example is its own unit of work). The xdist scheduler (`--dist loadgroup`,
-#: Makefile) hands out units in collection order, so the longest go first and no long module is
-#: left running alone at the end; re-measure when a module's cost changes a lot.
-SECONDS = {"test_control": 312, "test_design": 296, "test_refine": 224, "test_reproduce": 152,
-           "test_cli": 111, "test_sharding": 90, "test_rom": 67, "test_nonlinear": 59,
-           "test_simulate": 58, "test_sparse": 35, "test_riccati": 34, "test_sensitivity": 33,
-           "test_element": 32, "test_outcome": 25, "test_piezo": 18, "test_flutter": 17,
-           "test_studies": 14, "test_modes": 10, "test_placement": 10,
-           "test_resume": 75, "test_fuzz": 45, "test_faults": 25,  # 2026-12-17, one core
-           "layout_optimisation.py": 132, "yawed_flow.py": 34, "ply_tailoring.py": 24,
-           "closed_loop.py": 17, "flutter_boundary.py": 14, "lco_sweep.py": 12}
+#: Seconds per test module (setup and calls), one core each, and per example (each example is
+#: its own unit of work): `pytest -n 2 --durations=0` on a clean clone, machine idle,
+#: 2026-12-20, on a slower machine than 2026-12-18's (benchmarks/bench_sweep.py 2.4-3.4x
+#: slower; the suite 583 s -> 1626 s with three tests more). The xdist scheduler
+#: (`--dist loadgroup`, Makefile) hands out units in collection order, so the longest go first
+#: and no long module is left running alone at the end; re-measure when a module's cost
+#: changes a lot.
+SECONDS = {"test_control": 955, "test_design": 550, "test_refine": 217, "test_studies": 157,
+           "test_reproduce": 115, "test_resume": 100, "test_sharding": 91, "test_fuzz": 86,
+           "test_simulate": 79, "test_cli": 78, "test_rom": 73, "test_sensitivity": 56,
+           "test_sparse": 48, "test_nonlinear": 48, "test_riccati": 46, "test_element": 33,
+           "test_faults": 25, "test_outcome": 24, "test_piezo": 17, "test_placement": 11,
+           "test_modes": 11, "test_flutter": 11, "test_assembly": 5, "test_interop": 2,
+           "layout_optimisation.py": 106, "yawed_flow.py": 39, "ply_tailoring.py": 22,
+           "closed_loop.py": 20, "flutter_boundary.py": 16, "lco_sweep.py": 15}
 #: Modules that share a session fixture run on the same worker, so that it is built once:
 #: `design_space_6` (design, refine), `patched` and `controlled_rom` (control, piezo).
 SAME_WORKER = {"test_refine": "test_design", "test_piezo": "test_control"}
