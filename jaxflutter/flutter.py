@@ -471,7 +471,7 @@ class _Searches:
         if form is not None:
             return form
         if self.dense or n_scan >= self.model.n_bending - 1:
-            modes = natural_modes(self.model, n_scan)
+            modes = natural_modes(self.model, n_scan, dense=True)
             omega2 = np.asarray(modes.frequencies_rad_s) ** 2
             form = standard_form(self.model, self.yaw, modes.shapes)
         else:

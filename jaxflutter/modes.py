@@ -22,6 +22,7 @@ import jax.scipy.linalg as jsl
 import numpy as np
 from jaxtyping import Array, Complex, Float
 
+from . import sparse
 from ._checks import check_finite, check_nonnegative
 from .aerodynamics import aerodynamic_influence
 from .assembly import FEModel, check_element_matrices
@@ -51,17 +52,43 @@ def _natural_modes(model: FEModel):
     return jnp.sqrt(jnp.clip(mu, 0.0)), X
 
 
-def natural_modes(model: FEModel, n_modes: int | None = None) -> NaturalModes:
-    """The `n_modes` lowest in-vacuo modes (all when `None`)."""
+#: Modes past `n_modes` that `natural_modes`' sparse solve computes (as
+#: `rom.natural_mode_basis`).
+_SPARSE_MARGIN = 6
+
+
+def natural_modes(model: FEModel, n_modes: int | None = None, *,
+                  dense: bool | None = None) -> NaturalModes:
+    """The `n_modes` lowest in-vacuo modes (all when `None`). A few modes of a concrete model
+    come from the sparse shift-invert solve (`jaxflutter.sparse.natural_modes`: cost grows with
+    the mesh, a singular mass matrix allowed); all modes, a traced model (under `jit`/`grad`),
+    a mesh too small for ARPACK (`n_modes` + 6 ≥ nb − 1) or `dense=True` take the dense Cholesky
+    solve of the full pencil, O(nb³), which needs M_b positive definite."""
     if n_modes is not None and not 1 <= n_modes <= model.n_bending:
         raise ValueError(
             f"n_modes must be between 1 and the {model.n_bending} bending DOF, got {n_modes}")
     check_element_matrices(model)
+    traced = any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(model))
+    # The sparse solve asks for a margin of modes past n_modes: one from a degenerate pair
+    # (a square panel's) must not be cut off, or missed and replaced by the next.
+    computed = None if n_modes is None else n_modes + _SPARSE_MARGIN
+    sparse_possible = not traced and computed is not None and computed < model.n_bending - 1
+    if dense is None:
+        dense = not sparse_possible
+    if not dense:
+        if not sparse_possible:
+            raise ValueError(
+                "dense: the sparse solve needs a concrete model and fewer than nb - 1 - "
+                f"{_SPARSE_MARGIN} = {model.n_bending - 1 - _SPARSE_MARGIN} modes, got n_modes "
+                f"= {n_modes}")
+        omega2, shapes = sparse.natural_modes(sparse.sparse_matrices(model), computed)
+        return NaturalModes(jnp.sqrt(jnp.clip(jnp.asarray(omega2[:n_modes]), 0.0)),
+                            jnp.asarray(shapes[:, :n_modes]))
     omega, X = _natural_modes(model)
-    if not isinstance(omega, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(omega))):
+    if not traced and not np.all(np.isfinite(np.asarray(omega))):
         raise ValueError("model.mass: the mass matrix is singular (a massless region?): the "
                          "dense solve needs it positive definite; the sparse one "
-                         "(jaxflutter.sparse.natural_modes) does not")
+                         "(natural_modes with dense=False) does not")
     n = model.n_bending if n_modes is None else n_modes
     return NaturalModes(omega[:n], X[:, :n])
 

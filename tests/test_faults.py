@@ -55,7 +55,8 @@ def test_an_indefinite_element_matrix_is_a_clear_error(isotropic_8, field):
 def test_a_singular_mass_matrix_gives_the_finite_modes_or_a_clear_error(isotropic_8):
     """Massless elements (a singular M): the sparse shift-invert solve finds the finite
     eigenvalues of K x = ω² M x, those of the dense generalised problem (SciPy; the others
-    are infinite); the dense Cholesky-based solve says it needs M definite."""
+    are infinite), also through `natural_modes`; its dense Cholesky-based solve says it needs
+    M definite."""
     model = eqx.tree_at(lambda m: m.element_mass, isotropic_8,
                         isotropic_8.element_mass.at[:20].set(0.0))
     omega2, _ = sparse.natural_modes(sparse.sparse_matrices(model), 4)
@@ -64,8 +65,10 @@ def test_a_singular_mass_matrix_gives_the_finite_modes_or_a_clear_error(isotropi
     mu = sl.eig(K, M, right=False)
     reference = np.sort(mu[np.isfinite(mu)].real)[:4]
     np.testing.assert_allclose(omega2, reference, rtol=1e-8)
+    np.testing.assert_allclose(np.asarray(jf.natural_modes(model, 4).frequencies_rad_s) ** 2,
+                               reference, rtol=1e-8)  # the sparse solve is the default
     with pytest.raises(ValueError, match="mass matrix is singular"):
-        jf.natural_modes(model, 4)
+        jf.natural_modes(model, 4, dense=True)
     boundary = jf.flutter_boundary(model)
     assert np.isfinite(boundary.lambda_cr) and boundary.lambda_cr > 0
 
