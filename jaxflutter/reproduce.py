@@ -19,6 +19,7 @@ Everything is written to `summary.md`, `summary.json` and PNG figures in the out
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -29,7 +30,15 @@ from tqdm import tqdm
 from ._checkpoint import load_result, save_result
 from .assembly import assemble
 from .cases import CASES, is_multi_yaw_basis, load_case, multi_yaw_basis
-from .control import BRACKET_START, ROBUST_PHASES, SWEEP_GROWTH, SWEEP_PHASES, SWEEP_POINTS
+from .control import (
+    BRACKET_START,
+    ROBUST_PHASES,
+    SWEEP_GROWTH,
+    SWEEP_PHASES,
+    SWEEP_POINTS,
+    TRUTH_PLANT_WEIGHTS,
+    ControlWeights,
+)
 from .flutter import flutter_boundary
 from .io import atomic_write_text, read_layout, write_layout
 from .outcome import Outcome, outcome_name
@@ -348,6 +357,7 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
     key = {"case": case.inputs(), "actuator": actuator, "area": area,
            "check_points": CHECK_POINTS, "sweep_phases": SWEEP_PHASES,
            "truth_plant": TRUTH_PLANT, "rest_stable_rule": True,
+           "truth_plant_weights": dataclasses.asdict(TRUTH_PLANT_WEIGHTS),
            "spillover": {"plants": list(SPILLOVER_PLANTS),
                          "fractions": list(SPILLOVER_FRACTIONS)}}
     saved = out / f"{tag}.json"
@@ -366,17 +376,23 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
     redesigned = lambda_max_study(case, patched=patched, lambda_cr=lambda_cr,
                                   check_points=CHECK_POINTS)
     robust = {}
-    for plant, suffix in ((None, "design"), (TRUTH_PLANT, "truth")):
+    # The paper's weights on both plants, and the truth-plant weights on the truth plant (the
+    # paper's c_R = 1e-4 destabilises the rest state of every truth plant measured).
+    for plant, suffix, weights in ((None, "design", ControlWeights()),
+                                   (TRUTH_PLANT, "truth", ControlWeights()),
+                                   (TRUTH_PLANT, "truth_weights", TRUTH_PLANT_WEIGHTS)):
         try:
             study = robust_lambda_max_study(case, patched=patched, lambda_cr=lambda_cr,
-                                            plant_basis=plant)
+                                            plant_basis=plant, weights=weights)
         except ValueError as err:  # e.g. not suppressed at every state at the first λ
             robust[suffix] = {"error": str(err), "plant": plant or "the design model",
+                              "weights": dataclasses.asdict(weights),
                               "points": [p._asdict() for p in getattr(err, "points", ())]}
             continue
         robust[suffix] = study.to_dict()
         plot_pass_rate(study.record, out / f"{tag}_pass_rate_{suffix}.png",
-                       f"{case.name}, {actuator}, plant: {plant or case.basis}")
+                       f"{case.name}, {actuator}, plant: {plant or case.basis}"
+                       + (", truth-plant weights" if suffix == "truth_weights" else ""))
     try:
         fixed = lambda_max_study(case, patched=patched, lambda_cr=lambda_cr,
                                  design_lam=redesigned.lambda_max).to_dict()
@@ -392,7 +408,8 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
                                                       "symmetric", "layout")},
               "lambda_cr_bare": float(bare),
               "redesigned": redesigned.to_dict(), "robust": robust["design"],
-              "truth": robust["truth"], "fixed": fixed, "spillover": spillover,
+              "truth": robust["truth"], "truth_weights": robust["truth_weights"],
+              "fixed": fixed, "spillover": spillover,
               "history": {k: history[k] for k in ("lam", "w_max_over_h_open_loop",
                                                   "w_max_over_h_controlled", "v_peak",
                                                   "v_peak_demanded", "status")}}
@@ -424,7 +441,7 @@ def _yaw_robustness(out: Path, layout_file: Path, yaw_design: float, yaw_test: f
     runs at, and reports the largest real part of its loop linearised about rest
     (`closed_loop_spectrum`: LQR + steady Kalman gain; positive: no saturation explains a
     failure, the linear loop itself is unstable)."""
-    from .control import ControlWeights, closed_loop, closed_loop_spectrum, controller_gain
+    from .control import closed_loop, closed_loop_spectrum, controller_gain
     from .plotting import plot_control
 
     case = load_case("composite-clamped-yaw").replace(yaw=yaw_design,
@@ -493,8 +510,9 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
              "", "| case | actuator | yaw | basis | area | λ_cr bare | λ_cr patched | λ_max "
              "(paper's procedure) | λ_max/λ_cr | sweep consistent (conservative λ_max) | "
              f"λ_max robust, design model | λ_max robust, truth plant {TRUTH_PLANT} | "
+             f"λ_max robust, truth plant {TRUTH_PLANT}, truth-plant weights | "
              "λ_max fixed gain | paper area, λ_cr, λ_max, ratio |",
-             "|" + " --- |" * 14]
+             "|" + " --- |" * 15]
     failures = []
     for name, actuator, yaw, basis, _ in rows:
         d = data[_control_tag(name, actuator, yaw, basis)]
@@ -502,11 +520,13 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
         paper = PAPER_CONTROL[(name, actuator)]
         fixed = ("—" if "error" in f else f"{f['lambda_max']:.1f} ({f['ratio']:.2f})")
         robust = []
-        for which in ("robust", "truth"):
+        for which in ("robust", "truth", "truth_weights"):
             x = d[which]
             if "error" in x:
+                weights = " (truth-plant weights)" if which == "truth_weights" else ""
                 failures.append(f"- {name}, {actuator}, Λ = {r['inputs']['yaw']:g}°, basis "
-                                f"{r['inputs']['basis']}, plant {x['plant']}: {x['error']}")
+                                f"{r['inputs']['basis']}, plant {x['plant']}{weights}: "
+                                f"{x['error']}")
                 robust.append(f"failed [{len(failures)}]")
             else:
                 robust.append(f"{x['lambda_max']:.1f} ({x['ratio']:.2f})")
@@ -515,7 +535,8 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
                      f"{d['lambda_cr_bare']:.1f} | "
                      f"{r['lambda_cr']:.1f} | {r['lambda_max']:.1f} | {r['ratio']:.2f} | "
                      f"{r['consistent']} ({_fmt(r.get('lambda_max_conservative'), '.1f')}) | "
-                     f"{robust[0]} | {robust[1]} | {fixed} | {paper[0]:.3f}, {paper[1]:g}, "
+                     f"{robust[0]} | {robust[1]} | {robust[2]} | {fixed} | "
+                     f"{paper[0]:.3f}, {paper[1]:g}, "
                      f"{paper[2]:g}, {paper[3]:g} |")
     if failures:
         lines += ["", "Robust λ_max not found:", "", *failures]
@@ -529,7 +550,11 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
               "refined to 0.5 %; each λ's pass rate in `<tag>_pass_rate_<plant>.png` and the "
               "JSON. On the truth plant the controller designed on the row's basis acts on the "
               f"patched panel in {TRUTH_PLANT} at the same λ0 and yaw: its open loop, switch-on "
-              "states, sensor charges and verdicts. "
+              "states, sensor charges and verdicts; with the paper's weights, and with the "
+              "truth-plant weights (`jaxflutter.control.TRUTH_PLANT_WEIGHTS`: c_Q = "
+              f"{TRUTH_PLANT_WEIGHTS.c_q:g}, c_R = {TRUTH_PLANT_WEIGHTS.c_r:g}, c_e = "
+              f"{TRUTH_PLANT_WEIGHTS.c_e:g}, ε = {TRUTH_PLANT_WEIGHTS.r_e_regularisation:g}; "
+              "c_R = 1e-4 makes the loop unstable about rest on every truth plant measured). "
               "The fixed gain is designed once at the paper-procedure λ_max and kept for every "
               "λ. A sweep that is not consistent found the suppression boundary ragged (a λ "
               "below λ_max failing or one above it passing): the closed loop near the boundary "

@@ -1,6 +1,7 @@
 """The main job writes its summary (quick mode)."""
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -78,7 +79,8 @@ def test_design_table_from_stubbed_runs(tmp_path, monkeypatch):
 def test_control_table_lists_spillover_from_stubbed_cases(tmp_path, monkeypatch):
     """The control study's tables (default mode: hours of runs, never whole in the suite) from
     stubbed cases: one λ_max row per case with the robust λ_max on both plants (a failed one
-    listed with its reason) and, per case, a spillover row for the design model and each truth
+    listed with its reason; the truth plant with the paper's weights and with
+    `TRUTH_PLANT_WEIGHTS`) and, per case, a spillover row for the design model and each truth
     plant (and its exact-state-feedback row), with — where the design model has no stabilising
     gain, the frequency of an unstable leading eigenvalue and the design model's band."""
     from jaxflutter import reproduce
@@ -97,6 +99,7 @@ def test_control_table_lists_spillover_from_stubbed_cases(tmp_path, monkeypatch)
                 "lambda_cr_bare": 450.0,
                 "robust": {"lambda_max": 1400.0, "ratio": 2.8}, "fixed": {"error": "fails at 1.1"},
                 "truth": {"error": "not suppressed at every switch-on state", "plant": "aem:12"},
+                "truth_weights": {"lambda_max": 700.0, "ratio": 1.4},
                 "spillover": {"basis": design, "rest_growth": growth,
                               "rest_frequency": {k: [335.0] * len(fractions) for k in growth},
                               "design_band": [97.0] * len(fractions),
@@ -108,7 +111,10 @@ def test_control_table_lists_spillover_from_stubbed_cases(tmp_path, monkeypatch)
     cases = [r for r in reproduce.CONTROL_ROWS if r[4]]
     table = [line for line in lines if line.startswith("| ") and "450.0 | 500.0" in line]
     assert len(table) == len(cases)
-    assert all("| 1400.0 (2.80) | failed [" in r and r.count("|") == 15 for r in table)
+    assert all(re.search(r"\| 1400.0 \(2.80\) \| failed \[\d+\] \| 700.0 \(1.40\) \|", r)
+               and r.count("|") == 16 for r in table)
+    header = next(line for line in lines if line.startswith("| case | actuator | yaw"))
+    assert header.count("|") == 16 and "truth-plant weights" in header
     failed = [line for line in lines if line.startswith("- ") and "plant aem:12:" in line]
     assert len(failed) == len(cases) and all("not suppressed" in f for f in failed)
     start = lines.index("### Spillover: the same controllers on truth plants")
