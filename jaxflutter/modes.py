@@ -52,11 +52,6 @@ def _natural_modes(model: FEModel):
     return jnp.sqrt(jnp.clip(mu, 0.0)), X
 
 
-#: Modes past `n_modes` that `natural_modes`' sparse solve computes (as
-#: `rom.natural_mode_basis`).
-_SPARSE_MARGIN = 6
-
-
 def natural_modes(model: FEModel, n_modes: int | None = None, *,
                   dense: bool | None = None) -> NaturalModes:
     """The `n_modes` lowest in-vacuo modes (all when `None`). A few modes of a concrete model
@@ -71,7 +66,7 @@ def natural_modes(model: FEModel, n_modes: int | None = None, *,
     traced = any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(model))
     # The sparse solve asks for a margin of modes past n_modes: one from a degenerate pair
     # (a square panel's) must not be cut off, or missed and replaced by the next.
-    computed = None if n_modes is None else n_modes + _SPARSE_MARGIN
+    computed = None if n_modes is None else n_modes + sparse.MODE_MARGIN
     sparse_possible = not traced and computed is not None and computed < model.n_bending - 1
     if dense is None:
         dense = not sparse_possible
@@ -79,8 +74,8 @@ def natural_modes(model: FEModel, n_modes: int | None = None, *,
         if not sparse_possible:
             raise ValueError(
                 "dense: the sparse solve needs a concrete model and fewer than nb - 1 - "
-                f"{_SPARSE_MARGIN} = {model.n_bending - 1 - _SPARSE_MARGIN} modes, got n_modes "
-                f"= {n_modes}")
+                f"{sparse.MODE_MARGIN} = {model.n_bending - 1 - sparse.MODE_MARGIN} modes, got "
+                f"n_modes = {n_modes}")
         omega2, shapes = sparse.natural_modes(sparse.sparse_matrices(model), computed)
         return NaturalModes(jnp.sqrt(jnp.clip(jnp.asarray(omega2[:n_modes]), 0.0)),
                             jnp.asarray(shapes[:, :n_modes]))

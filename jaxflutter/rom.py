@@ -197,7 +197,7 @@ def _families(families) -> tuple[int, ...] | None:
 def _lowest_count(model: FEModel, needed: int, families) -> int:
     """How many of the lowest modes to compute first: a margin past `needed` (a degenerate
     pair must not be cut), more when families are picked from them (doubled on a shortfall)."""
-    want = needed * (3 if families else 1) + 6
+    want = needed * (3 if families else 1) + sparse.MODE_MARGIN
     return min(want, model.n_bending)
 
 

@@ -265,6 +265,11 @@ def _arpack_count(k: int, n: int) -> int:
     return k
 
 
+#: Modes past those wanted that a caller of `natural_modes` computes, so that a degenerate
+#: pair at the cut is not split (one of the pair can be missed at the edge of the spectrum).
+MODE_MARGIN = 6
+
+
 def natural_modes(sm: SparseMatrices, k: int) -> tuple[np.ndarray, np.ndarray]:
     """The `k` lowest in-vacuo eigenpairs: ω² (k,) ascending and shapes (nb, k), mass-
     normalised (φᵀ M_b φ = 1). Shift-invert about σ = −25 ω0² (below every ω², so the
