@@ -391,7 +391,8 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
     `rom`, as designed; the open loop, the sensors' charges and every measure are the plant's
     (`q`, `q_dot` in its coordinates, `q_estimate` in `rom`'s, `estimation_error` on the
     panel's deflection).
-    `solver`: a diffrax solver, default `Dopri8` (fastest forward). The high-gain LQR makes the
+    `solver`: a diffrax solver, default `Dopri8` (fastest forward), adaptive at
+    `open_loop.closed_loop_rtol` and `closed_loop_atol` (`LCOSettings`). The high-gain LQR makes the
     loop stiff (closed-loop poles near −3e4 in τ on the 12 × 12 isotropic panel), and the
     adaptive controller then steps at the explicit stability limit, where the error control
     lets a parasitic stiff component grow from round-off to the tolerance: the solution is
@@ -471,8 +472,8 @@ def _closed_loop(rom, gain, lam, yaw_deg, ca, v_max, weights, duration, settle_w
     def plant(x, u):
         return truth.derivative_at(plant_matrices, x, u)
 
-    controller = diffrax.PIDController(rtol=open_loop.rtol, atol=open_loop.atol,
-                                       norm=optx.max_norm)
+    controller = diffrax.PIDController(rtol=open_loop.closed_loop_rtol,
+                                       atol=open_loop.closed_loop_atol, norm=optx.max_norm)
     if noise is None:
         def disturbance(t):
             return jnp.zeros(n_plant), jnp.zeros(C.shape[0])

@@ -319,6 +319,9 @@ CONTROL_ROWS = (
 PATCHED_YAW_BASIS = "aem:7"
 #: Points of the vectorised check of each bisected λ_max.
 CHECK_POINTS = 8
+#: The closed loop's solver tolerances (`LCOSettings`), in the cache key of every row with
+#: closed-loop runs: a row computed at other tolerances is recomputed.
+_CLOSED_LOOP_TOLERANCES = [LCOSettings().closed_loop_rtol, LCOSettings().closed_loop_atol]
 #: The truth plant of the control study's robust λ_max: 12 AEMs of the patched panel at the
 #: case's λ0 and yaw (their FE λ_cr within 5e-5 of the FE model's, docs/conventions.md).
 TRUTH_PLANT = SPILLOVER_PLANTS[0]
@@ -358,6 +361,7 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
            "check_points": CHECK_POINTS, "sweep_phases": SWEEP_PHASES,
            "truth_plant": TRUTH_PLANT, "rest_stable_rule": True,
            "truth_plant_weights": dataclasses.asdict(TRUTH_PLANT_WEIGHTS),
+           "closed_loop_tolerances": _CLOSED_LOOP_TOLERANCES,
            "spillover": {"plants": list(SPILLOVER_PLANTS),
                          "fractions": list(SPILLOVER_FRACTIONS)}}
     saved = out / f"{tag}.json"
@@ -500,7 +504,8 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
              "area to actuators, two channels each; mirror-symmetric about y = b/2 for the "
              "isotropic panel, not for the ±40° laminate, which lacks that symmetry); LQR "
              "(c_Q = 1, c_R = 1e-4) + EKF (c_e = 1e3, X̂(0) = 0); open-loop LCO developed over "
-             "τ = 60, then 22 of its periods closed loop; suppressed if W_max/h < 0.01 over the "
+             f"τ = 60, then 22 of its periods closed loop (Dopri8, rtol "
+             f"{LCOSettings().closed_loop_rtol:g}); suppressed if W_max/h < 0.01 over the "
              "last 2; V clipped at V_max (PZT5A 820 V, MFC 2000 V); λ_max by bracketing (×1.25 "
              f"from 1.1 λ_cr) and bisection (0.5 %), checked by a vectorised sweep of "
              f"{CHECK_POINTS} λ; λ_cr with the patches on (FE, 12 lowest AEMs). Bases: the "
@@ -608,7 +613,8 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
                 out, key, {"layout": layout_file.read_text() if layout_file.exists() else None,
                            "yaw_design": yaw_design,
                            "yaw_test": yaw_test, "c_r": list(ROBUSTNESS_C_R),
-                           "basis": _robustness_basis(yaw_design), "truth_plant": TRUTH_PLANT},
+                           "basis": _robustness_basis(yaw_design), "truth_plant": TRUTH_PLANT,
+                           "closed_loop_tolerances": _CLOSED_LOOP_TOLERANCES},
                 lambda: _yaw_robustness(out, layout_file, yaw_design, yaw_test))
             lines += ["", f"Paper Fig. 13: the Λ = {yaw_design:g}° layout at "
                       f"Λ = {yaw_test:g}°, λ = {y['lam']:g}, basis {y['basis']} "
@@ -695,6 +701,7 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
         area = PAPER_CONTROL[(name, actuator)][0]
         key = json.loads(json.dumps({"case": case.inputs(), "actuator": actuator, "area": area,
                                      "steps": DESIGN_STEPS, "actuation_ramp": ramp,
+                                     "closed_loop_tolerances": _CLOSED_LOOP_TOLERANCES,
                                      **({"swap_rounds": swaps} if swaps else {})}))
         saved = out / f"{tag}.json"
         cached = load_result(saved, key)

@@ -48,6 +48,10 @@ class LCOSettings:
     `duration`: length of the run; `window`: the final stretch that is measured, sampled at
     `samples` points; `initial_deflection`: q̂ of mode 1 at τ = 0 (w/h ≈ this value, the modes'
     largest w being 1), the velocity is zero; `rtol`, `atol`, `max_steps`: the solver's;
+    `closed_loop_rtol`, `closed_loop_atol`: the solver's after switch-on
+    (`jaxflutter.control.closed_loop`: a verdict at W/h < 0.01, not an LCO amplitude to 1e-8;
+    on the composite's ragged truth-plant boundary, 48 runs at 6 λ, 1e-6 gave the verdicts of
+    1e-8 run for run, W/h within 6e-6 relative, in 15–19 s against 22–24 s);
     `flat_tolerance`: W/h below which the panel counts as flat; `steady_rtol`: agreement of the
     two half-windows' amplitudes for a steady LCO; `divergence_bound`: max |q̂| beyond which the
     run is stopped as diverged.
@@ -59,14 +63,17 @@ class LCOSettings:
     initial_deflection: float = 0.01
     rtol: float = 1e-8
     atol: float = 1e-10
+    closed_loop_rtol: float = 1e-6
+    closed_loop_atol: float = 1e-8
     max_steps: int = 200_000
     flat_tolerance: float = 1e-4
     steady_rtol: float = 2e-3
     divergence_bound: float = 1e3
 
     def __post_init__(self):
-        for name in ("duration", "window", "rtol", "atol", "flat_tolerance", "steady_rtol",
-                     "divergence_bound", "initial_deflection"):
+        for name in ("duration", "window", "rtol", "atol", "closed_loop_rtol",
+                     "closed_loop_atol", "flat_tolerance", "steady_rtol", "divergence_bound",
+                     "initial_deflection"):
             check_positive(name, getattr(self, name))
         if self.window > self.duration:
             raise ValueError(f"window ({self.window:g}) must not exceed duration "

@@ -250,7 +250,8 @@ def test_fixed_step_loop_matches_the_adaptive_solution(space):
               x_on=space.x_on[0])
     fixed = jf.closed_loop(rom, gain, lam, 0.0, space.ca, fixed_step=True, **kw)
     adaptive = jf.closed_loop(rom, gain, lam, 0.0, space.ca,
-                              open_loop=jf.LCOSettings(rtol=1e-11, atol=1e-13), **kw)
+                              open_loop=jf.LCOSettings(closed_loop_rtol=1e-11,
+                                                       closed_loop_atol=1e-13), **kw)
     assert bool(fixed.success) and bool(adaptive.success)
     scale = float(jnp.max(jnp.abs(adaptive.w)))
     np.testing.assert_allclose(fixed.w, adaptive.w, rtol=0, atol=1e-7 * scale)

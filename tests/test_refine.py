@@ -125,9 +125,10 @@ def test_refinement_keeps_area_channels_and_a_better_score(space, refined):
     margin = refine.layout_margin(space, np.stack([start, result.binary, start]), LAM, 2,
                                   SETTINGS, _own_basis)
     # Batched and single solves round differently and the adaptive steps amplify it: they
-    # agree to the integration tolerance (measured 1.4e-8 relative), not to round-off.
+    # agree to the closed loop's integration tolerance (rtol 1e-6; measured 2.0e-6 relative,
+    # 1.4e-8 at rtol 1e-8), not to round-off.
     np.testing.assert_allclose(margin.score, [entry["score"], result.score, entry["score"]],
-                               rtol=1e-6)
+                               rtol=1e-5)
     layout = patch_layout(MESH, jf.pzt5a(), [[(0, 0), (0, 1), (0, 2)], [(5, 0), (5, 1), (5, 2)]],
                           [[(4, 2), (4, 3)]])
     model = jf.assemble_with_patches(space.panel, layout)
@@ -138,7 +139,7 @@ def test_refinement_keeps_area_channels_and_a_better_score(space, refined):
     r = control.suppression_run(rom, gain, LAM, 0.0, space.ca, v_max=space.v_max,
                                 weights=space.reference, open_loop=SETTINGS, switch_on_phases=2)
     np.testing.assert_allclose(float(margin.w_max_over_h_controlled[0]),  # two assemblies
-                               float(r.w_max_over_h_panel_controlled), rtol=1e-6)
+                               float(r.w_max_over_h_panel_controlled), rtol=1e-5)
     assert bool(margin.suppressed[0]) == bool(r.suppressed)
 
 
