@@ -49,9 +49,8 @@ class LCOSettings:
     `samples` points; `initial_deflection`: q̂ of mode 1 at τ = 0 (w/h ≈ this value, the modes'
     largest w being 1), the velocity is zero; `rtol`, `atol`, `max_steps`: the solver's;
     `closed_loop_rtol`, `closed_loop_atol`: the solver's after switch-on
-    (`jaxflutter.control.closed_loop`: a verdict at W/h < 0.01, not an LCO amplitude to 1e-8;
-    on the composite's ragged truth-plant boundary, 48 runs at 6 λ, 1e-6 gave the verdicts of
-    1e-8 run for run, W/h within 6e-6 relative, in 15–19 s against 22–24 s);
+    (`jaxflutter.control.closed_loop`), looser: its measure is a verdict at W/h < 0.01, not an
+    LCO amplitude to 1e-8;
     `flat_tolerance`: W/h below which the panel counts as flat; `steady_rtol`: agreement of the
     two half-windows' amplitudes for a steady LCO; `divergence_bound`: max |q̂| beyond which the
     run is stopped as diverged.
