@@ -272,11 +272,14 @@ def _cmd_design(args) -> int:
     check_positive_integer("--rounds", args.rounds)
     if args.judge < 0:
         raise ValueError(f"--judge must be a non-negative integer, got {args.judge}")
+    if args.gain_stages < 0:
+        raise ValueError(f"--gain-stages must be a non-negative integer, got "
+                         f"{args.gain_stages}")
     study = studies.rest_growth_design(
         case, _layout(args, case), actuator=args.actuator, plant_basis=args.plant,
         weights=_weights(args, truth_plant=True),
         fraction=_parse_float("--fraction", args.fraction),
-        rounds=args.rounds, judge_phases=args.judge or None,
+        rounds=args.rounds, judge_phases=args.judge or None, gain_stages=args.gain_stages,
         checkpoint=args.checkpoint or f"design-{case.name}-{args.actuator}.json")
     r = study.to_dict()
     if args.out:
@@ -290,6 +293,14 @@ def _cmd_design(args) -> int:
     wall = r.get("wall_s", {})
     if "search" in wall:
         text.append(f"  search: {wall['search']:.0f} s")
+    for name, g in r["gains"].items():
+        w = g["weights"]
+        text.append(f"  gains tuned on the {name} layout: rest-stable limit "
+                    f"{_fmt_limit(g['start_limit'])} -> {_fmt_limit(g['limit'])} lambda_cr, "
+                    f"c_r {w['c_r']:.4g}, c_e {w['c_e']:.4g}, mode weights "
+                    + ("none" if w["mode_weights"] is None else
+                       ", ".join(f"{m:.3g}" for m in w["mode_weights"]))
+                    + f" ({g['wall_s']:.0f} s)")
     for name, j in r["judged"].items():
         text.append(f"  {name}: " + (j["error"] if "error" in j else
                                      f"lambda_cr {j['lambda_cr']:.2f}, lambda_max "
@@ -298,6 +309,10 @@ def _cmd_design(args) -> int:
     if args.out:
         text.append(f"designed layout written to {args.out}")
     return _emit(args, r, "\n".join(text))
+
+
+def _fmt_limit(limit) -> str:
+    return "none" if limit is None else f"{limit:g}"
 
 
 def _parse_floats(name: str, text: str) -> tuple[float, ...]:
@@ -452,9 +467,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--judge", type=int, default=SWEEP_PHASES,
                    help=f"K switch-on states of each layout's lambda_max on the plant "
                         f"(default {SWEEP_PHASES}; 0: not judged)")
+    p.add_argument("--gain-stages", type=int, default=0,
+                   help="also tune the controller weights by the rest growth on each layout, "
+                        "at most N continuation stages, and judge both layouts with them "
+                        "(default 0: not tuned)")
     p.add_argument("--out", metavar="LAYOUT.toml", help="write the designed layout")
-    p.add_argument("--checkpoint", help="a JSON file: the search and each judged layout "
-                   "written as they finish, resumed (default design-CASE-A.json)")
+    p.add_argument("--checkpoint", help="a JSON file: the search, the tuned gains and each "
+                   "judged layout written as they finish, resumed (default "
+                   "design-CASE-A.json)")
 
     p = command("weights", "lambda_max on the truth plant over a grid of controller weights",
                 _cmd_weights)

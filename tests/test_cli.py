@@ -374,24 +374,30 @@ def test_design_passes_its_flags_and_writes_the_layout(tmp_path, capsys, monkeyp
                   "rest_growth": {"gain_norm": 0.5, "designed": -1.0},
                   "judged": {"gain_norm": {"lambda_cr": 600.0, "lambda_max": 1100.0,
                                            "ratio": 1.83},
-                             "designed": {"error": "not suppressed at the first λ"}}}
+                             "designed": {"error": "not suppressed at the first λ"}},
+                  "gains": {"designed": {"weights": {"c_r": 58.8, "c_e": 2197.0,
+                                                     "mode_weights": [0.5, 2.0]},
+                                         "start_limit": 2.5, "limit": 2.6, "wall_s": 70.0}}}
         return SimpleNamespace(to_dict=lambda: dict(report), designed_layout=designed)
 
     monkeypatch.setattr(cli.studies, "rest_growth_design", stub)
     out = tmp_path / "designed.toml"
     assert cli.main(["design", "isotropic-ss", "--actuator", "pzt5a", "--basis", "aem:12",
                      "--c-r", "10", "--fraction", "2", "--rounds", "3", "--judge", "0",
-                     "--out", str(out)]) == 0
+                     "--gain-stages", "2", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert seen["plant_basis"] == "aem:24" and seen["fraction"] == 2.0
-    assert seen["rounds"] == 3 and seen["judge_phases"] is None
+    assert seen["rounds"] == 3 and seen["judge_phases"] is None and seen["gain_stages"] == 2
+    assert ("gains tuned on the designed layout: rest-stable limit 2.5 -> 2.6 lambda_cr, "
+            "c_r 58.8, c_e 2197, mode weights 0.5, 2") in text
     assert seen["checkpoint"] == "design-isotropic-ss-pzt5a.json"
     assert seen["weights"] == dataclasses.replace(jf.TRUTH_PLANT_WEIGHTS, c_r=10.0)
     assert seen["case"].basis == "aem:12"
     assert "lambda_max 1100.00" in text and "not suppressed at the first λ" in text
     assert read_layout(out, (12, 12), "pzt5a").n_actuators == 1
     for extra, field in ((["--rounds", "0"], "--rounds"), (["--judge=-1"], "--judge"),
-                         (["--fraction", "x"], "--fraction")):
+                         (["--fraction", "x"], "--fraction"),
+                         (["--gain-stages=-1"], "--gain-stages")):
         assert cli.main(["design", "isotropic-ss", "--actuator", "pzt5a", *extra]) == 2
         err = capsys.readouterr().err.strip()
         assert field in err and len(err.splitlines()) == 1

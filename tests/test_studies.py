@@ -271,3 +271,59 @@ def test_rest_growth_design_refines_past_the_rest_stable_limit_and_judges_both(m
         studies.rest_growth_design(case, layout, judge_phases=0)
     with pytest.raises(ValueError, match="fraction"):
         studies.rest_growth_design(case, layout, fraction=-1.0)
+    with pytest.raises(ValueError, match="gain_stages"):
+        studies.rest_growth_design(case, layout, gain_stages=-1)
+
+    # The gains (`rest_growth_gains`), tuned at the REST_SCAN λ just past the start's
+    # rest-stable limit: the descent starts from the start's exact rest growth there and
+    # lowers it, the tuned weights (per-mode factors included) give that lower growth through
+    # `jaxflutter.control`, and a stage is kept only if it raises the limit.
+    gains = studies.rest_growth_gains(case, layout, plant_basis="aem:6", weights=weights,
+                                      stages=1, steps=3, patched=patched,
+                                      lambda_cr=r.lambda_cr)
+    assert gains.start_limit == r.rest_stable_limit and len(gains.stages) == 1
+    stage = gains.stages[0]
+    assert stage["design_fraction"] == pytest.approx(fraction)
+    np.testing.assert_allclose(stage["loss"][0], growth(fraction), rtol=1e-8)
+    w = stage["weights"]
+    tuned = jf.ControlWeights(**{**w, "mode_weights": tuple(w["mode_weights"])})
+    lam = fraction * r.lambda_cr
+    tuned_growth = float(jf.closed_loop_spectrum(
+        patched.rom, jf.controller_gain(patched.rom, lam, 0.0, float(case.ca), tuned), lam,
+        0.0, float(case.ca), weights=tuned, plant=plant)[0].real)
+    assert tuned_growth < stage["loss"][0] and tuned.mode_weights != (1.0, 1.0)
+    np.testing.assert_allclose(stage["rest_growth"][studies.REST_SCAN.index(
+        stage["design_fraction"])], tuned_growth, rtol=1e-8)
+    assert stage["kept"] == (stage["limit"] is not None and stage["limit"] > gains.start_limit)
+    assert (gains.weights, gains.limit) == ((tuned, stage["limit"]) if stage["kept"]
+                                            else (weights, gains.start_limit))
+    again = studies.RestGrowthGains.from_dict(json.loads(json.dumps(gains.to_dict())))
+    assert again.weights == gains.weights
+    assert json.dumps(again.to_dict()) == json.dumps(gains.to_dict())
+    # In the design (`gain_stages`; the search stubbed by the one above): each layout tuned on
+    # its own model, then judged with its tuned weights; resumed, nothing is tuned or judged
+    # again.
+    tunings = []
+
+    def tune(case, **kwargs):
+        tunings.append(kwargs)
+        return dataclasses.replace(gains, weights=tuned)
+
+    monkeypatch.setattr(_rest_growth, "rest_growth_gains", tune)
+    searched = json.loads(checkpoint.read_text())["search"]
+    monkeypatch.setattr(_rest_growth, "_search", lambda *a: (searched, r.space))
+    checkpoint = tmp_path / "design_gains.json"
+    for _ in range(2):
+        both = studies.rest_growth_design(case, layout, plant_basis="aem:6", weights=weights,
+                                          rounds=2, moves=3, judge_phases=3, gain_stages=1,
+                                          checkpoint=checkpoint)
+    assert len(tunings) == 2 and len(judged) == 6
+    assert tunings[0]["patched"] is judged[2][1]["patched"] and tunings[0]["stages"] == 1
+    np.testing.assert_array_equal(tunings[1]["patched"].layout.actuator_channel,
+                                  both.designed_layout.actuator_channel)
+    assert [k["weights"] for _, k in judged[2:]] == [weights, weights, tuned, tuned]
+    assert [on for on, _ in judged[4:]] == [layout, both.designed_layout]
+    assert set(both.judged) == {"gain_norm", "designed", "gain_norm_tuned", "designed_tuned"}
+    assert both.gains["designed"].weights == tuned
+    assert json.loads(json.dumps(both.to_dict()))["gains"]["gain_norm"]["weights"][
+        "mode_weights"] == list(tuned.mode_weights)

@@ -15,7 +15,8 @@ and writes files only where a checkpoint path is given.
   `objective_correlation` how well a candidate design objective ranks layouts by λ_max;
   `layout_design_space` the design space around a given layout.
 - `rest_growth_design`: a layout refined by the truth loop's rest growth against the gain-norm
-  layout, both judged by the robust λ_max on the truth plant.
+  layout, both judged by the robust λ_max on the truth plant; `rest_growth_gains` tunes the
+  controller weights by the same measure.
 - `weights_study`: the robust λ_max on the truth plant over a grid of controller weights, with
   the peak voltage and control energy at λ_max.
 """
@@ -52,7 +53,9 @@ from ._placement import PlacementStudy as PlacementStudy
 from ._placement import placement_study as placement_study
 from ._rest_growth import REST_SCAN as REST_SCAN
 from ._rest_growth import RestGrowthDesign as RestGrowthDesign
+from ._rest_growth import RestGrowthGains as RestGrowthGains
 from ._rest_growth import rest_growth_design as rest_growth_design
+from ._rest_growth import rest_growth_gains as rest_growth_gains
 from ._weights import WEIGHT_GRID as WEIGHT_GRID
 from ._weights import WeightsStudy as WeightsStudy
 from ._weights import weights_study as weights_study

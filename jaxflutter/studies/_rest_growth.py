@@ -29,18 +29,100 @@ from ..control import (
     LambdaMaxNotFound,
     RobustLambdaMax,
 )
-from ..design import DesignSpace, DesignWeights
+from ..design import DesignSpace, DesignWeights, OptimizeSettings, optimize_gains
 from ..piezo import PatchLayout, layout_to_dict
 from ..refine import RestGrowthRefinement, refine_by_rest_growth
 from ..rom import modal_basis
 from ._compare import layout_design_space
-from ._lambda_max import RobustLambdaMaxStudy, robust_lambda_max_study, spillover_study
-from ._patched import patched_reduced_model
+from ._lambda_max import RobustLambdaMaxStudy, _patched, robust_lambda_max_study, spillover_study
+from ._patched import PatchedModel, patched_reduced_model
 
 #: λ/λ_cr at which the gain-norm layout's rest growth on the truth plant is scanned for the
 #: default design λ: the first unstable one. From λ_max's first λ (`BRACKET_START`): the design
 #: space needs a developed LCO to switch on from.
 REST_SCAN = tuple(round(BRACKET_START + 0.1 * k, 1) for k in range(20))
+
+
+@dataclasses.dataclass(frozen=True)
+class RestGrowthGains:
+    """What `rest_growth_gains` found: `weights` the tuned `ControlWeights` (the start's if no
+    stage raised the limit), `start_limit` and `limit` the rest-stable limits (λ/λ_cr on
+    `REST_SCAN`; None: unstable at the first) of the start's and the tuned weights, `stages`
+    one dict per stage (its design λ/λ_cr, the weights it found, their limit and rest growth
+    over `REST_SCAN`, its loss per Adam step, kept or not), `wall_s`."""
+
+    weights: ControlWeights
+    start_limit: float | None
+    limit: float | None
+    stages: list
+    wall_s: float
+
+    def to_dict(self) -> dict:
+        return {"weights": dataclasses.asdict(self.weights), "start_limit": self.start_limit,
+                "limit": self.limit, "stages": self.stages, "wall_s": self.wall_s}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> RestGrowthGains:
+        w = dict(d["weights"])
+        if w.get("mode_weights") is not None:
+            w["mode_weights"] = tuple(w["mode_weights"])
+        return cls(ControlWeights(**w), d["start_limit"], d["limit"], d["stages"], d["wall_s"])
+
+
+def rest_growth_gains(case: Case, layout: PatchLayout | None = None, *, actuator: str = "pzt5a",
+                      plant_basis: str = "aem:24",
+                      weights: ControlWeights = TRUTH_PLANT_WEIGHTS, stages: int = 4,
+                      steps: int = 20, learning_rate: float = 0.1,
+                      patched: PatchedModel | None = None,
+                      lambda_cr: float | None = None) -> RestGrowthGains:
+    """Controller weights (c_R, per-mode weights, c_e; `jaxflutter.design.DesignWeights`) tuned
+    at the fixed `layout` by the truth loop's rest growth, by continuation in λ: each stage
+    runs `optimize_gains` (the rest growth alone, `steps` Adam steps at `learning_rate`) at the
+    `REST_SCAN` λ just past the current weights' rest-stable limit on the plant `plant_basis`,
+    from the current weights, and is kept if it raises the limit; the first that does not ends
+    the search (at most `stages`). The gain counterpart of the swap search: where the rest
+    state limits λ_max, a higher limit can raise it (`rest_growth_design(gain_stages=…)`
+    judges that). No closed-loop run is made."""
+    check_positive_integer("stages", stages)
+    check_positive_integer("steps", steps)
+    start_time = time.perf_counter()
+    patched, lambda_cr = _patched(case, layout, actuator, patched, lambda_cr)
+    yaw = float(case.yaw)
+    plant = modal_basis(patched.model, plant_basis, yaw)
+
+    def limit(w):
+        scan = spillover_study(case, actuator=actuator, plants=(plant_basis,),
+                               fractions=REST_SCAN, weights=w, patched=patched,
+                               lambda_cr=lambda_cr)
+        return scan.limit(plant_basis), [float(g) for g in scan.rest_growth[plant_basis]]
+
+    start_limit, _ = limit(weights)
+    best, best_limit = weights, start_limit
+    current = DesignWeights.from_control_weights(weights, patched.rom.size)
+    settings = OptimizeSettings(steps=steps, learning_rate=learning_rate, penalty=0.0,
+                                cost_weight=0.0, residual_weight=0.0, rest_growth_weight=1.0)
+    log = []
+    for _ in range(stages):
+        if best_limit == REST_SCAN[-1]:
+            break
+        fraction = (REST_SCAN[0] if best_limit is None
+                    else REST_SCAN[REST_SCAN.index(best_limit) + 1])
+        space, binary = layout_design_space(case, patched, [fraction * lambda_cr],
+                                            reference=weights, plant_basis=plant)
+        found = optimize_gains(space, binary.astype(float), settings, weights=current,
+                               progress=False)
+        tuned = found.weights.to_control_weights(weights)
+        tuned_limit, growth = limit(tuned)
+        kept = tuned_limit is not None and (best_limit is None or tuned_limit > best_limit)
+        log.append({"design_fraction": fraction, "weights": dataclasses.asdict(tuned),
+                    "limit": tuned_limit, "rest_growth": growth,
+                    "loss": [h["loss"] for h in found.history], "stopped": found.stopped,
+                    "kept": kept})
+        if not kept:
+            break
+        best, best_limit, current = tuned, tuned_limit, found.weights
+    return RestGrowthGains(best, start_limit, best_limit,
+                           json.loads(json.dumps(log)), time.perf_counter() - start_time)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,10 +132,12 @@ class RestGrowthDesign:
     gain-norm layout's loop is stable about rest on the plant (None: not even at the first;
     not scanned when `fraction` was given), `design_lambda`, `space` the design space there
     (truth plant included), `refinement` the swap search, `gain_norm_layout` and
-    `designed_layout`; `judged` per layout ("gain_norm", "designed")
-    its `RobustLambdaMaxStudy` on the plant, or the message of the `LambdaMaxNotFound` it
-    raised (empty when not judged); `wall_s` the seconds each stage took ("search", and per
-    judged layout; a stage resumed from a checkpoint keeps its first run's)."""
+    `designed_layout`; `judged` per layout ("gain_norm", "designed"; with gains also
+    "gain_norm_tuned", "designed_tuned": the layout with its tuned weights) its
+    `RobustLambdaMaxStudy` on the plant, or the message of the `LambdaMaxNotFound` it raised
+    (empty when not judged); `gains` per layout its `RestGrowthGains` (empty without
+    `gain_stages`); `wall_s` the seconds each stage took ("search", per judged layout, and
+    "<layout>_gains"; a stage resumed from a checkpoint keeps its first run's)."""
 
     case: str
     plant_basis: str
@@ -68,6 +152,7 @@ class RestGrowthDesign:
     judged: dict[str, RobustLambdaMaxStudy | str]
     inputs: dict
     wall_s: dict = dataclasses.field(default_factory=dict)
+    gains: dict[str, RestGrowthGains] = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict:
         judged = {}
@@ -95,7 +180,8 @@ class RestGrowthDesign:
                 "history": r.history, "stopped": r.stopped,
                 "gain_norm_layout": layout_to_dict(self.gain_norm_layout),
                 "designed_layout": layout_to_dict(self.designed_layout),
-                "judged": judged, "wall_s": self.wall_s, "inputs": self.inputs}
+                "judged": judged, "wall_s": self.wall_s, "inputs": self.inputs,
+                "gains": {name: g.to_dict() for name, g in self.gains.items()}}
 
 
 def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
@@ -103,7 +189,7 @@ def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
                        weights: ControlWeights = TRUTH_PLANT_WEIGHTS,
                        fraction: float | None = None, rounds: int = 8, moves: int = 12,
                        own_bases: bool = True,
-                       judge_phases: int | None = SWEEP_PHASES,
+                       judge_phases: int | None = SWEEP_PHASES, gain_stages: int = 0,
                        checkpoint: str | Path | None = None) -> RestGrowthDesign:
     """Refine `layout` (default: the case's default layout for `actuator`) by swap moves that lower
     the rest growth of the loop of `weights` (default `TRUTH_PLANT_WEIGHTS`; designed on the
@@ -113,11 +199,16 @@ def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
     states on the plant (None: not judged). Mirror-symmetric moves where the case is. `rounds`,
     `moves`: the search's (`refine_by_rest_growth`); `own_bases`: each swap's growth with the
     controller's and the plant's bases recomputed on its own panel, as λ_max judges it (False:
-    the start layout's bases, cheaper and biased for layouts far from it). With `checkpoint` (a
-    JSON file), the search and each judged layout are written as they finish and a rerun with
-    the same inputs resumes after the last."""
+    the start layout's bases, cheaper and biased for layouts far from it). `gain_stages` > 0:
+    the gains too (`rest_growth_gains`, at most that many stages), tuned on each layout, and
+    both layouts judged with their tuned weights as well ("gain_norm_tuned": gains alone;
+    "designed_tuned": layout and gains). With `checkpoint` (a JSON file), the search, the
+    tuned gains and each judged layout are written as they finish and a rerun with the same
+    inputs resumes after the last."""
     check_positive_integer("rounds", rounds)
     check_positive_integer("moves", moves)
+    if gain_stages != 0:
+        check_positive_integer("gain_stages", gain_stages)
     if judge_phases is not None and (isinstance(judge_phases, bool)
                                      or not isinstance(judge_phases, int) or judge_phases < 1):
         raise ValueError(f"judge_phases must be a positive integer or None, got "
@@ -126,14 +217,17 @@ def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
         raise ValueError(f"fraction must be a positive number, got {fraction!r}")
     yaw = float(case.yaw)
     patched = patched_reduced_model(case, layout, actuator)
-    key = json.dumps({"case": case.inputs(), "actuator": actuator, "plant": plant_basis,
-                      "weights": dataclasses.asdict(weights), "fraction": fraction,
-                      "rounds": rounds, "moves": moves, "own_bases": own_bases,
-                      "judge_phases": judge_phases, "layout": layout_to_dict(patched.layout)},
-                     sort_keys=True)
+    inputs = {"case": case.inputs(), "actuator": actuator, "plant": plant_basis,
+              "weights": dataclasses.asdict(weights), "fraction": fraction, "rounds": rounds,
+              "moves": moves, "own_bases": own_bases, "judge_phases": judge_phases,
+              "layout": layout_to_dict(patched.layout)}
+    if gain_stages:  # a run without gains keeps the key it always had
+        inputs["gain_stages"] = gain_stages
+    key = json.dumps(inputs, sort_keys=True)
     path = None if checkpoint is None else Path(checkpoint)
     saved = (None if path is None else load_json(path, key, "design run", ("search",)))
     saved = saved or {"key": key, "search": None, "judged": {}}
+    saved.setdefault("gains", {})
 
     def save():
         if path is not None:
@@ -155,35 +249,55 @@ def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
                                       *(found[k] for k in ("growth", "start_growth", "history",
                                                            "stopped")))
     designed = space.layout(refinement.binary)
-    judged, wall = {}, {"search": found["wall_s"]}
+    judged, wall, tuned = {}, {"search": found["wall_s"]}, {}
+    # Each layout's patched model and FE λ_cr, kept once a judge or a tuning has built them.
+    models = {"gain_norm": patched, "designed": None}
+    crs = {"gain_norm": lambda_cr, "designed": None}
+    layouts = {"gain_norm": patched.layout, "designed": designed}
+
+    def judge(name, on, w, known, known_cr):
+        if name not in saved["judged"]:
+            start = time.perf_counter()
+            try:
+                study = robust_lambda_max_study(
+                    case, on, actuator=actuator, weights=w, phases=judge_phases,
+                    patched=known, lambda_cr=known_cr, plant_basis=plant_basis)
+                entry = {"record": study.record.to_dict(), "lambda_cr": study.lambda_cr}
+                known = study.patched  # the judge built the designed panel: keep it
+            except LambdaMaxNotFound as err:
+                entry = {"error": str(err)}
+            saved["judged"][name] = {**entry, "wall_s": time.perf_counter() - start}
+            save()
+        entry = saved["judged"][name]
+        wall[name] = entry["wall_s"]
+        if "error" in entry:
+            judged[name] = entry["error"]
+            return known, known_cr
+        known = known if known is not None else patched_reduced_model(case, on, actuator)
+        judged[name] = RobustLambdaMaxStudy(
+            case.name, known, RobustLambdaMax.from_dict(entry["record"]), entry["lambda_cr"],
+            w, case.inputs(), plant_basis)
+        return known, entry["lambda_cr"]
+
     if judge_phases is not None:
-        for name, on, known in (("gain_norm", patched.layout, patched),
-                                ("designed", designed, None)):
-            if name not in saved["judged"]:
-                start = time.perf_counter()
-                try:
-                    study = robust_lambda_max_study(
-                        case, on, actuator=actuator, weights=weights, phases=judge_phases,
-                        patched=known, lambda_cr=lambda_cr if known is not None else None,
-                        plant_basis=plant_basis)
-                    entry = {"record": study.record.to_dict(), "lambda_cr": study.lambda_cr}
-                    known = study.patched  # the judge built the designed panel: keep it
-                except LambdaMaxNotFound as err:
-                    entry = {"error": str(err)}
-                saved["judged"][name] = {**entry, "wall_s": time.perf_counter() - start}
-                save()
-            entry = saved["judged"][name]
-            wall[name] = entry["wall_s"]
-            if "error" in entry:
-                judged[name] = entry["error"]
-                continue
-            model = known if known is not None else patched_reduced_model(case, on, actuator)
-            judged[name] = RobustLambdaMaxStudy(
-                case.name, model, RobustLambdaMax.from_dict(entry["record"]),
-                entry["lambda_cr"], weights, case.inputs(), plant_basis)
+        for name in ("gain_norm", "designed"):
+            models[name], crs[name] = judge(name, layouts[name], weights, models[name],
+                                            crs[name])
+    for name in ("gain_norm", "designed") if gain_stages else ():
+        if name not in saved["gains"]:
+            models[name], crs[name] = _patched(case, layouts[name], actuator, models[name],
+                                               crs[name])
+            saved["gains"][name] = rest_growth_gains(
+                case, actuator=actuator, plant_basis=plant_basis, weights=weights,
+                stages=gain_stages, patched=models[name], lambda_cr=crs[name]).to_dict()
+            save()
+        tuned[name] = RestGrowthGains.from_dict(saved["gains"][name])
+        wall[f"{name}_gains"] = tuned[name].wall_s
+        if judge_phases is not None:
+            judge(f"{name}_tuned", layouts[name], tuned[name].weights, models[name], crs[name])
     return RestGrowthDesign(case.name, plant_basis, weights, lambda_cr, limit, design_lambda,
                             space, refinement, patched.layout, designed, judged, case.inputs(),
-                            wall)
+                            wall, tuned)
 
 
 def _search(case, patched, actuator, plant_basis, weights, fraction, rounds, moves,
