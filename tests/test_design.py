@@ -93,18 +93,19 @@ def test_objectives_on_a_truth_plant(space):
 def test_rest_growth_is_the_linearised_loop_on_the_plant(space, monkeypatch):
     """`rest_growth` on a 6-AEM truth plant: the leading real part of `closed_loop_spectrum`
     with the same controller (the design weights' LQR gain, the Kalman gain of their c_e);
-    its derivative along a direction in (a density, log c_R, log c_e) matches central
-    differences; a loss of the rest growth alone is its mean, with no closed-loop run."""
+    its derivative along a direction in (a density, log c_R, log c_e, the log per-mode
+    weights: what `studies.rest_growth_gains` descends on) matches central differences; a loss
+    of the rest growth alone is its mean, with no closed-loop run."""
     rho = jnp.where(jnp.asarray(space.candidates), 0.5, 0.0)
     w0 = design.DesignWeights.from_control_weights(jf.ControlWeights(), 2)
     six = jf.aeroelastic_modes(jf.assemble(space.panel), 6, 0.0)
     truth = eqx.tree_at(lambda s: s.plant_basis, space, six, is_leaf=lambda x: x is None)
 
     def growth(x):
-        weights = design.DesignWeights(x[1], w0.log_mode_weights, x[2])
+        weights = design.DesignWeights(x[1], x[3:], x[2])
         return design.rest_growth(truth, rho.at[0].set(x[0]), weights)[0]
 
-    x0 = jnp.array([0.5, w0.log_c_r, w0.log_c_e])
+    x0 = jnp.concatenate([jnp.array([0.5, w0.log_c_r, w0.log_c_e]), w0.log_mode_weights])
     value_and_grad = jax.jit(jax.value_and_grad(growth))  # one compilation for both
 
     def value(x):
@@ -117,7 +118,7 @@ def test_rest_growth_is_the_linearised_loop_on_the_plant(space, monkeypatch):
                                           plant=design.design_plant_model(truth, rho))
     np.testing.assert_allclose(float(value(x0)), float(direct[0].real), rtol=1e-9)
     assert float(value(x0)) > 0  # the 2-AEM controller spills over into the 6-AEM plant
-    direction = jnp.array([0.3, -0.5, 0.8])
+    direction = jnp.array([0.3, -0.5, 0.8, 0.4, -0.6])
     h = 1e-5
     central = (value(x0 + h * direction) - value(x0 - h * direction)) / (2 * h)
     derivative = value_and_grad(x0)[1] @ direction
