@@ -280,6 +280,7 @@ def _cmd_design(args) -> int:
         weights=_weights(args, truth_plant=True),
         fraction=_parse_float("--fraction", args.fraction),
         rounds=args.rounds, judge_phases=args.judge or None, gain_stages=args.gain_stages,
+        gain_objective=args.gain_objective,
         checkpoint=args.checkpoint or f"design-{case.name}-{args.actuator}.json")
     r = study.to_dict()
     if args.out:
@@ -295,8 +296,14 @@ def _cmd_design(args) -> int:
         text.append(f"  search: {wall['search']:.0f} s")
     for name, g in r["gains"].items():
         w = g["weights"]
-        text.append(f"  gains tuned on the {name} layout: rest-stable limit "
-                    f"{_fmt_limit(g['start_limit'])} -> {_fmt_limit(g['limit'])} lambda_cr, "
+        if g.get("objective") == "pass-rate":
+            found = "; ".join(
+                f"lambda {s['design_lambda']:.2f}: soft pass rate {s['start_rate']:.3f} -> "
+                f"{s['rate']:.3f}" for s in g["stages"])
+        else:
+            found = (f"rest-stable limit {_fmt_limit(g['start_limit'])} -> "
+                     f"{_fmt_limit(g['limit'])} lambda_cr")
+        text.append(f"  gains tuned on the {name} layout: {found}, "
                     f"c_r {w['c_r']:.4g}, c_e {w['c_e']:.4g}, mode weights "
                     + ("none" if w["mode_weights"] is None else
                        ", ".join(f"{m:.3g}" for m in w["mode_weights"]))
@@ -468,9 +475,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"K switch-on states of each layout's lambda_max on the plant "
                         f"(default {SWEEP_PHASES}; 0: not judged)")
     p.add_argument("--gain-stages", type=int, default=0,
-                   help="also tune the controller weights by the rest growth on each layout, "
-                        "at most N continuation stages, and judge both layouts with them "
-                        "(default 0: not tuned)")
+                   help="also tune the controller weights on each layout, at most N "
+                        "continuation stages, and judge both layouts with them (default 0: "
+                        "not tuned)")
+    p.add_argument("--gain-objective", choices=studies.GAIN_OBJECTIVES, default="rest-growth",
+                   help="what the gains are tuned by: the truth loop's rest growth (default), "
+                        "or the truth plant's soft pass rate just past each layout's "
+                        "lambda_max")
     p.add_argument("--out", metavar="LAYOUT.toml", help="write the designed layout")
     p.add_argument("--checkpoint", help="a JSON file: the search, the tuned gains and each "
                    "judged layout written as they finish, resumed (default "

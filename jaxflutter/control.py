@@ -486,8 +486,19 @@ def _closed_loop(rom, gain, lam, yaw_deg, ca, v_max, weights, duration, settle_w
             d = path.evaluate(t)
             return d[:n_plant], d[n_plant:]
 
-    def field(t, y, args):
+    bound = open_loop.divergence_bound
+
+    def inside(y):  # not `diverging`: the deflections within the bound, nothing blown up
         x, xh, P = y
+        return ((jnp.max(jnp.abs(x[:n_plant])) <= bound) & (jnp.max(jnp.abs(xh[:n])) <= bound)
+                & (jnp.max(jnp.array([jnp.max(jnp.abs(v)) for v in y])) <= BLOWN_UP))
+
+    def field(t, y, args):
+        # A state past the divergence bound is held there until `diverging` stops the run: no
+        # stage of the last step is inf, whose 0 × inf would make the derivative of every
+        # earlier sample NaN. Inside, the field is exact.
+        alive = inside(y)
+        x, xh, P = (jnp.where(alive, v, 0.0) for v in y)
         u = _saturate(-gain @ xh, v_max, smooth)
         F = jax.jacfwd(model)(xh, u)
         K_e = P @ C.T @ R_e_inv
@@ -495,12 +506,10 @@ def _closed_loop(rom, gain, lam, yaw_deg, ca, v_max, weights, duration, settle_w
         dx = plant(x, u) + jnp.concatenate([jnp.zeros(n_plant), w_p])
         dxh = model(xh, u) + K_e @ (C_plant @ x + w_m - C @ xh)
         dP = F @ P + P @ F.T - K_e @ C @ P + Q_e
-        return dx, dxh, 0.5 * (dP + dP.T)
+        return tuple(jnp.where(alive, v, 0.0) for v in (dx, dxh, 0.5 * (dP + dP.T)))
 
     def diverging(t, y, args, **kwargs):  # stop a run that blows up instead of crawling on
-        x, xh, _ = y
-        bound = open_loop.divergence_bound
-        return (jnp.max(jnp.abs(x[:n_plant])) > bound) | (jnp.max(jnp.abs(xh[:n])) > bound)
+        return ~inside(y)
 
     y0 = (x_on, jnp.zeros(m), weights.p0 * jnp.eye(m))
     ts = jnp.linspace(0.0, duration, samples)
@@ -522,9 +531,9 @@ def _closed_loop(rom, gain, lam, yaw_deg, ca, v_max, weights, duration, settle_w
         saveat=diffrax.SaveAt(ts=ts), stepsize_controller=controller,
         event=diffrax.Event(diverging), max_steps=open_loop.max_steps, throw=False)
     x, xh, _ = sol.ys
-    demanded = -xh @ gain.T
+    demanded = _product(xh, -gain.T)
     applied = _saturate(demanded, v_max, smooth)
-    w = x[:, :n_plant] @ truth.output[0]
+    w = _product(x[:, :n_plant], truth.output[0])
     settle = ts >= duration - settle_window
     controlled = jnp.max(jnp.where(settle, jnp.abs(w), 0.0))
     # By sample (as the LCO's measure): the (T, grid) deflections at once would cost memory
@@ -556,6 +565,23 @@ def _closed_loop(rom, gain, lam, yaw_deg, ca, v_max, weights, duration, settle_w
         v_peak=jnp.max(jnp.abs(applied)),
         v_peak_demanded=jnp.max(jnp.abs(demanded)), estimation_error=err,
         suppressed=suppressed, success=success, outcome=outcome)
+
+
+#: A closed-loop state value (a velocity, a covariance entry) beyond which the run has blown
+#: up: far past any a run within the divergence bound reaches, far below overflow of the
+#: field's products (a covariance squared).
+BLOWN_UP = 1e100
+
+
+def _product(states, matrix):
+    """states @ matrix, whose derivative in `matrix` is finite where a run stopped at the
+    divergence bound (its later samples are not finite): there the product's own value is kept
+    but no derivative flows to `matrix` (0 × inf would make it NaN, e.g. the gain's derivative
+    of a pass score that ignores those samples)."""
+    finite = jnp.all(jnp.isfinite(states), axis=-1)
+    kept = jnp.where(finite[:, None], states, 0.0) @ matrix
+    finite = finite if kept.ndim == 1 else finite[:, None]
+    return jnp.where(finite, kept, states @ jax.lax.stop_gradient(matrix))
 
 
 #: Saved states of a fixed-step run at which the step is checked against the solver's stability

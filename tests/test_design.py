@@ -238,6 +238,81 @@ def test_soft_pass_rate_is_the_mean_score_of_the_switch_on_runs(space):
         design.soft_pass_rate(rom, 1000.0, v_max=820.0, samples_per_period=0)
 
 
+@pytest.fixture(scope="module")
+def spillover():
+    """A two-channel layout on the 6 × 6 panel with its 2-AEM controller (c_R = 100) and the
+    6-AEM truth plant: (case, layout, patched model, plant, weights)."""
+    from jaxflutter import studies
+    from jaxflutter.cases import load_case
+    from jaxflutter.piezo import patch_layout
+
+    case = load_case("isotropic-ss").replace(mesh=(6, 6), basis="aem:2")
+    layout = patch_layout((6, 6), jf.pzt5a(), [[(1, 1), (1, 4)], [(2, 1), (2, 4)]],
+                          [[(4, 2), (4, 3)]])
+    patched = studies.patched_reduced_model(case, layout)
+    return (case, layout, patched, patched.reduced_model("aem:6", 0.0),
+            jf.ControlWeights(c_r=100.0, c_e=1e3, r_e_regularisation=1.0))
+
+
+@pytest.mark.slow
+def test_pass_score_has_a_gradient_where_the_run_diverges(spillover):
+    """The 2-AEM controller on the 6-AEM truth plant at λ = 1000 (it spills over: the loop
+    diverges): the design run stops at the divergence bound, its later samples not finite,
+    and the derivative of its pass score in log c_R is finite and matches central
+    differences (a state held at the bound inside the last step, no 0 × inf)."""
+    case, layout, patched, plant, ekf = spillover
+    lam, ca = 1000.0, float(case.ca)
+    _, period, x_on = control.switch_on_points(plant, lam, 0.0, ca)
+    w0 = design.DesignWeights.from_control_weights(ekf, 2)
+    duration, window = 22.0 * float(period), 2.0 * float(period)
+    v_max = float(layout.material.v_max)
+
+    def run(log_c_r):
+        weights = eqx.tree_at(lambda w: w.log_c_r, w0, log_c_r)
+        gain = design.design_gain(patched.rom, weights, lam, 0.0, ca)
+        return jf.closed_loop(patched.rom, gain, lam, 0.0, ca, v_max=v_max, weights=ekf,
+                              duration=duration, settle_window=window, samples=440,
+                              smooth=True, x_on=x_on[0], fixed_step=True, plant=plant)
+
+    r = jax.jit(run)(w0.log_c_r)
+    assert jf.outcome_name(r.outcome) == "diverged"
+    finite = np.asarray(jnp.all(jnp.isfinite(r.q), axis=1))
+    assert 0 < finite.sum() < finite.size
+
+    @jax.jit
+    @jax.value_and_grad
+    def score(log_c_r):
+        return design.pass_score(plant, run(log_c_r), window, v_max, 1e3)
+
+    value, derivative = score(w0.log_c_r)
+    assert 0.0 < float(value) < 0.5 and np.isfinite(float(derivative))
+    h = 1e-5
+    central = (score(w0.log_c_r + h)[0] - score(w0.log_c_r - h)[0]) / (2 * h)
+    np.testing.assert_allclose(float(derivative), float(central), rtol=1e-5)
+
+
+@pytest.mark.slow
+def test_pass_rate_gains_descend_on_the_test_horizon(spillover):
+    """`studies.pass_rate_gains` where every run diverges: its runs are the λ_max test's (22
+    periods of the plant's LCO), its first loss is minus `soft_pass_rate` of the start weights
+    on the plant, and one Adam step raises the rate (by `soft_pass_rate` of the tuned
+    weights)."""
+    from jaxflutter import studies
+
+    case, layout, patched, plant, ekf = spillover
+    found = studies.pass_rate_gains(case, design_lambda=1000.0, plant_basis="aem:6",
+                                    weights=ekf, phases=1, steps=1, patched=patched)
+    start = design.soft_pass_rate(patched.rom, 1000.0, 0.0, float(case.ca),
+                                  v_max=float(layout.material.v_max), weights=ekf, phases=1,
+                                  plant=plant)
+    assert start.outcomes == ("diverged",) and found.stopped is None
+    np.testing.assert_allclose(found.duration, start.duration, rtol=1e-9)
+    np.testing.assert_allclose(found.start_rate, start.rate, rtol=1e-6)
+    assert found.loss == [-found.start_rate]
+    assert found.start_rate < found.rate < 1.0 and found.weights.c_r != ekf.c_r
+    assert studies.PassRateGains.from_dict(found.to_dict()) == found
+
+
 @pytest.mark.slow
 def test_fixed_step_loop_matches_the_adaptive_solution(space):
     """The design's fixed-step loop (Δτ = 2/ρ) against adaptive Dopri8 at tight tolerances,

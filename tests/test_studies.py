@@ -335,3 +335,58 @@ def test_rest_growth_design_refines_past_the_rest_stable_limit_and_judges_both(m
     assert [both.gains[n].weights for n in ("gain_norm", "designed")] == tuned_for
     assert json.loads(json.dumps(both.to_dict()))["gains"]["gain_norm"]["weights"][
         "mode_weights"] == list(tuned.mode_weights)
+    # By the soft pass rate (`gain_objective="pass-rate"`, `pass_rate_gains` stubbed): each
+    # stage designs at PASS_RATE_ABOVE × the judged λ_max of the weights before it, from
+    # them, and is judged with its own weights; the first stage whose λ_max does not rise ends
+    # the tuning, and the weights kept are the best judged; a layout without a λ_max is not
+    # tuned; resumed, nothing is descended or judged again.
+    def by_weights(case, on, **kwargs):  # λ_max 900, 910, 920 for c_R 100, 200, 400, then 890
+        judged.append((on, kwargs))
+        if on is not layout:
+            raise control.LambdaMaxNotFound("not suppressed at the first λ")
+        doublings = round(np.log2(kwargs["weights"].c_r / weights.c_r))
+        lmax = 900.0 + 10.0 * doublings if doublings < 3 else 890.0
+        point = jf.SweepPoint(lmax, 1.0, 0.001, 40.0, ("suppressed",) * 3, -0.1, 12.0)
+        record = jf.RobustLambdaMax(lmax, lmax + 5.0, 631.0, lmax / 631.0, 3, 0.0, True, None,
+                                    (point,))
+        return SimpleNamespace(lambda_cr=631.0, patched=kwargs["patched"], record=record)
+
+    descents = []
+
+    def by_rate(case, **kwargs):
+        descents.append(kwargs)
+        start = kwargs["weights"]
+        return studies.PassRateGains(dataclasses.replace(start, c_r=2.0 * start.c_r), start,
+                                     kwargs["design_lambda"], 4, 3.0, 0.5, 0.7, [-0.5, -0.6],
+                                     None, 10.0)
+
+    monkeypatch.setattr(_rest_growth, "robust_lambda_max_study", by_weights)
+    monkeypatch.setattr(_rest_growth, "pass_rate_gains", by_rate)
+    checkpoint = tmp_path / "design_pass_rate.json"
+    del judged[:]
+    for _ in range(2):
+        rated = studies.rest_growth_design(case, layout, plant_basis="aem:6", weights=weights,
+                                           rounds=2, moves=3, judge_phases=3, gain_stages=4,
+                                           gain_objective="pass-rate", checkpoint=checkpoint)
+    assert len(descents) == 3 and len(judged) == 5
+    np.testing.assert_allclose([d["design_lambda"] for d in descents],
+                               [studies.PASS_RATE_ABOVE * x for x in (900.0, 910.0, 920.0)])
+    assert [d["weights"].c_r for d in descents] == [100.0, 200.0, 400.0]
+    assert all(d["patched"] is judged[0][1]["patched"] for d in descents)
+    assert set(rated.judged) == {"gain_norm", "designed", "gain_norm_tuned",
+                                 "gain_norm_tuned_2", "gain_norm_tuned_3"}
+    assert [k["weights"].c_r for _, k in judged[2:]] == [200.0, 400.0, 800.0]
+    kept = rated.gains["gain_norm"]
+    assert kept.weights.c_r == 400.0 and kept.lambda_max == (910.0, 920.0, 890.0)
+    assert set(rated.gains) == {"gain_norm"} and isinstance(rated.judged["designed"], str)
+    d = json.loads(json.dumps(rated.to_dict()))
+    assert d["gains"]["gain_norm"]["objective"] == "pass-rate"
+    assert [s["design_lambda"] for s in d["gains"]["gain_norm"]["stages"]] == [
+        d_["design_lambda"] for d_ in descents]
+    again = studies.PassRateGains.from_dict(d["gains"]["gain_norm"]["stages"][0])
+    assert again == by_rate(case, weights=weights, design_lambda=descents[0]["design_lambda"])
+    with pytest.raises(ValueError, match="gain_objective"):
+        studies.rest_growth_design(case, layout, gain_stages=1, gain_objective="cost")
+    with pytest.raises(ValueError, match="judge_phases"):
+        studies.rest_growth_design(case, layout, gain_stages=1, gain_objective="pass-rate",
+                                   judge_phases=None)

@@ -16,7 +16,8 @@ and writes files only where a checkpoint path is given.
   `layout_design_space` the design space around a given layout.
 - `rest_growth_design`: a layout refined by the truth loop's rest growth against the gain-norm
   layout, both judged by the robust λ_max on the truth plant; `rest_growth_gains` tunes the
-  controller weights by the same measure.
+  controller weights by the same measure, `pass_rate_gains` by the truth plant's soft pass rate
+  of the λ_max test just past λ_max.
 - `weights_study`: the robust λ_max on the truth plant over a grid of controller weights, with
   the peak voltage and control energy at λ_max.
 """
@@ -46,11 +47,16 @@ from ._lco import LCOStudy as LCOStudy
 from ._lco import lco_study as lco_study
 from ._objectives import ObjectiveCorrelation as ObjectiveCorrelation
 from ._objectives import objective_correlation as objective_correlation
+from ._pass_rate import PASS_RATE_ABOVE as PASS_RATE_ABOVE
+from ._pass_rate import PassRateGains as PassRateGains
+from ._pass_rate import PassRateStages as PassRateStages
+from ._pass_rate import pass_rate_gains as pass_rate_gains
 from ._patched import ACTUATORS as ACTUATORS
 from ._patched import PatchedModel as PatchedModel
 from ._patched import patched_reduced_model as patched_reduced_model
 from ._placement import PlacementStudy as PlacementStudy
 from ._placement import placement_study as placement_study
+from ._rest_growth import GAIN_OBJECTIVES as GAIN_OBJECTIVES
 from ._rest_growth import REST_SCAN as REST_SCAN
 from ._rest_growth import RestGrowthDesign as RestGrowthDesign
 from ._rest_growth import RestGrowthGains as RestGrowthGains

@@ -35,7 +35,11 @@ from ..refine import RestGrowthRefinement, refine_by_rest_growth
 from ..rom import modal_basis
 from ._compare import layout_design_space
 from ._lambda_max import RobustLambdaMaxStudy, _patched, robust_lambda_max_study, spillover_study
+from ._pass_rate import PASS_RATE_ABOVE, PassRateGains, PassRateStages, pass_rate_gains
 from ._patched import PatchedModel, patched_reduced_model
+
+#: What `rest_growth_design` can tune the gains by (`gain_objective`).
+GAIN_OBJECTIVES = ("rest-growth", "pass-rate")
 
 #: λ/λ_cr at which the gain-norm layout's rest growth on the truth plant is scanned for the
 #: default design λ: the first unstable one. From λ_max's first λ (`BRACKET_START`): the design
@@ -135,9 +139,10 @@ class RestGrowthDesign:
     `designed_layout`; `judged` per layout ("gain_norm", "designed"; with gains also
     "gain_norm_tuned", "designed_tuned": the layout with its tuned weights) its
     `RobustLambdaMaxStudy` on the plant, or the message of the `LambdaMaxNotFound` it raised
-    (empty when not judged); `gains` per layout its `RestGrowthGains` (empty without
-    `gain_stages`); `wall_s` the seconds each stage took ("search", per judged layout, and
-    "<layout>_gains"; a stage resumed from a checkpoint keeps its first run's)."""
+    (empty when not judged); `gains` per layout its `RestGrowthGains` or, by the pass rate,
+    `PassRateStages` (empty without `gain_stages`); `wall_s` the seconds each stage took
+    ("search", per judged layout, and "<layout>_gains"; a stage resumed from a checkpoint
+    keeps its first run's)."""
 
     case: str
     plant_basis: str
@@ -152,7 +157,8 @@ class RestGrowthDesign:
     judged: dict[str, RobustLambdaMaxStudy | str]
     inputs: dict
     wall_s: dict = dataclasses.field(default_factory=dict)
-    gains: dict[str, RestGrowthGains] = dataclasses.field(default_factory=dict)
+    gains: dict[str, RestGrowthGains | PassRateStages] = dataclasses.field(
+        default_factory=dict)
 
     def to_dict(self) -> dict:
         judged = {}
@@ -190,6 +196,7 @@ def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
                        fraction: float | None = None, rounds: int = 8, moves: int = 12,
                        own_bases: bool = True,
                        judge_phases: int | None = SWEEP_PHASES, gain_stages: int = 0,
+                       gain_objective: str = "rest-growth",
                        checkpoint: str | Path | None = None) -> RestGrowthDesign:
     """Refine `layout` (default: the case's default layout for `actuator`) by swap moves that lower
     the rest growth of the loop of `weights` (default `TRUTH_PLANT_WEIGHTS`; designed on the
@@ -202,9 +209,19 @@ def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
     the start layout's bases, cheaper and biased for layouts far from it). `gain_stages` > 0:
     the gains too (`rest_growth_gains`, at most that many stages), tuned on each layout, and
     both layouts judged with their tuned weights as well ("gain_norm_tuned": gains alone;
-    "designed_tuned": layout and gains). With `checkpoint` (a JSON file), the search, the
-    tuned gains and each judged layout are written as they finish and a rerun with the same
-    inputs resumes after the last."""
+    "designed_tuned": layout and gains). `gain_objective` "pass-rate": the gains tuned instead
+    by the truth plant's soft pass rate (`pass_rate_gains`), each stage at `PASS_RATE_ABOVE` ×
+    the layout's judged λ_max with the weights before it, from them, and judged
+    ("<layout>_tuned" the first stage, "<layout>_tuned_k" the k-th); the stages go on while
+    the judged λ_max rises (needs `judge_phases`). With `checkpoint` (a JSON file), the
+    search, the tuned gains and each judged layout are written as they finish and a rerun with
+    the same inputs resumes after the last."""
+    if gain_objective not in GAIN_OBJECTIVES:
+        raise ValueError(f"gain_objective must be one of {', '.join(GAIN_OBJECTIVES)}, got "
+                         f"{gain_objective!r}")
+    if gain_objective == "pass-rate" and gain_stages and judge_phases is None:
+        raise ValueError("gain_objective pass-rate: its design λ is past each layout's judged "
+                         "λ_max; give judge_phases")
     check_positive_integer("rounds", rounds)
     check_positive_integer("moves", moves)
     if gain_stages != 0:
@@ -223,6 +240,8 @@ def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
               "layout": layout_to_dict(patched.layout)}
     if gain_stages:  # a run without gains keeps the key it always had
         inputs["gain_stages"] = gain_stages
+        if gain_objective != "rest-growth":  # so does one by the rest growth
+            inputs["gain_objective"] = gain_objective
     key = json.dumps(inputs, sort_keys=True)
     path = None if checkpoint is None else Path(checkpoint)
     saved = (None if path is None else load_json(path, key, "design run", ("search",)))
@@ -283,7 +302,36 @@ def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
         for name in ("gain_norm", "designed"):
             models[name], crs[name] = judge(name, layouts[name], weights, models[name],
                                             crs[name])
+    def by_pass_rate(name):  # the stages of `gain_objective="pass-rate"` on layout `name`
+        if isinstance(judged[name], str):
+            return  # no λ_max to design past
+        stages = saved["gains"].setdefault(name, [])
+        best, best_max, maxima = weights, judged[name].lambda_max, []
+        for k in range(gain_stages):
+            if k == len(stages):
+                models[name], crs[name] = _patched(case, layouts[name], actuator,
+                                                   models[name], crs[name])
+                stages.append(pass_rate_gains(
+                    case, design_lambda=PASS_RATE_ABOVE * best_max, actuator=actuator,
+                    plant_basis=plant_basis, weights=best, patched=models[name]).to_dict())
+                save()
+            stage = PassRateGains.from_dict(stages[k])
+            label = f"{name}_tuned" + ("" if k == 0 else f"_{k + 1}")
+            models[name], crs[name] = judge(label, layouts[name], stage.weights, models[name],
+                                            crs[name])
+            found = None if isinstance(judged[label], str) else judged[label].lambda_max
+            maxima.append(found)
+            if found is None or found <= best_max:
+                break
+            best, best_max = stage.weights, found
+        tuned[name] = PassRateStages(best, tuple(PassRateGains.from_dict(g)
+                                                 for g in stages[:len(maxima)]), tuple(maxima))
+        wall[f"{name}_gains"] = tuned[name].wall_s
+
     for name in ("gain_norm", "designed") if gain_stages else ():
+        if gain_objective == "pass-rate":
+            by_pass_rate(name)
+            continue
         if name not in saved["gains"]:
             models[name], crs[name] = _patched(case, layouts[name], actuator, models[name],
                                                crs[name])
