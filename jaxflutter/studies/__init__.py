@@ -48,8 +48,11 @@ from ._lco import lco_study as lco_study
 from ._objectives import ObjectiveCorrelation as ObjectiveCorrelation
 from ._objectives import objective_correlation as objective_correlation
 from ._pass_rate import PASS_RATE_ABOVE as PASS_RATE_ABOVE
+from ._pass_rate import PASS_RATE_PHASES as PASS_RATE_PHASES
 from ._pass_rate import PassRateGains as PassRateGains
 from ._pass_rate import PassRateStages as PassRateStages
+from ._pass_rate import lambda_max_horizon as lambda_max_horizon
+from ._pass_rate import pass_rate_design_space as pass_rate_design_space
 from ._pass_rate import pass_rate_gains as pass_rate_gains
 from ._patched import ACTUATORS as ACTUATORS
 from ._patched import PatchedModel as PatchedModel

@@ -20,6 +20,7 @@ from .._checks import check_positive, check_positive_integer
 from ..cases import Case
 from ..control import SETTLE_PERIODS, TRUTH_PLANT_WEIGHTS, WINDOW_PERIODS, ControlWeights
 from ..design import (
+    DesignSpace,
     DesignWeights,
     OptimizeSettings,
     design_plant_model,
@@ -27,6 +28,7 @@ from ..design import (
     soft_pass_rate,
 )
 from ..piezo import PatchLayout
+from ..rom import modal_basis
 from ..simulate import lco_response
 from ._compare import layout_design_space
 from ._patched import PatchedModel, patched_reduced_model
@@ -81,6 +83,36 @@ def _control_weights(d: dict) -> ControlWeights:
                              else tuple(d["mode_weights"])})
 
 
+def pass_rate_design_space(case: Case, patched: PatchedModel, design_lambda: float, *,
+                           plant_basis: str = "aem:24",
+                           weights: ControlWeights = TRUTH_PLANT_WEIGHTS,
+                           phases: int = PASS_RATE_PHASES
+                           ) -> tuple[DesignSpace, np.ndarray, float]:
+    """The design space of `pass_rate_gains` (`layout_design_space` at `design_lambda` with
+    the truth plant `plant_basis`, `phases` switch-on states, `weights` the reference), the
+    layout's actuators (nelem,) bool, and the period (τ) of the plant's developed LCO there,
+    which sets the λ_max test's horizon (`lambda_max_horizon`)."""
+    plant = modal_basis(patched.model, plant_basis, float(case.yaw))
+    space, binary = layout_design_space(case, patched, [design_lambda], reference=weights,
+                                        plant_basis=plant, switch_on_phases=phases)
+    rom = design_plant_model(space, jnp.asarray(binary, dtype=float))
+    developed = lco_response(rom, design_lambda, float(case.yaw), float(case.ca))
+    omega = float(developed.frequency_rad_s) / float(rom.omega0)
+    if not (np.isfinite(omega) and omega > 0):
+        raise ValueError(f"design_lambda: the open loop on the plant has no settled LCO at "
+                         f"{design_lambda:g}; its period sets the λ_max test's horizon")
+    return space, binary, 2 * np.pi / omega
+
+
+def lambda_max_horizon(period: float) -> dict:
+    """The λ_max test's horizon for an LCO of `period` (τ) as `OptimizeSettings` fields:
+    `duration` `SETTLE_PERIODS` + `WINDOW_PERIODS` periods, `final_window` the last
+    `WINDOW_PERIODS`, `SAMPLES_PER_PERIOD` samples a period."""
+    return {"duration": (SETTLE_PERIODS + WINDOW_PERIODS) * period,
+            "final_window": WINDOW_PERIODS * period,
+            "samples": int(round(SAMPLES_PER_PERIOD * (SETTLE_PERIODS + WINDOW_PERIODS)))}
+
+
 def pass_rate_gains(case: Case, layout: PatchLayout | None = None, *, design_lambda: float,
                     actuator: str = "pzt5a", plant_basis: str = "aem:24",
                     weights: ControlWeights = TRUTH_PLANT_WEIGHTS,
@@ -103,30 +135,20 @@ def pass_rate_gains(case: Case, layout: PatchLayout | None = None, *, design_lam
     start_time = time.perf_counter()
     if patched is None:
         patched = patched_reduced_model(case, layout, actuator)
-    yaw, ca = float(case.yaw), float(case.ca)
-    plant = patched.reduced_model(plant_basis, yaw)
-    space, binary = layout_design_space(case, patched, [design_lambda], reference=weights,
-                                        plant_basis=plant.basis, switch_on_phases=phases)
-    developed = lco_response(design_plant_model(space, jnp.asarray(binary, dtype=float)),
-                             design_lambda, yaw, ca)
-    omega = float(developed.frequency_rad_s) / float(plant.omega0)
-    if not (np.isfinite(omega) and omega > 0):
-        raise ValueError(f"design_lambda: the open loop on the plant has no settled LCO at "
-                         f"{design_lambda:g}; its period sets the λ_max test's horizon")
-    period = 2 * np.pi / omega
+    space, binary, period = pass_rate_design_space(case, patched, design_lambda,
+                                                   plant_basis=plant_basis, weights=weights,
+                                                   phases=phases)
     settings = OptimizeSettings(
         steps=steps, learning_rate=learning_rate, penalty=0.0, cost_weight=0.0,
-        residual_weight=0.0, pass_rate_weight=1.0,
-        duration=(SETTLE_PERIODS + WINDOW_PERIODS) * period,
-        final_window=WINDOW_PERIODS * period,
-        samples=int(round(SAMPLES_PER_PERIOD * (SETTLE_PERIODS + WINDOW_PERIODS))))
+        residual_weight=0.0, pass_rate_weight=1.0, **lambda_max_horizon(period))
     found = optimize_gains(space, binary.astype(float), settings,
                            weights=DesignWeights.from_control_weights(weights, patched.rom.size),
                            checkpoint=checkpoint, progress=False)
     tuned = found.weights.to_control_weights(weights)
-    rate = soft_pass_rate(patched.rom, design_lambda, yaw, ca, v_max=space.v_max,
-                          weights=tuned, phases=phases, samples_per_period=SAMPLES_PER_PERIOD,
-                          plant=plant)
+    rate = soft_pass_rate(patched.rom, design_lambda, float(case.yaw), float(case.ca),
+                          v_max=space.v_max, weights=tuned, phases=phases,
+                          samples_per_period=SAMPLES_PER_PERIOD,
+                          plant=design_plant_model(space, jnp.asarray(binary, dtype=float)))
     loss = [h["loss"] for h in found.history]
     return PassRateGains(tuned, weights, float(design_lambda), phases, settings.duration,
                          -loss[0] if loss else float("nan"), rate.rate, loss, found.stopped,

@@ -1,0 +1,115 @@
+"""Gradient check at design scale: the reverse-mode derivative of the truth plant's soft pass
+rate (the objective of `jaxflutter.studies.pass_rate_gains`) against central differences, over
+the horizon the design really uses (the λ_max test's: 20 + 2 periods of the plant's LCO).
+
+Default: `composite-clamped` 12×12, MFC, the case's layout or `--layout` (a layout file, e.g.
+the gain-norm layout `jaxflutter placement --out` writes), the 12-AEM controller on the 24-AEM truth
+plant, `TRUTH_PLANT_WEIGHTS`, K = 4 switch-on states at λ = 1.02 × `--lambda-max` (default
+503.85, the gain-norm layout's robust λ_max on that plant at K = 8). The derivative is taken
+along one random direction in all the design variables at once: the 14 log weights (c_R, c_e,
+12 per-mode) and the actuator densities of the candidates around the layout (inside the box:
+the layout's actuators at 0.98, the other candidates at 0.02). Central
+differences at each `--step` h, one compiled forward objective for all of them; the wall
+times of the gradient and of one forward evaluation are printed beside.
+
+Run (one CPU: `docs/xla-cpu-lapack-deadlock.md`): `taskset -c 0 .venv/bin/python
+benchmarks/check_pass_rate_gradient.py [--case composite-clamped] [--actuator mfc]
+[--layout LAYOUT.toml] [--lambda-max 503.85] [--phases 4] [--step 1e-4,1e-5]`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxflutter import design, studies
+from jaxflutter.cases import load_case
+from jaxflutter.control import TRUTH_PLANT_WEIGHTS
+from jaxflutter.io import read_layout
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--case", default="composite-clamped")
+    parser.add_argument("--actuator", default="mfc")
+    parser.add_argument("--layout", help="a layout file (default: the case's layout)")
+    parser.add_argument("--basis", default="aem:12")
+    parser.add_argument("--plant", default="aem:24")
+    parser.add_argument("--lambda-max", type=float, default=503.85)
+    parser.add_argument("--phases", type=int, default=studies.PASS_RATE_PHASES)
+    parser.add_argument("--step", default="1e-4,1e-5")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    steps = [float(h) for h in args.step.split(",")]
+
+    start = time.perf_counter()
+    case = load_case(args.case).replace(basis=args.basis)
+    layout = (None if args.layout is None
+              else read_layout(args.layout, case.panel.mesh, args.actuator))
+    patched = studies.patched_reduced_model(case, layout, args.actuator)
+    lam = studies.PASS_RATE_ABOVE * args.lambda_max
+    space, binary, period = studies.pass_rate_design_space(
+        case, patched, lam, plant_basis=args.plant, weights=TRUTH_PLANT_WEIGHTS,
+        phases=args.phases)
+    horizon = studies.lambda_max_horizon(period)
+    build = time.perf_counter() - start
+
+    candidates = np.asarray(space.candidates)
+    # Inside the box (the density is clipped to [0, 1]: at 0 or 1 a central difference is
+    # one-sided): the layout's actuators at 0.98, the other candidates at 0.02.
+    rho0 = jnp.asarray(np.where(candidates, np.where(binary, 0.98, 0.02), 0.0))
+    w0 = design.DesignWeights.from_control_weights(TRUTH_PLANT_WEIGHTS, patched.rom.size)
+    rng = np.random.default_rng(args.seed)
+    d_rho = jnp.asarray(np.where(candidates, rng.uniform(-1.0, 1.0, binary.shape), 0.0))
+    d_w = jax.tree_util.tree_map(lambda x: jnp.asarray(rng.normal(size=np.shape(x))), w0)
+
+    def rate(t):
+        weights = jax.tree_util.tree_map(lambda a, b: a + t * b, w0, d_w)
+        o = design.closed_loop_objectives(space, rho0 + t * d_rho, weights, **horizon)
+        return jnp.mean(o.pass_score)
+
+    value_and_grad = eqx.filter_jit(jax.value_and_grad(rate))
+    forward = eqx.filter_jit(rate)
+    t0 = jnp.asarray(0.0)
+    start = time.perf_counter()
+    value, derivative = value_and_grad(t0)
+    first_grad = time.perf_counter() - start
+    start = time.perf_counter()
+    value, derivative = jax.block_until_ready(value_and_grad(t0))
+    grad_s = time.perf_counter() - start
+    start = time.perf_counter()
+    jax.block_until_ready(forward(t0))
+    first_forward = time.perf_counter() - start
+    start = time.perf_counter()
+    again = float(jax.block_until_ready(forward(t0)))
+    forward_s = time.perf_counter() - start
+
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} on "
+          f"{jax.default_backend()}; affinity {sorted(os.sched_getaffinity(0))}")
+    print(f"{args.case} {case.panel.mesh[0]}x{case.panel.mesh[1]}, {args.actuator}, layout "
+          f"{args.layout or 'of the case'}, controller "
+          f"{args.basis} on plant {args.plant}, K = {args.phases} at lambda {lam:.2f}; horizon "
+          f"{horizon['duration']:.4f} tau ({horizon['samples']} samples), window "
+          f"{horizon['final_window']:.4f}; {int(candidates.sum())} candidate densities + "
+          f"{sum(np.size(x) for x in jax.tree_util.tree_leaves(w0))} log weights; design "
+          f"space built in {build:.0f} s")
+    print(f"soft pass rate {float(value):.6f} (forward alone {again:.6f}); gradient "
+          f"{grad_s:.1f} s (first call {first_grad:.1f} s), forward {forward_s:.1f} s (first "
+          f"{first_forward:.1f} s)")
+    print("| h | central difference | reverse mode | relative difference |")
+    print("| --- | --- | --- | --- |")
+    for h in steps:
+        central = (float(forward(jnp.asarray(h))) - float(forward(jnp.asarray(-h)))) / (2 * h)
+        print(f"| {h:.0e} | {central:.10e} | {float(derivative):.10e} | "
+              f"{abs(central - float(derivative)) / abs(float(derivative)):.2e} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
