@@ -373,6 +373,8 @@ def test_rest_growth_design_refines_past_the_rest_stable_limit_and_judges_both(m
                                [studies.PASS_RATE_ABOVE * x for x in (900.0, 910.0, 920.0)])
     assert [d["weights"].c_r for d in descents] == [100.0, 200.0, 400.0]
     assert all(d["patched"] is judged[0][1]["patched"] for d in descents)
+    assert [d["checkpoint"] for d in descents] == [  # each descent resumable on its own
+        tmp_path / f"design_pass_rate.json.gain_norm_{k}.descent" for k in (1, 2, 3)]
     assert set(rated.judged) == {"gain_norm", "designed", "gain_norm_tuned",
                                  "gain_norm_tuned_2", "gain_norm_tuned_3"}
     assert [k["weights"].c_r for _, k in judged[2:]] == [200.0, 400.0, 800.0]

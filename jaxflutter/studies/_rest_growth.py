@@ -215,7 +215,8 @@ def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
     ("<layout>_tuned" the first stage, "<layout>_tuned_k" the k-th); the stages go on while
     the judged λ_max rises (needs `judge_phases`). With `checkpoint` (a JSON file), the
     search, the tuned gains and each judged layout are written as they finish and a rerun with
-    the same inputs resumes after the last."""
+    the same inputs resumes after the last (a pass-rate descent also from its own file beside
+    it, every step)."""
     if gain_objective not in GAIN_OBJECTIVES:
         raise ValueError(f"gain_objective must be one of {', '.join(GAIN_OBJECTIVES)}, got "
                          f"{gain_objective!r}")
@@ -302,6 +303,7 @@ def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
         for name in ("gain_norm", "designed"):
             models[name], crs[name] = judge(name, layouts[name], weights, models[name],
                                             crs[name])
+
     def by_pass_rate(name):  # the stages of `gain_objective="pass-rate"` on layout `name`
         if isinstance(judged[name], str):
             return  # no λ_max to design past
@@ -311,9 +313,12 @@ def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
             if k == len(stages):
                 models[name], crs[name] = _patched(case, layouts[name], actuator,
                                                    models[name], crs[name])
+                descent = (None if path is None  # the descent resumes from its own file
+                           else path.with_name(f"{path.name}.{name}_{k + 1}.descent"))
                 stages.append(pass_rate_gains(
                     case, design_lambda=PASS_RATE_ABOVE * best_max, actuator=actuator,
-                    plant_basis=plant_basis, weights=best, patched=models[name]).to_dict())
+                    plant_basis=plant_basis, weights=best, patched=models[name],
+                    checkpoint=descent).to_dict())
                 save()
             stage = PassRateGains.from_dict(stages[k])
             label = f"{name}_tuned" + ("" if k == 0 else f"_{k + 1}")
