@@ -68,17 +68,16 @@ class PassRateGains:
     wall_s: float
 
     def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        return {**d, "weights": dataclasses.asdict(self.weights),
-                "start": dataclasses.asdict(self.start)}
+        return dataclasses.asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> PassRateGains:
-        return cls(**{**d, "weights": _control_weights(d["weights"]),
-                      "start": _control_weights(d["start"])})
+        return cls(**{**d, "weights": control_weights_from_dict(d["weights"]),
+                      "start": control_weights_from_dict(d["start"])})
 
 
-def _control_weights(d: dict) -> ControlWeights:
+def control_weights_from_dict(d: dict) -> ControlWeights:
+    """`ControlWeights` from `dataclasses.asdict` of one, through JSON (lists for tuples)."""
     return ControlWeights(**{**d, "mode_weights": None if d.get("mode_weights") is None
                              else tuple(d["mode_weights"])})
 

@@ -35,7 +35,13 @@ from ..refine import RestGrowthRefinement, refine_by_rest_growth
 from ..rom import modal_basis
 from ._compare import layout_design_space
 from ._lambda_max import RobustLambdaMaxStudy, _patched, robust_lambda_max_study, spillover_study
-from ._pass_rate import PASS_RATE_ABOVE, PassRateGains, PassRateStages, pass_rate_gains
+from ._pass_rate import (
+    PASS_RATE_ABOVE,
+    PassRateGains,
+    PassRateStages,
+    control_weights_from_dict,
+    pass_rate_gains,
+)
 from ._patched import PatchedModel, patched_reduced_model
 
 #: What `rest_growth_design` can tune the gains by (`gain_objective`).
@@ -67,10 +73,8 @@ class RestGrowthGains:
 
     @classmethod
     def from_dict(cls, d: dict) -> RestGrowthGains:
-        w = dict(d["weights"])
-        if w.get("mode_weights") is not None:
-            w["mode_weights"] = tuple(w["mode_weights"])
-        return cls(ControlWeights(**w), d["start_limit"], d["limit"], d["stages"], d["wall_s"])
+        return cls(control_weights_from_dict(d["weights"]), d["start_limit"], d["limit"],
+                   d["stages"], d["wall_s"])
 
 
 def rest_growth_gains(case: Case, layout: PatchLayout | None = None, *, actuator: str = "pzt5a",
