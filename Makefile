@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo lint test test-fast test-tour fuzz bench clean
+.PHONY: demo lint test test-all test-tour fuzz bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -24,11 +24,14 @@ PYTEST := $(BIN)/python -m pytest -q -n $(shell nproc) --dist loadgroup --no-loa
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
+# CI's suite: every test not marked slow (about 10 minutes on 2 cores from a fresh clone).
 test: lint
-	$(PYTEST) -m "not tour"
-
-test-fast: lint
 	$(PYTEST) -m "not slow and not tour"
+
+# The slow physics checks too (about 40 minutes on 2 cores): run before a change to the
+# closed loop, the λ_max test or the design lands.
+test-all: lint
+	$(PYTEST) -m "not tour"
 
 test-tour: $(STAMP)
 	$(PYTEST) -m tour

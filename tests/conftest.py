@@ -42,21 +42,25 @@ settings.register_profile("ci", max_examples=150, deadline=5000, derandomize=Tru
 settings.register_profile("fuzz", max_examples=2000, deadline=5000, print_blob=True)
 settings.load_profile(os.environ.get("JAXFLUTTER_FUZZ_PROFILE", "ci"))
 
-#: Seconds per test module (setup and calls), one core each, and per example (each example is
-#: its own unit of work): `pytest -n 2 --durations=0` on a clean clone, machine idle,
-#: 2026-12-20, on a slower machine than 2026-12-18's (benchmarks/bench_sweep.py 2.4-3.4x
-#: slower; the suite 583 s -> 1626 s with three tests more). The xdist scheduler
-#: (`--dist loadgroup`, Makefile) hands out units in collection order, so the longest go first
-#: and no long module is left running alone at the end; re-measure when a module's cost
-#: changes a lot.
-SECONDS = {"test_control": 955, "test_design": 550, "test_refine": 217, "test_studies": 157,
-           "test_reproduce": 115, "test_resume": 100, "test_sharding": 91, "test_fuzz": 86,
-           "test_simulate": 79, "test_cli": 78, "test_rom": 73, "test_sensitivity": 56,
-           "test_sparse": 48, "test_nonlinear": 48, "test_riccati": 46, "test_element": 33,
-           "test_faults": 25, "test_outcome": 24, "test_piezo": 17, "test_placement": 11,
-           "test_modes": 11, "test_flutter": 11, "test_assembly": 5, "test_interop": 2,
-           "layout_optimisation.py": 106, "yawed_flow.py": 39, "ply_tailoring.py": 22,
-           "closed_loop.py": 20, "flutter_boundary.py": 16, "lco_sweep.py": 15}
+#: Seconds per unit of work (a test module: setup and calls, one core each; or an example),
+#: in `make test` (`FAST_SECONDS`) and what its slow tests add in `make test-all`
+#: (`SLOW_SECONDS`): `pytest -n 2 --durations=0` on this 2-core machine, 2026-12-21 (the
+#: slow share from 2026-12-20's whole run). The xdist scheduler (`--dist loadgroup`,
+#: Makefile) hands out units in collection order, so the longest go first and no long module
+#: is left running alone at the end; re-measure when a module's cost changes a lot.
+FAST_SECONDS = {"test_design": 240, "test_control": 181, "test_fuzz": 96, "test_sparse": 64,
+                "test_simulate": 54, "test_rom": 52, "test_cli": 40, "test_faults": 37,
+                "test_riccati": 31, "test_sensitivity": 30, "test_piezo": 24,
+                "test_nonlinear": 22, "test_flutter": 18, "test_element": 14,
+                "test_studies": 12, "test_placement": 11, "test_modes": 7, "test_assembly": 6,
+                "test_outcome": 5, "test_interop": 2, "test_resume": 2}
+SLOW_SECONDS = {"test_control": 774, "test_design": 699, "test_studies": 245,
+                "test_refine": 217, "test_reproduce": 114, "layout_optimisation.py": 106,
+                "test_resume": 98, "test_sharding": 91, "yawed_flow.py": 39, "test_cli": 38,
+                "test_sensitivity": 27, "test_nonlinear": 26, "test_simulate": 25,
+                "ply_tailoring.py": 22, "test_rom": 21, "closed_loop.py": 20,
+                "test_outcome": 19, "test_element": 19, "flutter_boundary.py": 16,
+                "lco_sweep.py": 15, "test_riccati": 14, "test_modes": 4}
 #: Modules that share a session fixture run on the same worker, so that it is built once:
 #: `design_space_6` (design, refine), `patched` and `controlled_rom` (control, piezo).
 SAME_WORKER = {"test_refine": "test_design", "test_piezo": "test_control"}
@@ -71,11 +75,15 @@ def _unit(item) -> str:
     return SAME_WORKER.get(module, module)
 
 
+@pytest.hookimpl(trylast=True)  # after `-m` has deselected: only what runs is costed
 def pytest_collection_modifyitems(config, items):
+    slow = {_unit(item) for item in items if item.get_closest_marker("slow")}
     cost = {}
-    for unit, seconds in SECONDS.items():
-        unit = SAME_WORKER.get(unit, unit)
-        cost[unit] = cost.get(unit, 0) + seconds
+    for table, only in ((FAST_SECONDS, None), (SLOW_SECONDS, slow)):
+        for unit, seconds in table.items():
+            unit = SAME_WORKER.get(unit, unit)
+            if only is None or unit in only:
+                cost[unit] = cost.get(unit, 0) + seconds
     for item in items:
         item.add_marker(pytest.mark.xdist_group(_unit(item)))
     items.sort(key=lambda item: -cost.get(_unit(item), 0))  # stable: order within a unit kept

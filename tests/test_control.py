@@ -13,12 +13,10 @@ from scipy.integrate import trapezoid
 import jaxflutter as jf
 from jaxflutter import control
 
-#: Long integration checks: in `make test`, not in `make test-fast`.
-pytestmark = pytest.mark.slow
-
 CA = 0.01
 
 
+@pytest.mark.slow  # a long integration check: make test-all
 def test_ekf_tracks_the_lco_from_a_wrong_estimate(controlled_rom):
     rom = controlled_rom
     zero_gain = jnp.zeros((rom.actuation.shape[1], 2 * rom.size))  # no control: pure estimation
@@ -79,6 +77,7 @@ def test_noise_samples_have_the_stated_intensity(controlled_rom):
             control.ClosedLoopNoise(0, **kwargs)
 
 
+@pytest.mark.slow  # a long integration check: make test-all
 def test_closed_loop_under_noise(controlled_rom):
     """Zero noise is the noiseless run; process noise at σ_p = 0.01 is rejected; the residual
     motion under measurement noise grows linearly with σ_m (the loop is linear near w = 0)."""
@@ -105,6 +104,7 @@ def test_closed_loop_under_noise(controlled_rom):
     np.testing.assert_allclose(rms[1] / rms[0], 2.0, rtol=0.05)  # … linearly
 
 
+@pytest.mark.slow  # a long integration check: make test-all
 def test_suppression_sweep_matches_single_runs(controlled_rom):
     """The vectorised λ check (`lambda_max(check_points=…)`) gives the single runs' results,
     and a run lasts 22 LCO periods."""
@@ -128,6 +128,7 @@ def test_suppression_sweep_matches_single_runs(controlled_rom):
                                22.0, rtol=0.1)  # 22 periods of the LCO at λ = 1400 (311 rad/s)
 
 
+@pytest.mark.slow  # a long integration check: make test-all
 def test_switch_on_phases_judge_the_worst_run(controlled_rom):
     """`switch_on_phases=2`: the controller switched on at the developed LCO's last sample and
     half a period earlier; suppressed only if both runs are, the worst run's amplitude and the
@@ -159,6 +160,7 @@ def test_switch_on_phases_judge_the_worst_run(controlled_rom):
         control.suppression_run(rom, gain, lam, 0.0, CA, v_max=820.0, switch_on_phases=0)
 
 
+@pytest.mark.slow  # a long integration check: make test-all
 def test_lambda_max_brackets_the_suppression_boundary(controlled_rom, monkeypatch):
     """λ_max of the default layout: suppressed at λ_max, not at the failing bracket point, and
     the ratio is λ_max / λ_cr (coarse bisection; the options reuse the compiled single run)."""
@@ -212,18 +214,21 @@ def test_closed_loop_outcomes_name_how_the_run_ended(controlled_rom):
     assert np.isnan(float(never.w_max_over_h_open_loop))
 
 
-def test_control_needs_actuators_and_sensors(aem2_8):
+def test_control_needs_actuators_and_sensors(controlled_rom):
+    n = controlled_rom.size
+    bare = eqx.tree_at(lambda r: (r.actuation, r.sensing), controlled_rom,
+                       (jnp.zeros((n, 0)), jnp.zeros((0, n))))  # as built without couplings
     with pytest.raises(ValueError, match="actuators"):
-        control.controller_gain(aem2_8, 800.0)
+        control.controller_gain(bare, 800.0)
     with pytest.raises(ValueError, match="sensors"):
-        control.kalman_weights(aem2_8)
+        control.kalman_weights(bare)
     with pytest.raises(ValueError, match="c_r"):
         control.ControlWeights(c_r=0.0)
-    gain = jnp.zeros((1, 2 * aem2_8.size))
+    gain = jnp.zeros((1, 2 * n))
     for kwargs, field in (({"v_max": 0.0}, "v_max"), ({"v_max": -820.0}, "v_max"),
                           ({"v_max": 820.0, "settle_window": 20.0}, "settle_window")):
         with pytest.raises(ValueError, match=field):
-            control.closed_loop(aem2_8, gain, 800.0, **kwargs)
+            control.closed_loop(bare, gain, 800.0, **kwargs)
 
 
 def test_suppression_boundary_brackets_and_bisects():
@@ -239,6 +244,7 @@ def test_suppression_boundary_brackets_and_bisects():
         control.suppression_boundary(lambda lam: True, -1.0)
 
 
+@pytest.mark.slow  # a long integration check: make test-all
 def test_robust_lambda_max_is_the_last_lambda_every_switch_on_state_passes(controlled_rom):
     """`robust_lambda_max`: every λ tried below λ_max passes at all switch-on states, λ_fail
     does not and lies within rtol; the runs at λ_fail are the single closed loops switched on
@@ -349,6 +355,7 @@ def test_robust_lambda_max_does_not_run_a_lambda_whose_rest_state_is_unstable(co
             assert p.outcomes == ("suppressed",) * 2
 
 
+@pytest.mark.slow  # a long integration check: make test-all
 def test_robust_lambda_max_on_a_truth_plant_whose_rest_state_is_unstable(controlled_rom,
                                                                           patched,
                                                                           monkeypatch):
@@ -429,6 +436,7 @@ def test_robust_lambda_max_is_stable(controlled_rom):
     assert abs(perturbed / base.lambda_max - 1) < 0.02
 
 
+@pytest.mark.slow  # a long integration check: make test-all
 def test_truth_plant_is_the_panel_the_controller_acts_on(controlled_rom, patched):
     """`plant=`: the controller stays on its 2-AEM model; the open loop, the sensors' charges
     and the measures are the plant's (the paper's 6 × 1 NMs). With no control the plant runs
@@ -470,6 +478,7 @@ def _sorted(eigenvalues):
     return eigenvalues[np.lexsort((eigenvalues.imag, np.round(eigenvalues.real, 6)))]
 
 
+@pytest.mark.slow  # a long integration check: make test-all
 def test_closed_loop_spectrum_separates_on_the_design_model_and_adds_uncoupled_modes(
         controlled_rom, patched):
     """The steady Kalman gain equals SciPy's; on its own model the loop's eigenvalues are
@@ -514,6 +523,7 @@ def test_closed_loop_spectrum_separates_on_the_design_model_and_adds_uncoupled_m
                                      plant=jf.reduced_model(model, rom.basis))
 
 
+@pytest.mark.slow  # a long integration check: make test-all
 def test_spillover_study_linearises_the_loop_on_design_model_and_truth_plant(controlled_rom,
                                                                              patched):
     """`spillover_study`: the rest growth on the design model (stabilised: negative) and on a
@@ -567,6 +577,7 @@ def test_spillover_study_linearises_the_loop_on_design_model_and_truth_plant(con
         jf.studies.spillover_study(case, patched=prebuilt, lambda_cr=lam_cr, fractions=(0.0,))
 
 
+@pytest.mark.slow  # a long integration check: make test-all
 def test_rest_growth_is_the_simulated_closed_loop_growth_on_a_truth_plant(controlled_rom,
                                                                           patched):
     """The 2-AEM controller (c_R = 1, c_e = 1e-3, ε = 1) on a 16-AEM truth plant at

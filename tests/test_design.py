@@ -60,6 +60,7 @@ def test_gradients_match_central_differences(space):
     assert np.all(np.asarray(g_rho)[~space.candidates] == 0.0)  # non-candidates do nothing
 
 
+@pytest.mark.slow
 def test_objectives_on_a_truth_plant(space):
     """`plant_basis`: the controller stays on the design basis, the runs and objectives are
     the plant's. The design basis as its own plant gives the design model's objectives; a
@@ -363,7 +364,6 @@ def test_fixed_step_loop_matches_the_adaptive_solution(space):
         rom, fixed, 0.1, space.v_max, jf.LCOSettings().divergence_bound)), rtol=1e-10)
 
 
-@pytest.mark.slow
 def test_actuation_ramp_scales_authority_not_mass(space):
     """RAMP q: actuation ∝ ρ / (1 + q (1 − ρ)), mass and stiffness ∝ ρ; 0/1 layouts unchanged."""
     ramped = dataclasses.replace(space, actuation_ramp=3.0)
@@ -403,7 +403,6 @@ def test_flight_conditions_are_a_vmapped_batch(space):
     assert float(batch.cost[0]) != float(batch.cost[1])
 
 
-@pytest.mark.slow
 def test_switch_on_phases_repeat_each_condition(space):
     """`switch_on_phases=2`: the condition twice, switched on at the LCO's last sample (the
     one-phase state) and half a period before it."""
@@ -437,7 +436,6 @@ def _layout_data(space, binary, material):
             "sensors": [[[4, 2], [4, 3]]]}
 
 
-@pytest.mark.slow
 def test_a_binary_design_is_a_patch_layout(space):
     """`DesignSpace.layout`: a 0/1 design as the layout file would give it (an empty channel
     dropped, the next renumbered), and the same physics: the panel, actuation and sensing the
@@ -688,7 +686,6 @@ def test_bad_settings(kwargs, field):
         design.OptimizeSettings(**kwargs)
 
 
-@pytest.mark.slow  # its design space takes 40 s to build
 @pytest.mark.parametrize("area", [0.0, 1.0, -0.2, 0.01])
 def test_bad_area_budget(space, area):
     with pytest.raises(ValueError, match="area budget"):

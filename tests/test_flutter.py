@@ -96,7 +96,6 @@ def test_coalesced_pair_is_ordered_by_real_part():
         np.testing.assert_array_equal(problem._select(vals).real, [-2.0, -1.0, -0.5])
 
 
-@pytest.mark.slow
 def test_composite_boundaries_three_yaws(composite_case, composite_8):
     fbs = {yaw: jf.flutter_boundary(composite_8, yaw, 0.01) for yaw in (0.0, 60.0, -60.0)}
     for fb in fbs.values():

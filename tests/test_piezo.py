@@ -153,14 +153,12 @@ def test_uniform_moment_does_no_work_on_rigid_free_motion():
     np.testing.assert_allclose(float(f @ wq), -1.0, rtol=1e-12)
 
 
-@pytest.mark.slow
 def test_patches_raise_the_flutter_boundary(patched):
     _, _, model = patched
     fb = jf.flutter_boundary(model, 0.0, 0.01)
     assert 560.0 < fb.lambda_cr < 640.0  # bare 514.9; the paper's own layout: 512 → 612
 
 
-@pytest.mark.slow
 def test_reduced_model_inputs_and_outputs(patched):
     case, layout, model = patched
     kbp = piezo.actuator_coupling(model, layout)

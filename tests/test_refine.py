@@ -13,9 +13,6 @@ import jaxflutter as jf
 from jaxflutter import control, design, refine
 from jaxflutter.piezo import patch_layout
 
-#: Long integration checks: in `make test`, not in `make test-fast`.
-pytestmark = pytest.mark.slow
-
 MESH = (6, 6)
 SETTINGS = jf.LCOSettings(duration=20.0, window=2.0, samples=256)
 # The refinement's test λ and guard: the start layout fails at LAM (W/h 1.9), passes at GUARD.
@@ -85,6 +82,7 @@ def _stand_in_lambda_max(binary):
     return -float(np.flatnonzero(binary).sum())
 
 
+@pytest.mark.slow  # a long integration check: make test-all
 def test_refinement_keeps_area_channels_and_a_better_score(space, refined):
     start, settings, path, result = refined
     assert result.binary.sum() == start.sum()
@@ -143,6 +141,7 @@ def test_refinement_keeps_area_channels_and_a_better_score(space, refined):
     assert bool(margin.suppressed[0]) == bool(r.suppressed)
 
 
+@pytest.mark.slow  # a long integration check: make test-all
 def test_refinement_resumes_from_its_checkpoint(space, refined):
     start, settings, path, result = refined
     again = refine.refine_layout(space, start, LAM, settings, guards=(GUARD,),
@@ -164,6 +163,7 @@ class _Judged(Exception):
     pass
 
 
+@pytest.mark.slow  # a long integration check: make test-all
 def test_a_truncated_checkpoint_is_discarded(space, refined, monkeypatch):
     """A checkpoint cut short is not JSON: the run warns and starts afresh from its start
     layout (not the checkpoint's), judging it first."""
@@ -186,6 +186,7 @@ def test_a_truncated_checkpoint_is_discarded(space, refined, monkeypatch):
     np.testing.assert_array_equal(judged[0], start[None])
 
 
+@pytest.mark.slow  # a long integration check: make test-all
 def test_own_bases_share_one_compiled_test(space, refined, monkeypatch):
     """A layout judged on its own basis (its own condition number) runs the λ_max test that
     `refined` compiled (own bases, 2 phases, SETTINGS) without tracing it again, and gets its
@@ -204,6 +205,7 @@ def test_own_bases_share_one_compiled_test(space, refined, monkeypatch):
     assert margin.score[0] != result.history[0]["score"]  # the start layout's score at LAM
 
 
+@pytest.mark.slow  # a long integration check: make test-all
 def test_a_layout_whose_model_does_not_flutter_fails(space):
     """Modes (1, 1) and (1, 2) share one x half-wave, so the flow barely couples them: that
     model is stable at LAM and 'suppresses' trivially; the test counts it as failed."""

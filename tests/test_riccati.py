@@ -61,7 +61,6 @@ def test_lyapunov_matches_scipy():
                                scipy.linalg.solve_continuous_lyapunov(A, C), atol=1e-12)
 
 
-@pytest.mark.slow
 def test_lqr_gradient_matches_central_differences():
     rng = np.random.default_rng(5)
     A, B, Q, R = _system(rng, 4, 2)

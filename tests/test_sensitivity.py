@@ -36,7 +36,6 @@ def test_ply_angle_derivative_matches_central_differences():
     assert grad == pytest.approx(_central(f, 40.0, 1e-3), rel=1e-5)
 
 
-@pytest.mark.slow
 def test_patch_density_and_yaw_derivatives_match_central_differences():
     """A bonded PZT5A pair on one side of the clamped panel: B ≠ 0 there, so the in-plane
     condensation's derivative is part of it."""

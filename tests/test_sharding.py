@@ -10,7 +10,7 @@ import textwrap
 
 import pytest
 
-#: Long integration checks: in `make test`, not in `make test-fast`.
+#: Long integration checks: in `make test-all`, not in `make test`.
 pytestmark = pytest.mark.slow
 
 SCRIPT = textwrap.dedent("""

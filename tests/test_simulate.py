@@ -39,7 +39,6 @@ def test_flat_below_and_lco_above_the_critical_pressure(aem2_8, lcr):
     np.testing.assert_allclose(history.q[-1], above.window.q[-1], rtol=1e-7, atol=1e-9)
 
 
-@pytest.mark.slow
 def test_supercritical_hopf_amplitude_grows_like_sqrt(aem2_8, lcr):
     deltas = np.array([0.005, 0.01, 0.02, 0.04])
     lams = lcr * (1 + deltas)

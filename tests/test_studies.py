@@ -156,6 +156,7 @@ def test_layout_design_space_starts_from_the_layout_itself():
                                    rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.slow  # the real search: 150 s of compiling; make test-all
 def test_rest_growth_design_refines_past_the_rest_stable_limit_and_judges_both(monkeypatch,
                                                                               tmp_path):
     """`rest_growth_design` on the 6 × 6 panel (2-AEM controller, 6-AEM truth plant): the design
