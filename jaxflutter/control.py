@@ -102,7 +102,7 @@ class ControlWeights:
         for name in ("c_q", "c_r", "c_e", "p0"):
             check_positive(name, getattr(self, name))
         check_nonnegative("r_e_regularisation", self.r_e_regularisation)
-        if self.mode_weights is not None:
+        if self.mode_weights is not None and not isinstance(self.mode_weights, jax.core.Tracer):
             weights = tuple(float(w) for w in np.ravel(np.asarray(self.mode_weights)))
             if not weights:
                 raise ValueError("mode_weights: empty; give one factor per mode, or None")
@@ -123,10 +123,12 @@ TRUTH_PLANT_WEIGHTS = ControlWeights(c_r=100.0, c_e=1e3, r_e_regularisation=1.0)
 
 
 def _weights_fields(weights: ControlWeights) -> tuple:
-    """The fields of `weights` as a tuple for a compiled solve: a traced weight (the design's
-    c_e) is a traced argument, the concrete ones are static (`ControlWeights(*fields)`
-    rebuilds it inside)."""
-    return tuple(getattr(weights, f.name) for f in dataclasses.fields(weights))
+    """The fields of `weights` as float arrays for a compiled solve (`ControlWeights(*fields)`
+    rebuilds it inside): traced arguments, as `_floats` makes λ, so that other weights (a
+    tuned controller's, a weights grid's) reuse the compiled program; `mode_weights` None
+    stays None."""
+    *scalars, modes = (getattr(weights, f.name) for f in dataclasses.fields(weights))
+    return (*_floats(*scalars), None if modes is None else jnp.asarray(modes, dtype=float))
 
 
 def lqr_weights(rom: ReducedModel, weights: ControlWeights = ControlWeights()):
@@ -404,7 +406,7 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
     Δτ = f / ρ. The step is checked against the solver's stability region along the run
     (`STEP_CHECKS` states): where it amplifies a damped mode the outcome is `step_unstable`.
     Measures as in `ClosedLoopResponse`. Compiled once per model shape and static options (λ,
-    yaw, C_a and `v_max` are traced; `duration` is traced where it is an array)."""
+    yaw, C_a, `v_max` and the weights are traced; `duration` is traced where it is an array)."""
     check_finite_arrays("rom", rom)
     check_finite_arrays("gain", gain)
     check_positive("v_max", v_max)

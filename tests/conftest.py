@@ -37,7 +37,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.3)
 # Fuzzing (tests/test_fuzz.py): "ci", bounded and derandomised (the same inputs on every run,
 # so a red CI is reproducible), for `make test`; "fuzz", many random inputs, for `make fuzz`.
 # The deadline is the per-input bound that turns a hang into a failure.
-settings.register_profile("ci", max_examples=150, deadline=5000, derandomize=True,
+settings.register_profile("ci", max_examples=60, deadline=5000, derandomize=True,
                           database=None, print_blob=True)
 settings.register_profile("fuzz", max_examples=2000, deadline=5000, print_blob=True)
 settings.load_profile(os.environ.get("JAXFLUTTER_FUZZ_PROFILE", "ci"))

@@ -6,7 +6,7 @@ import json
 import pytest
 
 import jaxflutter as jf
-from jaxflutter import cli
+from jaxflutter import cli, studies
 from jaxflutter.cases import case_from_dict, load_case
 from jaxflutter.io import read_layout
 from jaxflutter.studies import compare_layouts, refine_start
@@ -378,7 +378,18 @@ def test_design_passes_its_flags_and_writes_the_layout(tmp_path, capsys, monkeyp
                   "gains": {"designed": {"weights": {"c_r": 58.8, "c_e": 2197.0,
                                                      "mode_weights": [0.5, 2.0]},
                                          "start_limit": 2.5, "limit": 2.6, "wall_s": 70.0}}}
-        return SimpleNamespace(to_dict=lambda: dict(report), designed_layout=designed)
+        # By the pass rate (`--gain-objective pass-rate`): the record `rest_growth_design`
+        # writes, from the study's own classes.
+        tuned = jf.ControlWeights(c_r=173.5, c_e=554.0, r_e_regularisation=1.0,
+                                  mode_weights=(0.556, 1.772))
+        stages = tuple(studies.PassRateGains(w, start, lam, 4, 3.0, r0, r1, [-r0], None, 45.0)
+                       for w, start, lam, r0, r1 in (
+                           (tuned, jf.TRUTH_PLANT_WEIGHTS, 513.92, 0.529, 0.761),
+                           (tuned, tuned, 603.12, 0.412, 0.407)))
+        report["gains"]["gain_norm"] = studies.PassRateStages(tuned, stages,
+                                                              (591.29, 590.0)).to_dict()
+        return SimpleNamespace(to_dict=lambda: json.loads(json.dumps(report)),
+                               designed_layout=designed)
 
     monkeypatch.setattr(cli.studies, "rest_growth_design", stub)
     out = tmp_path / "designed.toml"
@@ -390,6 +401,9 @@ def test_design_passes_its_flags_and_writes_the_layout(tmp_path, capsys, monkeyp
     assert seen["rounds"] == 3 and seen["judge_phases"] is None and seen["gain_stages"] == 2
     assert ("gains tuned on the designed layout: rest-stable limit 2.5 -> 2.6 lambda_cr, "
             "c_r 58.8, c_e 2197, mode weights 0.5, 2") in text
+    assert ("gains tuned on the gain_norm layout: lambda 513.92: soft pass rate 0.529 -> "
+            "0.761; lambda 603.12: soft pass rate 0.412 -> 0.407, c_r 173.5, c_e 554, mode "
+            "weights 0.556, 1.77 (90 s)") in text
     assert seen["checkpoint"] == "design-isotropic-ss-pzt5a.json"
     assert seen["weights"] == dataclasses.replace(jf.TRUTH_PLANT_WEIGHTS, c_r=10.0)
     assert seen["case"].basis == "aem:12"

@@ -51,10 +51,40 @@ def test_lco_at_1400_is_suppressed_with_clipped_voltage(controlled_rom):
     period = 2 * np.pi * float(rom.omega0) / 311.0  # τ per LCO cycle at λ = 1400
     after = np.asarray(r.ts) > 20 * period
     assert np.max(np.abs(np.asarray(r.w)[after])) < 0.01  # flat within 20 cycles
-    smooth = control.closed_loop(rom, gain, 1400.0, 0.0, CA, v_max=820.0, smooth=True,
-                                 duration=5.0)
+
+
+@pytest.mark.slow  # a long integration check: make test-all
+def test_smooth_saturation_suppresses_below_the_clip(controlled_rom):
+    """`smooth=True` (V_max tanh(V / V_max) in place of the clip) suppresses the same LCO
+    with a peak below V_max."""
+    gain = control.controller_gain(controlled_rom, 1400.0, 0.0, CA)
+    smooth = control.closed_loop(controlled_rom, gain, 1400.0, 0.0, CA, v_max=820.0,
+                                 smooth=True, duration=5.0)
     assert float(smooth.v_peak) < 820.0 and bool(smooth.suppressed)
 
+
+
+def test_other_weights_reuse_the_compiled_controller_and_loop(controlled_rom):
+    """The weights are traced arguments of the compiled solves, as λ is (`_weights_fields`):
+    a second set (per-mode factors included) reruns the compiled LQR gain and closed loop,
+    each with its own result, rather than compiling them again (minutes on a 12 × 12 truth
+    plant: the robust λ_max judge of each tuned controller)."""
+    rom = controlled_rom
+    sets = (jf.ControlWeights(c_r=1e-3, mode_weights=(1.0, 1.0)),
+            jf.ControlWeights(c_r=2e-3, c_e=500.0, p0=2.0, mode_weights=(2.0, 0.5)))
+    peaks, compiled = [], []
+    for w in sets:
+        gain = control.controller_gain(rom, 1400.0, 0.0, CA, w)
+        run = control.closed_loop(rom, gain, 1400.0, 0.0, CA, v_max=820.0, weights=w,
+                                  duration=0.5, settle_window=0.2, samples=100)
+        peaks.append(float(run.v_peak_demanded))
+        compiled.append((control._controller_gain._cached._cache_size(),
+                         control._closed_loop._cached._cache_size()))
+    assert compiled[1] == compiled[0] and peaks[0] != peaks[1]
+    scaled = control.controller_gain(rom, 1400.0, 0.0, CA, dataclasses.replace(
+        sets[1], c_q=10.0, c_r=2e-2))  # K depends on c_Q / c_R alone, traced or not
+    np.testing.assert_allclose(scaled, control.controller_gain(rom, 1400.0, 0.0, CA, sets[1]),
+                               rtol=1e-8)
 
 def test_noise_samples_have_the_stated_intensity(controlled_rom):
     _, R_e = control.kalman_weights(controlled_rom)

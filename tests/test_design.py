@@ -159,8 +159,7 @@ def test_a_nan_loss_stops_the_descent_naming_its_cause():
 
 def test_control_weights_carry_the_design_weights(space):
     """`DesignWeights.to_control_weights`: the same LQR gain through `jaxflutter.control`
-    (per-mode `mode_weights`) as the design's, and back; a soft-pass-rate-only loss is minus
-    the mean pass score."""
+    (per-mode `mode_weights`) as the design's, and back."""
     rho = jnp.where(jnp.asarray(space.candidates), 0.5, 0.0)
     rom = design.design_reduced_model(space, rho)
     tuned = design.DesignWeights(jnp.log(3e-4), jnp.log(jnp.array([2.0, 0.5])), jnp.log(500.0))
@@ -174,6 +173,13 @@ def test_control_weights_carry_the_design_weights(space):
         jf.controller_gain(rom, 1000.0, 0.0, 0.01, jf.ControlWeights(mode_weights=(1, 1, 1)))
     with pytest.raises(ValueError, match="mode_weights"):
         jf.ControlWeights(mode_weights=(1.0, -1.0))
+
+
+@pytest.mark.slow
+def test_a_pass_rate_loss_is_minus_the_mean_pass_score(space):
+    """A soft-pass-rate-only loss (`OptimizeSettings.pass_rate_weight`) is minus the weight
+    times the mean pass score of the closed-loop objectives."""
+    rho = jnp.where(jnp.asarray(space.candidates), 0.5, 0.0)
     w0 = design.DesignWeights.from_control_weights(jf.ControlWeights(), 2)
     kw = dict(duration=0.3, final_window=0.1, samples=120)
     only = design.OptimizeSettings(cost_weight=0.0, residual_weight=0.0, pass_rate_weight=2.0,
@@ -222,6 +228,7 @@ def test_pass_score_is_the_smooth_lambda_max_rule():
     np.testing.assert_allclose(grad, fd, rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_soft_pass_rate_is_the_mean_score_of_the_switch_on_runs(space):
     """`soft_pass_rate`: one score per switch-on state of the λ_max test's over its horizon,
     and their mean (the score of one run: `test_fixed_step_loop_matches_the_adaptive_solution`,
