@@ -44,23 +44,23 @@ settings.load_profile(os.environ.get("JAXFLUTTER_FUZZ_PROFILE", "ci"))
 
 #: Seconds per unit of work (a test module: setup and calls, one core each; or an example),
 #: in `make test` (`FAST_SECONDS`) and what its slow tests add in `make test-all`
-#: (`SLOW_SECONDS`): `pytest -n 2 --durations=0` on this 2-core machine, 2026-12-21 (the
-#: slow share from 2026-12-20's whole run). The xdist scheduler (`--dist loadgroup`,
-#: Makefile) hands out units in collection order, so the longest go first and no long module
-#: is left running alone at the end; re-measure when a module's cost changes a lot.
-FAST_SECONDS = {"test_design": 240, "test_control": 181, "test_fuzz": 96, "test_sparse": 64,
-                "test_simulate": 54, "test_rom": 52, "test_cli": 40, "test_faults": 37,
+#: (`SLOW_SECONDS`): `pytest -n 2 --durations=0` of each suite on this 2-core machine,
+#: 2026-12-21. The xdist scheduler (`--dist loadgroup`, Makefile) hands out units in
+#: collection order, so the longest go first and no long module is left running alone at the
+#: end; re-measure when a module's cost changes a lot.
+FAST_SECONDS = {"test_control": 176, "test_design": 130, "test_sparse": 64, "test_simulate": 54,
+                "test_rom": 52, "test_fuzz": 40, "test_cli": 40, "test_faults": 37,
                 "test_riccati": 31, "test_sensitivity": 30, "test_piezo": 24,
                 "test_nonlinear": 22, "test_flutter": 18, "test_element": 14,
                 "test_studies": 12, "test_placement": 11, "test_modes": 7, "test_assembly": 6,
                 "test_outcome": 5, "test_interop": 2, "test_resume": 2}
-SLOW_SECONDS = {"test_control": 774, "test_design": 699, "test_studies": 245,
-                "test_refine": 217, "test_reproduce": 114, "layout_optimisation.py": 106,
-                "test_resume": 98, "test_sharding": 91, "yawed_flow.py": 39, "test_cli": 38,
-                "test_sensitivity": 27, "test_nonlinear": 26, "test_simulate": 25,
-                "ply_tailoring.py": 22, "test_rom": 21, "closed_loop.py": 20,
-                "test_outcome": 19, "test_element": 19, "flutter_boundary.py": 16,
-                "lco_sweep.py": 15, "test_riccati": 14, "test_modes": 4}
+SLOW_SECONDS = {"test_control": 1180, "test_design": 1008, "test_refine": 383,
+                "test_studies": 273, "layout_optimisation.py": 181, "test_reproduce": 178,
+                "test_resume": 135, "test_sharding": 107, "test_simulate": 72, "test_cli": 57,
+                "test_nonlinear": 51, "test_sensitivity": 50, "test_rom": 42, "yawed_flow.py": 37,
+                "closed_loop.py": 37, "test_element": 28, "test_outcome": 26,
+                "ply_tailoring.py": 26, "test_riccati": 17, "flutter_boundary.py": 13,
+                "lco_sweep.py": 11}
 #: Modules that share a session fixture run on the same worker, so that it is built once:
 #: `design_space_6` (design, refine), `patched` and `controlled_rom` (control, piezo).
 SAME_WORKER = {"test_refine": "test_design", "test_piezo": "test_control"}
