@@ -60,7 +60,7 @@ def main() -> None:
         lambda_cr = patched.lambda_cr(case)
         lams = jnp.asarray(fractions) * lambda_cr
         options = (("decay_ratio", control.DECAY_RATIO),)
-        fixed = (None, 0.0, float(case.ca), control._weights_fields(weights),
+        fixed = (None, 0.0, float(case.ca), control._weights_fields(weights, patched.rom.size),
                  float(patched.layout.material.v_max), phases, 0.0, options, plant)
         chosen = control._lambdas_per_batch(patched.rom, plant or patched.rom, len(lams),
                                             phases)

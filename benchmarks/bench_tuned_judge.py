@@ -51,8 +51,9 @@ def main() -> None:
         start = time.perf_counter()
         outcome = jax.block_until_ready(control._switch_on_sweep(
             patched.rom, lams, jnp.ones(len(lams), bool), None, 0.0, float(case.ca),
-            control._weights_fields(weights), float(patched.layout.material.v_max), PHASES,
-            0.0, (("decay_ratio", control.DECAY_RATIO),), plant, batch=1)[0])
+            control._weights_fields(weights, patched.rom.size),
+            float(patched.layout.material.v_max), PHASES, 0.0,
+            (("decay_ratio", control.DECAY_RATIO),), plant, batch=1)[0])
         names = np.asarray(outcome_name(outcome), dtype=object).reshape(len(lams), PHASES)
         return time.perf_counter() - start, names
 

@@ -107,7 +107,8 @@ class ControlWeights:
             if not weights:
                 raise ValueError("mode_weights: empty; give one factor per mode, or None")
             check_positive("mode_weights", np.asarray(weights))
-            object.__setattr__(self, "mode_weights", weights)  # hashable: a static argument
+            # A tuple: hashable, as `DesignSpace.reference` (a static field) must be.
+            object.__setattr__(self, "mode_weights", weights)
 
 
 #: The weights of a controller designed on a reduced model and judged on a truth plant (the
@@ -122,13 +123,15 @@ class ControlWeights:
 TRUTH_PLANT_WEIGHTS = ControlWeights(c_r=100.0, c_e=1e3, r_e_regularisation=1.0)
 
 
-def _weights_fields(weights: ControlWeights) -> tuple:
-    """The fields of `weights` as float arrays for a compiled solve (`ControlWeights(*fields)`
-    rebuilds it inside): traced arguments, as `_floats` makes λ, so that other weights (a
-    tuned controller's, a weights grid's) reuse the compiled program; `mode_weights` None
-    stays None."""
+def _weights_fields(weights: ControlWeights, size: int) -> tuple:
+    """The fields of `weights` as float arrays for a compiled solve on a reduced model of
+    `size` modes (`ControlWeights(*fields)` rebuilds it inside): traced arguments, as `_floats`
+    makes λ, so that other weights (a tuned controller's, a weights grid's) reuse the compiled
+    program. `mode_weights` None is `size` factors 1 (the same Q to the bit), so that weights
+    with and without per-mode factors share it too."""
     *scalars, modes = (getattr(weights, f.name) for f in dataclasses.fields(weights))
-    return (*_floats(*scalars), None if modes is None else jnp.asarray(modes, dtype=float))
+    return (*_floats(*scalars), jnp.ones(size) if modes is None
+            else jnp.asarray(modes, dtype=float))
 
 
 def lqr_weights(rom: ReducedModel, weights: ControlWeights = ControlWeights()):
@@ -152,7 +155,7 @@ def controller_gain(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0,
     check_finite_arrays("rom", rom)
     if rom.actuation.shape[1] == 0:
         raise ValueError("the reduced model has no actuators: build it with actuator_coupling")
-    gain, ok = _controller_gain(rom, *_floats(lam, yaw_deg, ca), _weights_fields(weights))
+    gain, ok = _controller_gain(rom, *_floats(lam, yaw_deg, ca), _weights_fields(weights, rom.size))
     if isinstance(ok, jax.core.Tracer):
         return eqx.error_if(gain, ~ok, "(A, B) is not stabilisable: no stabilising gain")
     if not bool(ok):
@@ -196,7 +199,7 @@ def kalman_gain(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0,
     the EKF converges to near rest. A ValueError if (A, C) is not detectable; under a trace,
     an equinox runtime error."""
     check_finite_arrays("rom", rom)
-    gain, ok = _kalman_gain(rom, *_floats(lam, yaw_deg, ca), _weights_fields(weights))
+    gain, ok = _kalman_gain(rom, *_floats(lam, yaw_deg, ca), _weights_fields(weights, rom.size))
     if isinstance(ok, jax.core.Tracer):
         return eqx.error_if(gain, ~ok, "(A, C) is not detectable")
     if not bool(ok):
@@ -269,8 +272,8 @@ def suppression_margin(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0, *, v_max,
     check_positive("v_max", v_max)
     if rom.actuation.shape[1] == 0:
         raise ValueError("the reduced model has no actuators: build it with actuator_coupling")
-    return _suppression_margin(rom, *_floats(lam, yaw_deg, ca, v_max), _weights_fields(weights),
-                               open_loop)
+    return _suppression_margin(rom, *_floats(lam, yaw_deg, ca, v_max),
+                               _weights_fields(weights, rom.size), open_loop)
 
 
 @eqx.filter_jit
@@ -420,9 +423,9 @@ def closed_loop(rom: ReducedModel, gain: Float[Array, "k 2n"], lam, yaw_deg=0.0,
         raise ValueError("fixed_step: not available with noise (the noise grid sets steps)")
     if plant is not None:
         check_truth_plant(rom, plant)
-    return _closed_loop(rom, gain, *_floats(lam, yaw_deg, ca, v_max), _weights_fields(weights),
-                        duration, settle_window, samples, open_loop, smooth, x_on, noise,
-                        solver, fixed_step, plant)
+    return _closed_loop(rom, gain, *_floats(lam, yaw_deg, ca, v_max),
+                        _weights_fields(weights, rom.size), duration, settle_window, samples,
+                        open_loop, smooth, x_on, noise, solver, fixed_step, plant)
 
 
 def check_truth_plant(rom: ReducedModel, plant: ReducedModel) -> None:
@@ -795,8 +798,8 @@ def suppression_run(rom: ReducedModel, gain, lam, yaw_deg=0.0, ca=0.0, *, v_max,
     check_positive("v_max", v_max)
     _check_decay_ratio(decay_ratio)
     return _suppression_run(rom, gain, *_floats(lam, yaw_deg, ca, v_max),
-                            _weights_fields(weights), settle_periods, window_periods, samples,
-                            open_loop, switch_on_phases, decay_ratio)
+                            _weights_fields(weights, rom.size), settle_periods, window_periods,
+                            samples, open_loop, switch_on_phases, decay_ratio)
 
 
 def _check_decay_ratio(decay_ratio) -> None:
@@ -1168,7 +1171,7 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
         if not all(unstable):
             outcome, w, v, e = _switch_on_sweep(
                 rom, jnp.asarray(lams), jnp.asarray([not bad for bad in unstable]), design,
-                *_floats(yaw_deg, ca), _weights_fields(weights), *_floats(v_max), phases,
+                *_floats(yaw_deg, ca), _weights_fields(weights, rom.size), *_floats(v_max), phases,
                 float(phase_offset), options, plant,
                 batch=_lambdas_per_batch(rom, truth, len(lams), phases))
             names = np.asarray(outcome_name(outcome), dtype=object).reshape(len(lams), phases)
@@ -1187,7 +1190,7 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
     def rest_growth(lam):
         return float(_rest_growth(rom, truth,
                                   *_floats(lam, lam if design_lam is None else design_lam,
-                                           yaw_deg, ca), _weights_fields(weights)))
+                                           yaw_deg, ca), _weights_fields(weights, rom.size)))
 
     def record():
         return tuple(tried[lam] for lam in sorted(tried))

@@ -379,7 +379,7 @@ def rest_growth(space: DesignSpace, density, weights: DesignWeights, *,
     ref = space.reference
     kalman = _weights_fields(ControlWeights(
         c_q=1.0, c_r=ref.c_r, c_e=jnp.exp(weights.log_c_e),
-        r_e_regularisation=ref.r_e_regularisation, p0=ref.p0))
+        r_e_regularisation=ref.r_e_regularisation, p0=ref.p0), rom.size)
 
     def one(lam, yaw):
         gain = design_gain(rom, weights, lam, yaw, space.ca)

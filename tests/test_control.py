@@ -66,11 +66,16 @@ def test_smooth_saturation_suppresses_below_the_clip(controlled_rom):
 
 def test_other_weights_reuse_the_compiled_controller_and_loop(controlled_rom):
     """The weights are traced arguments of the compiled solves, as λ is (`_weights_fields`):
-    a second set (per-mode factors included) reruns the compiled LQR gain and closed loop,
-    each with its own result, rather than compiling them again (minutes on a 12 × 12 truth
-    plant: the robust λ_max judge of each tuned controller)."""
+    a second set, with per-mode factors where the first has none, reruns the compiled LQR gain
+    and closed loop, each with its own result, rather than compiling them again (minutes on a
+    12 × 12 truth plant: the robust λ_max judge of each tuned controller); no factors is
+    factors 1, to the bit."""
     rom = controlled_rom
-    sets = (jf.ControlWeights(c_r=1e-3, mode_weights=(1.0, 1.0)),
+    ones = jf.ControlWeights(c_r=1e-3, mode_weights=(1.0, 1.0))
+    for with_ones, without in zip(control.lqr_weights(rom, ones), control.lqr_weights(
+            rom, dataclasses.replace(ones, mode_weights=None))):
+        np.testing.assert_array_equal(with_ones, without)  # (Q, R) to the bit
+    sets = (jf.ControlWeights(c_r=1e-3),
             jf.ControlWeights(c_r=2e-3, c_e=500.0, p0=2.0, mode_weights=(2.0, 0.5)))
     peaks, compiled = [], []
     for w in sets:
@@ -85,6 +90,7 @@ def test_other_weights_reuse_the_compiled_controller_and_loop(controlled_rom):
         sets[1], c_q=10.0, c_r=2e-2))  # K depends on c_Q / c_R alone, traced or not
     np.testing.assert_allclose(scaled, control.controller_gain(rom, 1400.0, 0.0, CA, sets[1]),
                                rtol=1e-8)
+
 
 def test_noise_samples_have_the_stated_intensity(controlled_rom):
     _, R_e = control.kalman_weights(controlled_rom)
@@ -324,7 +330,7 @@ def test_robust_lambda_max_is_the_last_lambda_every_switch_on_state_passes(contr
     for batch in (6, 1):
         outcome, w, _, _ = control._switch_on_sweep(
             rom, jnp.asarray(lams), jnp.arange(6) == 5, None, 0.0, CA,
-            control._weights_fields(control.ControlWeights()), 820.0, 2, 0.0, options,
+            control._weights_fields(control.ControlWeights(), rom.size), 820.0, 2, 0.0, options,
             batch=batch)
         names = np.asarray(jf.outcome_name(outcome), dtype=object)
         assert np.all(names[:5] == "not_stabilisable") and np.all(np.isnan(np.asarray(w)[:5]))
