@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import shutil
+import time
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +43,7 @@ from .control import (
 from .flutter import flutter_boundary
 from .io import atomic_write_text, read_layout, write_layout
 from .outcome import Outcome, outcome_name
+from .piezo import layout_from_dict
 from .rom import (
     aeroelastic_modes,
     critical_pressure,
@@ -345,8 +347,9 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
     `TRUTH_PLANT`, and with one gain fixed at the paper-procedure λ_max; the suppression
     history there; the spillover of the controller onto truth plants (`spillover_study`).
     `yaw`, `basis` override the case's. The result is written to `<tag>.json` and reused by a
-    rerun with the same inputs (nothing computed is lost when a long `--all` run is
-    interrupted)."""
+    rerun with the same inputs; each stage's is written as it ends (`<tag>_<stage>.json`, with
+    its wall time, `result["wall_s"]`), so an interrupted `--all` run loses at most the stage
+    it was in."""
     from .plotting import plot_control, plot_pass_rate, plot_placement
 
     case = load_case(name)
@@ -368,57 +371,113 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
     cached = load_result(saved, key)
     if cached is not None:
         return cached
-    # Mirror symmetry about y = b/2 where the case has it (`Case.mirror_symmetric`).
-    placed = placement_study(case, actuator, area)
-    write_layout(out / f"{tag}_layout.toml", placed.layout)
-    plot_placement(case.panel.mesh, placed.nfcg, placed.nkfeg, placed.layout,
-                   out / f"{tag}_placement.png",
-                   f"{case.name}, {actuator}, design λ = {placed.design_lam:.0f}")
-    bare = flutter_boundary(assemble(case.panel), float(case.yaw), float(case.ca)).lambda_cr
-    patched = patched_reduced_model(case, placed.layout)
+    wall = {}
+
+    def stage(name, compute):
+        """`compute()`, cached in `<tag>_<name>.json` under the row's key with its wall time:
+        a killed row resumes at its first unfinished stage."""
+        def timed():
+            start = time.perf_counter()
+            value = compute()
+            return {"result": value, "wall_s": time.perf_counter() - start}
+
+        done = _cached(out, f"{tag}_{name}", key, timed)
+        wall[name] = done["wall_s"]
+        return done["result"]
+
+    def place():
+        # Mirror symmetry about y = b/2 where the case has it (`Case.mirror_symmetric`).
+        placed = placement_study(case, actuator, area)
+        write_layout(out / f"{tag}_layout.toml", placed.layout)
+        plot_placement(case.panel.mesh, placed.nfcg, placed.nkfeg, placed.layout,
+                       out / f"{tag}_placement.png",
+                       f"{case.name}, {actuator}, design λ = {placed.design_lam:.0f}")
+        placement = placed.to_dict()
+        return {k: placement[k] for k in ("design_lam", "area_fraction", "elements",
+                                          "symmetric", "layout")}
+
+    placement = stage("placement", place)
+    # The layout as the stage's JSON holds it, so a resumed row acts on the same patches.
+    layout = layout_from_dict(placement["layout"], case.panel.mesh, actuator)
+    bare = stage("lambda_cr_bare", lambda: float(flutter_boundary(
+        assemble(case.panel), float(case.yaw), float(case.ca)).lambda_cr))
+    patched = patched_reduced_model(case, layout)
     lambda_cr = patched.lambda_cr(case)
-    redesigned = lambda_max_study(case, patched=patched, lambda_cr=lambda_cr,
-                                  check_points=CHECK_POINTS)
-    robust = {}
-    # The paper's weights on both plants, and the truth-plant weights on the truth plant (the
-    # paper's c_R = 1e-4 destabilises the rest state of every truth plant measured).
-    for plant, suffix, weights in ((None, "design", ControlWeights()),
-                                   (TRUTH_PLANT, "truth", ControlWeights()),
-                                   (TRUTH_PLANT, "truth_weights", TRUTH_PLANT_WEIGHTS)):
+    redesigned = stage("redesigned", lambda: lambda_max_study(
+        case, patched=patched, lambda_cr=lambda_cr, check_points=CHECK_POINTS).to_dict())
+
+    def robust(plant, suffix, weights):
         try:
             study = robust_lambda_max_study(case, patched=patched, lambda_cr=lambda_cr,
                                             plant_basis=plant, weights=weights)
         except ValueError as err:  # e.g. not suppressed at every state at the first λ
-            robust[suffix] = {"error": str(err), "plant": plant or "the design model",
-                              "weights": dataclasses.asdict(weights),
-                              "points": [p._asdict() for p in getattr(err, "points", ())]}
-            continue
-        robust[suffix] = study.to_dict()
+            return {"error": str(err), "plant": plant or "the design model",
+                    "weights": dataclasses.asdict(weights),
+                    "points": [p._asdict() for p in getattr(err, "points", ())]}
         plot_pass_rate(study.record, out / f"{tag}_pass_rate_{suffix}.png",
                        f"{case.name}, {actuator}, plant: {plant or case.basis}"
                        + (", truth-plant weights" if suffix == "truth_weights" else ""))
-    try:
-        fixed = lambda_max_study(case, patched=patched, lambda_cr=lambda_cr,
-                                 design_lam=redesigned.lambda_max).to_dict()
-    except ValueError as err:  # the fixed gain fails already at the bracket start
-        fixed = {"error": str(err)}
-    spillover = spillover_study(case, patched=patched, lambda_cr=lambda_cr).to_dict()
-    run = control_study(case, redesigned.lambda_max, patched=patched)
-    history = run.to_dict()
-    plot_control(run.response, run.v_max, out / f"{tag}_suppression.png",
-                 f"{case.name}, {actuator}, λ = {run.lam:g}: {run.outcome}")
-    placement = placed.to_dict()
-    result = {"placement": {k: placement[k] for k in ("design_lam", "area_fraction", "elements",
-                                                      "symmetric", "layout")},
-              "lambda_cr_bare": float(bare),
-              "redesigned": redesigned.to_dict(), "robust": robust["design"],
-              "truth": robust["truth"], "truth_weights": robust["truth_weights"],
-              "fixed": fixed, "spillover": spillover,
-              "history": {k: history[k] for k in ("lam", "w_max_over_h_open_loop",
-                                                  "w_max_over_h_controlled", "v_peak",
-                                                  "v_peak_demanded", "status")}}
+        return study.to_dict()
+
+    # The paper's weights on both plants, and the truth-plant weights on the truth plant (the
+    # paper's c_R = 1e-4 destabilises the rest state of every truth plant measured).
+    judged = {suffix: stage(f"robust_{suffix}", lambda p=plant, s=suffix, w=weights:
+                            robust(p, s, w))
+              for plant, suffix, weights in ((None, "design", ControlWeights()),
+                                             (TRUTH_PLANT, "truth", ControlWeights()),
+                                             (TRUTH_PLANT, "truth_weights",
+                                              TRUTH_PLANT_WEIGHTS))}
+
+    def fixed_gain():
+        try:
+            return lambda_max_study(case, patched=patched, lambda_cr=lambda_cr,
+                                    design_lam=redesigned["lambda_max"]).to_dict()
+        except ValueError as err:  # the fixed gain fails already at the bracket start
+            return {"error": str(err)}
+
+    fixed = stage("fixed", fixed_gain)
+    spillover = stage("spillover", lambda: spillover_study(
+        case, patched=patched, lambda_cr=lambda_cr).to_dict())
+
+    def suppression_history():
+        run = control_study(case, redesigned["lambda_max"], patched=patched)
+        plot_control(run.response, run.v_max, out / f"{tag}_suppression.png",
+                     f"{case.name}, {actuator}, λ = {run.lam:g}: {run.outcome}")
+        history = run.to_dict()
+        return {k: history[k] for k in ("lam", "w_max_over_h_open_loop",
+                                        "w_max_over_h_controlled", "v_peak",
+                                        "v_peak_demanded", "status")}
+
+    history = stage("history", suppression_history)
+    result = {"placement": placement, "lambda_cr_bare": bare, "redesigned": redesigned,
+              "robust": judged["design"], "truth": judged["truth"],
+              "truth_weights": judged["truth_weights"], "fixed": fixed,
+              "spillover": spillover, "history": history, "wall_s": wall}
     save_result(saved, key, result)
     return result
+
+
+#: The stages of a control row (`_control_case`), in the order they run.
+CONTROL_STAGES = ("placement", "lambda_cr_bare", "redesigned", "robust_design", "robust_truth",
+                  "robust_truth_weights", "fixed", "spillover", "history")
+
+
+def _stage_times(rows, data) -> list[str]:
+    """The wall time (min) of each control row's stages, as each was computed (a row resumed
+    over several runs sums its stages' own times; — for a row cached before they were kept)."""
+    lines = ["", "Wall time of each row's stages (min; compile included, each on the machine "
+             "and load it ran on):", "",
+             "| case | actuator | yaw | basis | " + " | ".join(CONTROL_STAGES) + " | total |",
+             "|" + " --- |" * (len(CONTROL_STAGES) + 5)]
+    for name, actuator, yaw, basis, _ in rows:
+        d = data[_control_tag(name, actuator, yaw, basis)]
+        wall = d.get("wall_s", {})
+        cells = [_fmt(wall[s] / 60 if s in wall else None, ".1f") for s in CONTROL_STAGES]
+        total = sum(wall.values()) / 60 if len(wall) == len(CONTROL_STAGES) else None
+        lines.append(f"| {name} | {actuator} | {d['redesigned']['inputs']['yaw']:g} | "
+                     f"{d['redesigned']['inputs']['basis']} | " + " | ".join(cells)
+                     + f" | {_fmt(total, '.1f')} |")
+    return lines
 
 
 def _robustness_basis(yaw_deg: float) -> str:
@@ -565,6 +624,7 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
               "below λ_max failing or one above it passing): the closed loop near the boundary "
               "depends on the switch-on state. Figures: `<tag>_placement.png` (maps and "
               "layout), `<tag>_suppression.png` (the run at λ_max, as paper Fig. 5)."]
+    lines += _stage_times(rows, data)
     lines += ["", "### Spillover: the same controllers on truth plants", "",
               "The controller of each row (LQR at each λ and the steady Kalman gain, on the "
               "row's basis) with its loop linearised about rest, on the design model and on "

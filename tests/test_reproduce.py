@@ -127,6 +127,13 @@ def test_control_table_lists_spillover_from_stubbed_cases(tmp_path, monkeypatch)
     assert sum(r.endswith("+25 at 335 | — |") for r in rows) == len(cases) * len(
         reproduce.SPILLOVER_PLANTS)
     assert all(r.count("|") == rows[0].count("|") for r in rows)
+    # The stages' wall times: — for rows cached without them (as these stubs are).
+    start = next(i for i, line in enumerate(lines) if line.startswith("Wall time of each row"))
+    times = [line for line in lines[start:start + 4 + len(cases)] if line.startswith("| ")]
+    assert len(times) == 2 + len(cases) and all(
+        t.count("|") == len(reproduce.CONTROL_STAGES) + 6 for t in times)
+    assert all(t.endswith(" | ".join(["—"] * (len(reproduce.CONTROL_STAGES) + 1)) + " |")
+               for t in times[2:])
 
 
 def test_fig13_lines_from_stubbed_runs(tmp_path, monkeypatch):
@@ -184,3 +191,81 @@ def test_all_studies_are_cached_for_a_rerun(tmp_path):
     assert lines == ["| a | b |"] and np.isnan(data["w"][1])
     reproduce._cached(tmp_path, "study", {"quick": False}, compute)
     assert len(calls) == 2
+
+
+def test_a_control_row_resumes_at_its_first_unfinished_stage(tmp_path, monkeypatch):
+    """A `reproduce --all` control row (hours) caches each stage as it ends: killed in one
+    stage, the rerun computes only that stage and those after it, on the layout the finished
+    placement stage wrote; each stage's wall time is in the row; a third run reads the row."""
+    from types import SimpleNamespace
+
+    from jaxflutter import plotting, reproduce
+    from jaxflutter.cases import case_layout, load_case
+    from jaxflutter.piezo import layout_to_dict
+
+    layout = case_layout(load_case("isotropic-ss"), "pzt5a")
+    calls, kill = [], {"spillover_study"}
+
+    def stub(name, value=None):
+        def run(*args, **kwargs):
+            calls.append(name)
+            if name in kill:
+                kill.discard(name)
+                raise KeyboardInterrupt  # the row killed in this stage
+            return value(*args, **kwargs) if callable(value) else value
+        return run
+
+    def study(result):
+        return SimpleNamespace(to_dict=lambda: result, record=None)
+
+    def robust(case, *, patched, lambda_cr, plant_basis, weights):
+        if plant_basis is not None and weights == reproduce.ControlWeights():
+            raise ValueError("not suppressed at every switch-on state at 1.1 λ_cr")
+        return study({"lambda_max": 1400.0 if plant_basis is None else 700.0})
+
+    def patched(case, given):
+        assert layout_to_dict(given) == layout_to_dict(layout)
+        return SimpleNamespace(lambda_cr=lambda case: 500.0)
+
+    def fixed_or_redesigned(case, *, patched, lambda_cr, check_points=0, design_lam=None):
+        assert lambda_cr == 500.0 and design_lam in (None, 1500.0)
+        return study({"lambda_max": 1500.0 if design_lam is None else 1200.0})
+
+    placed = SimpleNamespace(layout=layout, nfcg=None, nkfeg=None, design_lam=768.0,
+                             to_dict=lambda: {"design_lam": 768.0, "area_fraction": 0.153,
+                                              "elements": 22, "symmetric": True,
+                                              "layout": layout_to_dict(layout)})
+    run = SimpleNamespace(response=None, v_max=820.0, lam=1500.0, outcome="suppressed",
+                          to_dict=lambda: {"lam": 1500.0, "w_max_over_h_open_loop": 1.9,
+                                           "w_max_over_h_controlled": 1e-4, "v_peak": 800.0,
+                                           "v_peak_demanded": 900.0, "status": "suppressed"})
+    for module, name, value in (
+            (reproduce, "placement_study", placed), (reproduce, "assemble", None),
+            (reproduce, "flutter_boundary", SimpleNamespace(lambda_cr=450.0)),
+            (reproduce, "patched_reduced_model", patched),
+            (reproduce, "lambda_max_study", fixed_or_redesigned),
+            (reproduce, "robust_lambda_max_study", robust),
+            (reproduce, "spillover_study", study({"basis": "aem:2"})),
+            (reproduce, "control_study", run), (plotting, "plot_placement", None),
+            (plotting, "plot_pass_rate", None), (plotting, "plot_control", None)):
+        monkeypatch.setattr(module, name, stub(name, value))
+
+    def row():
+        return reproduce._control_case(tmp_path, "isotropic-ss", "pzt5a", 0.153)
+
+    with pytest.raises(KeyboardInterrupt):
+        row()
+    assert calls.count("robust_lambda_max_study") == 3 and calls[-1] == "spillover_study"
+    del calls[:]
+    result = row()
+    assert calls == ["patched_reduced_model", "spillover_study", "control_study",
+                     "plot_control"]
+    assert result["redesigned"]["lambda_max"] == 1500.0
+    assert result["fixed"]["lambda_max"] == 1200.0
+    assert result["robust"]["lambda_max"] == 1400.0 and "error" in result["truth"]
+    assert result["truth_weights"]["lambda_max"] == 700.0
+    assert result["history"]["status"] == "suppressed"
+    assert list(result["wall_s"]) == list(reproduce.CONTROL_STAGES)
+    assert all(t >= 0 for t in result["wall_s"].values())
+    del calls[:]
+    assert json.dumps(row()) == json.dumps(result) and calls == []
