@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import math
 from typing import NamedTuple
 
 import diffrax
@@ -1044,11 +1045,13 @@ def _switch_on_sweep(rom, lams, active, design_lam, yaw_deg, ca, weights, v_max,
     placeholders: outcome `not_stabilisable`, NaN).
 
     The λ are run `batch` at a time (a divisor of m, `_lambdas_per_batch`; `lax.map`), each
-    batch's λ × `phases` runs as one vmapped solve. A vmapped adaptive solve steps every
-    member until the slowest is done, and the runs of a sweep differ several times in steps
-    (a run blowing up stiffens as it grows), so one batch charges every λ the steps of the
-    worst; but a batch of small models is cheap per member, and there the solver loop's
-    fixed cost per step dominates."""
+    batch's λ × `phases` runs as one vmapped solve; a batch with no active λ is skipped, and
+    in a batch an inactive λ repeats an active one (a cheap run, where its own, e.g. unstable
+    about rest, may be the batch's slowest). A vmapped adaptive solve steps every member until
+    the slowest is done, and the runs of a sweep differ several times in steps (a run blowing
+    up stiffens as it grows), so one batch charges every λ the steps of the worst; but a batch
+    of small models is cheap per member, and there the solver loop's fixed cost per step
+    dominates."""
     weights = ControlWeights(*weights)
     truth = rom if plant is None else plant
     options = dict(run_options)
@@ -1081,19 +1084,17 @@ def _switch_on_sweep(rom, lams, active, design_lam, yaw_deg, ca, weights, v_max,
         nan = jnp.full(phases, jnp.nan)
         return jax.vmap(lambda _: Outcome.not_stabilisable)(nan), nan, nan, nan
 
-    def placeholders(outputs):
-        outcome, *values = outputs
-        index = outcome_index(Outcome.not_stabilisable)
-        return (jax.tree_util.tree_map(lambda i: jnp.where(active[:, None], i, index), outcome),
-                *(jnp.where(active[:, None], v, jnp.nan) for v in values))
+    def block(args):
+        lams, active = args
+        lams = jnp.where(active, lams, lams[jnp.argmax(active)])
+        return jax.lax.cond(jnp.any(active), jax.vmap(one), jax.vmap(skipped), lams)
 
-    if batch == 1:  # one λ at a time: an inactive one is skipped
-        return jax.lax.map(lambda args: jax.lax.cond(args[1], one, skipped, args[0]),
-                           (lams, active))
-    # In a batch every member is run: an inactive λ repeats an active one (a cheap run, where
-    # its own, e.g. unstable about rest, may be the batch's slowest).
-    lams = jnp.where(active, lams, lams[jnp.argmax(active)])
-    return placeholders(jax.lax.map(one, lams, batch_size=batch))
+    outcome, *values = jax.tree_util.tree_map(
+        lambda x: x.reshape(lams.shape[0], *x.shape[2:]),
+        jax.lax.map(block, (lams.reshape(-1, batch), active.reshape(-1, batch))))
+    index = outcome_index(Outcome.not_stabilisable)
+    return (jax.tree_util.tree_map(lambda i: jnp.where(active[:, None], i, index), outcome),
+            *(jnp.where(active[:, None], v, jnp.nan) for v in values))
 
 
 #: The state values (plant, estimate, covariance, per run) one vmapped batch of
@@ -1139,10 +1140,11 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
     The sweep: `points` λ from `start` × λ_cr, each `growth` times the last,
     one vmapped solve of points × phases runs, repeated from its end until a λ fails (at most
     `max_sweeps`). λ_max is the last suppressed λ below the first failure; the pair is then
-    refined by sweeps of `points` λ between them (the same compiled solve) until they are within
-    `rtol`. `run_options`: `samples`, `settle_periods`, `window_periods`, `open_loop`
-    (`closed_loop`'s). `plant`: a truth plant the controller designed on `rom` acts on
-    (`closed_loop`): the open-loop motion, the switch-on states and every verdict are its own.
+    refined by sweeps of the fewest λ between them (at most `points`; the same compiled solve)
+    that space them within `rtol`, until they are within `rtol`. `run_options`: `samples`,
+    `settle_periods`, `window_periods`, `open_loop` (`closed_loop`'s). `plant`: a truth
+    plant the controller designed on `rom` acts on (`closed_loop`): the open-loop motion, the
+    switch-on states and every verdict are its own.
     A `LambdaMaxNotFound` (a ValueError, carrying the λ tried) if the first λ fails, if every
     λ up to the last sweep is suppressed, or if the plant does not flutter at λ_max."""
     check_positive_integer("phases", phases)
@@ -1164,17 +1166,22 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
     truth = rom if plant is None else plant
 
     def sweep(lams):
-        growth = [rest_growth(float(lam)) for lam in lams]
+        # At most `points` λ, padded to `points` with inactive ones: every sweep is the one
+        # compiled solve, and a padded λ is not run.
+        lams = [float(lam) for lam in lams]
+        growth = [rest_growth(lam) for lam in lams]
         # A λ whose loop is unstable about rest is not run (NaN, no gain, is left to the runs,
         # which say `not_stabilisable`).
         unstable = [g >= 0.0 for g in growth]
         if not all(unstable):
+            pad = points - len(lams)
             outcome, w, v, e = _switch_on_sweep(
-                rom, jnp.asarray(lams), jnp.asarray([not bad for bad in unstable]), design,
+                rom, jnp.asarray(lams + lams[-1:] * pad),
+                jnp.asarray([not bad for bad in unstable] + [False] * pad), design,
                 *_floats(yaw_deg, ca), _weights_fields(weights, rom.size), *_floats(v_max), phases,
                 float(phase_offset), options, plant,
-                batch=_lambdas_per_batch(rom, truth, len(lams), phases))
-            names = np.asarray(outcome_name(outcome), dtype=object).reshape(len(lams), phases)
+                batch=_lambdas_per_batch(rom, truth, points, phases))
+            names = np.asarray(outcome_name(outcome), dtype=object).reshape(points, phases)
             w, v, e = np.asarray(w), np.asarray(v), np.asarray(e)
         for k, lam in enumerate(lams):
             if unstable[k]:
@@ -1224,7 +1231,9 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
             + f"; the loop linearised about rest grows at {point.rest_growth:.3g} per unit "
             "tau)", record())
     while hi - lo > rtol * lo:
-        sweep(lo * (hi / lo) ** (np.arange(1, points + 1) / (points + 1)))
+        # The fewest λ that space the bracket geometrically within rtol (at most `points`).
+        count = min(points, max(1, int(math.log(hi / lo) / math.log1p(rtol))))
+        sweep(lo * (hi / lo) ** (np.arange(1, count + 1) / (count + 1)))
         lo, hi = bracket()
     if not bool(flutters(truth, lo, yaw_deg, ca)):
         raise LambdaMaxNotFound(f"the reduced model does not flutter at lambda_max = {lo:g} "

@@ -329,6 +329,72 @@ _CLOSED_LOOP_TOLERANCES = [LCOSettings().closed_loop_rtol, LCOSettings().closed_
 TRUTH_PLANT = SPILLOVER_PLANTS[0]
 
 
+def _lock(path: Path, wait: bool):
+    """An exclusive lock on `path` (the open file; closing it unlocks), or None if another
+    process holds it and not `wait`. The lock goes with its process: a killed one leaves none
+    behind. Without `fcntl` (not POSIX) every lock is granted."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - POSIX only
+        return open(path, "a")
+    handle = open(path, "a")
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+    except BlockingIOError:
+        handle.close()
+        return None
+    return handle
+
+
+def _each_claimed(out: Path, items, tag):
+    """Each of `items` once, held under an exclusive lock on `<out>/<tag(item)>.lock` while the
+    caller works on it: first those no other process holds, without waiting; then, waiting,
+    those another process is computing (the caller then finds their cached results). Several
+    processes on one `out` thus share the items instead of repeating them."""
+    pending = list(items)
+    while pending:
+        for item in pending:
+            handle = _lock(out / f"{tag(item)}.lock", wait=False)
+            if handle is not None:
+                break
+        else:
+            item = pending[0]
+            handle = _lock(out / f"{tag(item)}.lock", wait=True)
+        try:
+            yield item
+        finally:
+            handle.close()
+        pending.remove(item)
+
+
+def _control_row_tag(row) -> str:
+    name, actuator, yaw, basis, _ = row
+    return _control_tag(name, actuator, yaw, basis)
+
+
+def _control_rows(out: Path, rows, progress: bool = True) -> dict:
+    """`_control_case` of each of `rows` (`CONTROL_ROWS`' form), shared with any other process
+    computing the rows into `out` (`_each_claimed`)."""
+    data = {}
+    for row in tqdm(_each_claimed(out, rows, _control_row_tag), total=len(rows),
+                    desc="placement and lambda_max", unit="case", disable=not progress):
+        name, actuator, yaw, basis, _ = row
+        data[_control_row_tag(row)] = _control_case(
+            out, name, actuator, PAPER_CONTROL[(name, actuator)][0], yaw, basis)
+    return {_control_row_tag(row): data[_control_row_tag(row)] for row in rows}
+
+
+def _control_worker(out: Path, all_cases: bool, cpu: int | None) -> None:
+    """A helper process of `reproduce(jobs=…)`: pinned to `cpu` before JAX starts (the XLA:CPU
+    hang, docs/xla-cpu-lapack-deadlock.md), it computes the control rows no other process has
+    claimed, into `out`'s cache."""
+    import os
+
+    if cpu is not None:
+        os.sched_setaffinity(0, {cpu})
+    _control_rows(out, [r for r in CONTROL_ROWS if all_cases or r[4]], progress=False)
+
+
 def _control_tag(name, actuator, yaw=None, basis=None) -> str:
     tag = f"{name}_{actuator}"
     if yaw is not None:
@@ -553,11 +619,7 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
     """λ_max/λ_cr of the paper's cases (`CONTROL_ROWS`; the default-mode rows unless
     `all_cases`)."""
     rows = [r for r in CONTROL_ROWS if all_cases or r[4]]
-    data = {}
-    for name, actuator, yaw, basis, _ in tqdm(rows, desc="placement and lambda_max",
-                                               unit="case"):
-        data[_control_tag(name, actuator, yaw, basis)] = _control_case(
-            out, name, actuator, PAPER_CONTROL[(name, actuator)][0], yaw, basis)
+    data = _control_rows(out, rows)
     lines = ["", "## Active control: placement and λ_max", "",
              "NFCG/NKFEG placement (design λ = 1.5 λ_coalescence of the bare panel, 2/3 of the "
              "area to actuators, two channels each; mirror-symmetric about y = b/2 for the "
@@ -829,8 +891,30 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
     return data, lines
 
 
+def _start_helpers(out: Path, all_cases: bool, jobs: int) -> list:
+    """`jobs` − 1 helper processes (`_control_worker`), each pinned to a CPU of this process's
+    set after the first (cycling if there are fewer CPUs than jobs); then this process pinned
+    to the first (the XLA:CPU hang: one CPU a process; it takes hold of JAX's threads only if
+    JAX has not started them yet, as in the CLI)."""
+    import multiprocessing
+    import os
+
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    context = multiprocessing.get_context("spawn")  # a fresh JAX in each, not a fork of ours
+    helpers = []
+    for k in range(1, jobs):
+        cpu = cpus[k % len(cpus)] if len(cpus) > 1 else None
+        helper = context.Process(target=_control_worker, args=(out, all_cases, cpu),
+                                 daemon=True)
+        helper.start()
+        helpers.append(helper)
+    if len(cpus) > 1:
+        os.sched_setaffinity(0, {cpus[0]})
+    return helpers
+
+
 def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False,
-              design: bool = False, docs: str | Path | None = None) -> dict:
+              design: bool = False, docs: str | Path | None = None, jobs: int = 1) -> dict:
     """Run the study and write `summary.md`, `summary.json` and figures into `out`; with
     `docs`, the summary also to that file (the project's `docs/results.md`, its published
     results, is written this way and never by hand).
@@ -840,11 +924,19 @@ def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False,
     LCO studies, every control row and Fig. 13. `design` adds the gradient-design comparison
     (`DESIGN_ROWS` × `DESIGN_VARIANTS`, beyond the paper; hours on 2 cores, each run cached
     and checkpointed); not with `quick`.
+
+    `jobs` > 1 starts `jobs` − 1 helper processes that compute the control rows (the longest
+    part) while this process runs the rest, each process pinned to one CPU (`_start_helpers`);
+    the rows are shared by file locks in `out`, so this process then takes those still
+    unclaimed and waits for the others.
     """
     if quick and design:
         raise ValueError("design: the design comparison runs on the cases' own meshes, not "
                          "with quick")
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ValueError(f"jobs must be a positive integer, got {jobs!r}")
     out.mkdir(parents=True, exist_ok=True)
+    helpers = _start_helpers(out, all_cases, jobs) if not quick else []
     rows = []
     runs = [(name, None) for name in CASES]
     if not quick:  # the other sign of the yawed case (DESIGN.md: show both signs once)
@@ -906,6 +998,8 @@ def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False,
     if not quick:
         summary["control"], more = _control_study(out, all_cases)
         lines += more
+    for helper in helpers:  # done: every row is cached (a helper that failed left its rows)
+        helper.join()
     if design:
         summary["design"], more = _design_study(out)
         lines += more

@@ -382,8 +382,12 @@ def test_robust_lambda_max_does_not_run_a_lambda_whose_rest_state_is_unstable(co
     r = jf.robust_lambda_max(rom, lam_cr, v_max=820.0, ca=CA, phases=2, points=6,
                              growth=1.25, rtol=0.05)
     assert r.lambda_max < threshold <= r.lambda_fail <= 1.05 * r.lambda_max
-    assert all(lams.shape == active.shape == (6,) and np.all(active == (lams < threshold))
-               for lams, active in batches)
+    # Every sweep is 6 λ (one compiled solve); the refinement's 4 (the fewest spacing the
+    # bracket within rtol: 1.25 ** (1 / 5) < 1.05) are padded with inactive repeats.
+    fresh = [np.r_[True, lams[1:] != lams[:-1]] for lams, _ in batches]
+    assert [int(f.sum()) for f in fresh] == [6, 4]
+    assert all(lams.shape == active.shape == (6,) and np.all(active == (lams < threshold) & f)
+               for (lams, active), f in zip(batches, fresh))
     for p in r.points:
         if p.lam >= threshold:
             assert p.outcomes == ("rest_unstable",) * 2 and p.pass_rate == 0.0

@@ -269,3 +269,30 @@ def test_a_control_row_resumes_at_its_first_unfinished_stage(tmp_path, monkeypat
     assert all(t >= 0 for t in result["wall_s"].values())
     del calls[:]
     assert json.dumps(row()) == json.dumps(result) and calls == []
+
+
+def test_control_rows_are_shared_with_another_process_by_locks(tmp_path, monkeypatch):
+    """`reproduce(jobs=…)`'s processes share the control rows: a row another process holds
+    (its lock file locked) is taken last, after waiting for its lock, so its cached result is
+    read instead of computed twice; the rows come back in their order; `jobs` is checked."""
+    from jaxflutter import reproduce
+
+    rows = reproduce.CONTROL_ROWS[:3]
+    other = reproduce._lock(tmp_path / f"{reproduce._control_row_tag(rows[0])}.lock", True)
+    assert reproduce._lock(tmp_path / f"{reproduce._control_row_tag(rows[0])}.lock",
+                           False) is None
+    order = []
+
+    def case(out, name, actuator, area, yaw=None, basis=None):
+        order.append((name, actuator, yaw, basis))
+        if len(order) == 2:
+            other.close()  # the other process has finished its row
+        return {"row": len(order)}
+
+    monkeypatch.setattr(reproduce, "_control_case", case)
+    data = reproduce._control_rows(tmp_path, rows, progress=False)
+    assert order == [r[:4] for r in (rows[1], rows[2], rows[0])]
+    assert list(data) == [reproduce._control_row_tag(r) for r in rows]
+    assert [d["row"] for d in data.values()] == [3, 1, 2]
+    with pytest.raises(ValueError, match="jobs"):
+        reproduce.reproduce(tmp_path, jobs=0)
