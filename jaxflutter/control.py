@@ -959,6 +959,10 @@ def lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float, yaw_deg: fl
 SWEEP_PHASES = 8
 SWEEP_POINTS = 24
 SWEEP_GROWTH = 1.05
+#: λ a continuation sweep of `robust_lambda_max` runs past its first failure (the pass rate's
+#: record above the boundary); the λ further up fail anyway and are the costliest runs (a run
+#: blowing up stiffens as it grows).
+SWEEP_PAST_FAILURE = 4
 
 
 class SweepPoint(NamedTuple):
@@ -1137,11 +1141,12 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
     (`closed_loop_spectrum`): where it is not, the rest state cannot be held — a run may still
     look flat when the growing mode starts at zero, e.g. a y-antisymmetric truth-plant mode
     under a symmetric layout — and that λ's runs are not made but recorded `rest_unstable`.
-    The sweep: `points` λ from `start` × λ_cr, each `growth` times the last,
-    one vmapped solve of points × phases runs, repeated from its end until a λ fails (at most
-    `max_sweeps`). λ_max is the last suppressed λ below the first failure; the pair is then
-    refined by sweeps of the fewest λ between them (at most `points`; the same compiled solve)
-    that space them within `rtol`, until they are within `rtol`. `run_options`: `samples`,
+    The sweep: `points` λ from `start` × λ_cr, each `growth` times the last, one vmapped
+    solve of points × phases runs, continued from its end until a λ fails (at most
+    `max_sweeps`; a continuation stops `SWEEP_PAST_FAILURE` λ past its first failure). λ_max
+    is the last suppressed λ below the first failure; the pair is then refined by sweeps of
+    the fewest λ between them (at most `points`; the same compiled solve) that space them
+    within `rtol`, until they are within `rtol`. `run_options`: `samples`,
     `settle_periods`, `window_periods`, `open_loop` (`closed_loop`'s). `plant`: a truth
     plant the controller designed on `rom` acts on (`closed_loop`): the open-loop motion, the
     switch-on states and every verdict are its own.
@@ -1179,8 +1184,7 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
                 rom, jnp.asarray(lams + lams[-1:] * pad),
                 jnp.asarray([not bad for bad in unstable] + [False] * pad), design,
                 *_floats(yaw_deg, ca), _weights_fields(weights, rom.size), *_floats(v_max), phases,
-                float(phase_offset), options, plant,
-                batch=_lambdas_per_batch(rom, truth, points, phases))
+                float(phase_offset), options, plant, batch=batch)
             names = np.asarray(outcome_name(outcome), dtype=object).reshape(points, phases)
             w, v, e = np.asarray(w), np.asarray(v), np.asarray(e)
         for k, lam in enumerate(lams):
@@ -1211,8 +1215,19 @@ def robust_lambda_max(rom: ReducedModel, lambda_cr: float, *, v_max: float,
         return (below[-1] if below else None), fails[0]
 
     first = start * float(lambda_cr)
-    for _ in range(max_sweeps):
-        sweep(first * growth ** np.arange(points))
+    batch = _lambdas_per_batch(rom, truth, points, phases)
+    chunk = batch * -(-SWEEP_PAST_FAILURE // batch)  # whole batches, ≥ SWEEP_PAST_FAILURE λ
+    for index in range(max_sweeps):
+        lams = first * growth ** np.arange(points)
+        if index == 0:
+            sweep(lams)
+        else:  # continued in chunks, up to SWEEP_PAST_FAILURE λ past its first failure
+            for k in range(0, points, chunk):
+                sweep(lams[k:k + chunk])
+                failed = [j for j, lam in enumerate(lams[:k + chunk])
+                          if tried[float(lam)].pass_rate < 1.0]
+                if failed and min(k + chunk, points) - 1 - failed[0] >= SWEEP_PAST_FAILURE:
+                    break
         lo, hi = bracket()
         if hi is not None:
             break

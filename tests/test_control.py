@@ -395,6 +395,37 @@ def test_robust_lambda_max_does_not_run_a_lambda_whose_rest_state_is_unstable(co
             assert p.outcomes == ("suppressed",) * 2
 
 
+def test_a_continuation_sweep_stops_past_its_first_failure(controlled_rom, monkeypatch):
+    """Where the first sweep passes everywhere, the next runs in chunks (whole batches of at
+    least `SWEEP_PAST_FAILURE` λ) and stops once that many λ past its first failure have run;
+    λ_max and the refinement are those of the whole sweep (the first failure is the same)."""
+    from jaxflutter.outcome import Outcome, outcome_from_index, outcome_index
+
+    lam_cr, threshold = 586.36, 14.0 * 586.36
+    active_counts = []
+
+    def passes_below(rom_, lams, active, *args, batch):
+        lams, active = np.asarray(lams), np.asarray(active)
+        assert batch == 1
+        active_counts.append(int(active.sum()))
+        ok, bad = (int(outcome_index(o)) for o in (Outcome.suppressed, Outcome.not_suppressed))
+        index = np.where(lams < threshold, ok, bad)[:, None].repeat(2, axis=1)
+        shape = (len(lams), 2)
+        return outcome_from_index(index), np.zeros(shape), np.zeros(shape), np.ones(shape)
+
+    monkeypatch.setattr(control, "_switch_on_sweep", passes_below)
+    monkeypatch.setattr(control, "_rest_growth", lambda *a: -1.0)
+    monkeypatch.setattr(control, "_lambdas_per_batch", lambda *a: 1)
+    r = jf.robust_lambda_max(controlled_rom, lam_cr, v_max=820.0, ca=CA, phases=2, points=12,
+                             growth=1.25, rtol=0.05)
+    # 12 λ up to 1.1 × 1.25 ** 11 = 12.8 λ_cr pass; the next sweep's first λ (16 λ_cr) fails:
+    # 4 λ, then 4 more (7 past it), then the 4 of the refinement.
+    assert control.SWEEP_PAST_FAILURE == 4
+    assert active_counts == [12, 4, 4, 4] and len(r.points) == 24
+    assert r.lambda_max < threshold <= r.lambda_fail <= 1.05 * r.lambda_max
+    np.testing.assert_allclose(max(p.lam for p in r.points), 1.1 * lam_cr * 1.25 ** 19)
+
+
 @pytest.mark.slow  # a long integration check: make test-all
 def test_robust_lambda_max_on_a_truth_plant_whose_rest_state_is_unstable(controlled_rom,
                                                                           patched,
