@@ -741,8 +741,9 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
             lines += ["", f"Paper Fig. 13: the Λ = {yaw_design:g}° layout at "
                       f"Λ = {yaw_test:g}°, λ = {y['lam']:g}, basis {y['basis']} "
                       f"({y['basis_size']} modes on the patched panel: one basis for both "
-                      "yaws, as the paper's; less accurate at Λ = 60° than the 7 AEMs at the "
-                      "flight yaw of the λ_max table), on that basis and on the truth plant "
+                      f"yaws, as the paper's; less accurate at Λ = {yaw_design:g}° than the "
+                      f"{PATCHED_YAW_BASIS.split(':')[1]} AEMs at the flight yaw of the λ_max "
+                      "table), on that basis and on the truth plant "
                       f"{TRUTH_PLANT} at the yaw of the run (the controller's LQR gain "
                       "and EKF on the basis; the EKF's model at the yaw of the run), W_max/h "
                       "open loop → closed loop:"]
