@@ -392,7 +392,12 @@ def _control_worker(out: Path, all_cases: bool, cpu: int | None) -> None:
 
     if cpu is not None:
         os.sched_setaffinity(0, {cpu})
-    _control_rows(out, [r for r in CONTROL_ROWS if all_cases or r[4]], progress=False)
+    _control_rows(out, _selected_rows(all_cases), progress=False)
+
+
+def _selected_rows(all_cases: bool) -> list:
+    """The `CONTROL_ROWS` a run computes: all with `all_cases`, else the default-mode ones."""
+    return [r for r in CONTROL_ROWS if all_cases or r[4]]
 
 
 def _control_tag(name, actuator, yaw=None, basis=None) -> str:
@@ -535,8 +540,9 @@ def _stage_times(rows, data) -> list[str]:
              "and load it ran on):", "",
              "| case | actuator | yaw | basis | " + " | ".join(CONTROL_STAGES) + " | total |",
              "|" + " --- |" * (len(CONTROL_STAGES) + 5)]
-    for name, actuator, yaw, basis, _ in rows:
-        d = data[_control_tag(name, actuator, yaw, basis)]
+    for row in rows:
+        name, actuator = row[:2]
+        d = data[_control_row_tag(row)]
         wall = d.get("wall_s", {})
         cells = [_fmt(wall[s] / 60 if s in wall else None, ".1f") for s in CONTROL_STAGES]
         total = sum(wall.values()) / 60 if len(wall) == len(CONTROL_STAGES) else None
@@ -618,7 +624,7 @@ def _yaw_robustness(out: Path, layout_file: Path, yaw_design: float, yaw_test: f
 def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
     """λ_max/λ_cr of the paper's cases (`CONTROL_ROWS`; the default-mode rows unless
     `all_cases`)."""
-    rows = [r for r in CONTROL_ROWS if all_cases or r[4]]
+    rows = _selected_rows(all_cases)
     data = _control_rows(out, rows)
     lines = ["", "## Active control: placement and λ_max", "",
              "NFCG/NKFEG placement (design λ = 1.5 λ_coalescence of the bare panel, 2/3 of the "
