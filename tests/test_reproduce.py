@@ -275,10 +275,17 @@ def test_control_rows_are_shared_with_another_process_by_locks(tmp_path, monkeyp
     """`reproduce(jobs=…)`'s processes share the control rows: a row another process holds
     (its lock file locked) is taken last, after waiting for its lock, so its cached result is
     read instead of computed twice; the rows come back in their order; `jobs` is checked."""
+    import threading
+
     from jaxflutter import reproduce
 
     rows = reproduce.CONTROL_ROWS[:3]
     other = reproduce._lock(tmp_path / f"{reproduce._control_row_tag(rows[0])}.lock", True)
+    # Released by the stub below after two rows; if the rows were taken in their order, the
+    # first wait would never end but for this timer (the order check then fails, not hangs).
+    timer = threading.Timer(10.0, other.close)
+    timer.daemon = True
+    timer.start()
     assert reproduce._lock(tmp_path / f"{reproduce._control_row_tag(rows[0])}.lock",
                            False) is None
     order = []
@@ -294,5 +301,6 @@ def test_control_rows_are_shared_with_another_process_by_locks(tmp_path, monkeyp
     assert order == [r[:4] for r in (rows[1], rows[2], rows[0])]
     assert list(data) == [reproduce._control_row_tag(r) for r in rows]
     assert [d["row"] for d in data.values()] == [3, 1, 2]
+    timer.cancel()
     with pytest.raises(ValueError, match="jobs"):
         reproduce.reproduce(tmp_path, jobs=0)
