@@ -45,16 +45,17 @@ settings.load_profile(os.environ.get("JAXFLUTTER_FUZZ_PROFILE", "ci"))
 #: Seconds per unit of work (a test module: setup and calls, one core each; or an example),
 #: in `make test` (`FAST_SECONDS`) and what its slow tests add in `make test-all`
 #: (`SLOW_SECONDS`): `pytest -n 2 --durations=0` of each suite on this 2-core machine,
-#: 2026-12-21. The xdist scheduler (`--dist loadgroup`, Makefile) hands out units in
-#: collection order, so the longest go first and no long module is left running alone at the
-#: end; re-measure when a module's cost changes a lot.
-FAST_SECONDS = {"test_control": 176, "test_design": 130, "test_sparse": 64, "test_simulate": 54,
+#: 2026-12-21 (test_control: the λ_max stability check, 169 s, moved from the slow set). The
+#: xdist scheduler (`--dist loadgroup`, Makefile) hands out units in collection order, so the
+#: longest go first and no long module is left running alone at the end; re-measure when a
+#: module's cost changes a lot.
+FAST_SECONDS = {"test_control": 345, "test_design": 130, "test_sparse": 64, "test_simulate": 54,
                 "test_rom": 52, "test_fuzz": 40, "test_cli": 40, "test_faults": 37,
                 "test_riccati": 31, "test_sensitivity": 30, "test_piezo": 24,
                 "test_nonlinear": 22, "test_flutter": 18, "test_element": 14,
                 "test_studies": 12, "test_placement": 11, "test_modes": 7, "test_assembly": 6,
                 "test_outcome": 5, "test_interop": 2, "test_resume": 2}
-SLOW_SECONDS = {"test_control": 1180, "test_design": 1008, "test_refine": 383,
+SLOW_SECONDS = {"test_control": 1011, "test_design": 1008, "test_refine": 383,
                 "test_studies": 273, "layout_optimisation.py": 181, "test_reproduce": 178,
                 "test_resume": 135, "test_sharding": 107, "test_simulate": 72, "test_cli": 57,
                 "test_nonlinear": 51, "test_sensitivity": 50, "test_rom": 42, "yawed_flow.py": 37,

@@ -484,8 +484,7 @@ def test_suppression_margin_is_the_riccati_level_set_against_the_lco(controlled_
         jf.suppression_margin(rom, lam, 0.0, CA, v_max=0.0)
 
 
-@pytest.mark.slow
-def test_robust_lambda_max_is_stable(controlled_rom):
+def test_robust_lambda_max_is_stable(controlled_rom):  # in CI: the λ_max definition's check
     """The default λ_max (K = 8 switch-on states, the decay rule) of the 2-AEM isotropic
     controller (PZT5A) moves by < 2 % when the switch-on states are shifted by half their
     spacing and when λ_cr is perturbed by 1e-9 relative (measured: 2915.88, shifted 2910.62
