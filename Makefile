@@ -24,11 +24,11 @@ PYTEST := $(BIN)/python -m pytest -q -n $(shell nproc) --dist loadgroup --no-loa
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
-# CI's suite: every test not marked slow (about 10 minutes on 2 cores from a fresh clone).
+# CI's suite: every test not marked slow (about 5 minutes on 2 cores from a fresh clone).
 test: lint
 	$(PYTEST) -m "not slow and not tour"
 
-# The slow physics checks too (about 40 minutes on 2 cores): run before a change to the
+# The slow physics checks too (about 20 minutes on 2 cores): run before a change to the
 # closed loop, the λ_max test or the design lands.
 test-all: lint
 	$(PYTEST) -m "not tour"
