@@ -13,6 +13,7 @@ import pytest
 import jaxflutter as jf
 from jaxflutter import design, io, refine, studies
 from jaxflutter.cases import load_case
+from jaxflutter.flutter import REFINE_RTOL
 from jaxflutter.laminate import Laminate, Ply
 from jaxflutter.piezo import patch_layout
 
@@ -100,6 +101,36 @@ def test_placement_study_is_symmetric_where_the_case_is():
         studies.placement_study(case, "pzt5a", 0.0)
     with pytest.raises(ValueError, match="actuator"):
         studies.placement_study(case, "quartz", 12 / 36)
+
+
+def test_patch_effect_splits_lambda_cr_into_mass_and_stiffness():
+    """`patch_effect_study` against exact results on a 6 × 6 plate covered whole with layers of
+    the host's own aluminium, at C_a = 0 (λ_cr is then the undamped coalescence, which a
+    uniform mass leaves unchanged): mass only gives the bare λ_cr; stiffness only and both
+    give the thicker plate's, ((h + 2 h_p)/h)³ times the bare (λ is scaled by the bare D).
+    `both` is the patched panel's own λ_cr; a partial layout moves λ_cr by its mass."""
+    case = load_case("isotropic-ss").replace(mesh=(6, 6), ca=0.0)
+    h = float(case.panel.laminate.thickness)
+    aluminium = jf.Isotropic("aluminium_layer", E=10.5e6, nu=0.31, rho=2.588e-4)
+    layer = jf.Piezoelectric(aluminium, d1=-7.51e-9, d2=-7.51e-9, v_max=820.0, thickness=0.009)
+    actuators = [[(i, j) for i in range(6) for j in range(6) if (i, j) != (5, 5)]]
+    whole = studies.patch_effect_study(case, patch_layout((6, 6), layer, actuators, [[(5, 5)]]))
+    assert whole.area_fraction == 1.0
+    rtol = 4 * REFINE_RTOL  # the boundaries' own refinement tolerance
+    np.testing.assert_allclose(whole.mass, whole.bare, rtol=rtol)
+    thicker = ((h + 2 * 0.009) / h) ** 3
+    np.testing.assert_allclose(whole.stiffness, thicker * whole.bare, rtol=rtol)
+    np.testing.assert_allclose(whole.both, thicker * whole.bare, rtol=rtol)
+
+    damped = load_case("isotropic-ss").replace(mesh=(6, 6))
+    layout = patch_layout((6, 6), jf.pzt5a(), [[(0, 2), (0, 3)], [(4, 2), (4, 3)]], [[(2, 2)]])
+    effect = studies.patch_effect_study(damped, layout)
+    np.testing.assert_allclose(effect.both, studies.patched_reduced_model(damped, layout)
+                               .lambda_cr(damped), rtol=1e-10)
+    np.testing.assert_allclose(effect.bare, jf.flutter_boundary(
+        jf.assemble(damped.panel), 0.0, float(damped.ca)).lambda_cr, rtol=1e-10)
+    assert abs(effect.mass / effect.bare - 1) > 1e-3
+    assert effect.to_dict()["both"] == effect.both
 
 
 def test_richardson_estimate_recovers_the_limit():

@@ -6,7 +6,8 @@ and writes files only where a checkpoint path is given.
   `convergence_study` the same on a sequence of meshes with Richardson estimates.
 - `lco_study`: one limit-cycle run of a case's reduced model.
 - `placement_study`: NFCG/NKFEG maps and the layout they select.
-- `patched_reduced_model`: a case with a layout on — FE model and reduced model.
+- `patched_reduced_model`: a case with a layout on — FE model and reduced model;
+  `patch_effect_study` splits the patches' effect on λ_cr into their mass and stiffness.
 - `control_study`: one LQR + EKF suppression run at one λ.
 - `lambda_max_study`: the maximum flutter-free dynamic pressure with control;
   `robust_lambda_max_study` judges it at K switch-on states per λ on sweeps;
@@ -56,6 +57,8 @@ from ._pass_rate import pass_rate_design_space as pass_rate_design_space
 from ._pass_rate import pass_rate_gains as pass_rate_gains
 from ._patched import ACTUATORS as ACTUATORS
 from ._patched import PatchedModel as PatchedModel
+from ._patched import PatchEffect as PatchEffect
+from ._patched import patch_effect_study as patch_effect_study
 from ._patched import patched_reduced_model as patched_reduced_model
 from ._placement import PlacementStudy as PlacementStudy
 from ._placement import placement_study as placement_study

@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
-import equinox as eqx
+import dataclasses
 
-from ..assembly import FEModel
+import equinox as eqx
+import jax.numpy as jnp
+
+from ..assembly import FEModel, assemble
 from ..cases import Case, case_layout
 from ..flutter import flutter_boundary
 from ..piezo import (
     PatchLayout,
     actuator_coupling,
     assemble_with_patches,
+    patched_element_properties,
     sensor_coupling,
 )
 from ..rom import ReducedModel, modal_basis, reduced_model
@@ -63,3 +67,42 @@ def patched_reduced_model(case: Case, layout: PatchLayout | None = None,
                          f"{case.panel.mesh}")
     model = assemble_with_patches(case.panel, layout)
     return PatchedModel(layout, model, _patched_rom(model, layout, case.basis, float(case.yaw)))
+
+
+@dataclasses.dataclass(frozen=True)
+class PatchEffect:
+    """How a layout's patches move λ_cr of a case (FE, `flutter_boundary` at the case's yaw and
+    C_a): `bare`; with only the patches' `mass` (the host's stiffness kept on every element);
+    with only their `stiffness` (the host's mass kept); with `both` (the patched panel, as
+    `PatchedModel.lambda_cr`). Each a λ_cr, nondimensional with the bare panel's D; embedded
+    layers replace host material, so their mass and stiffness are net of the host's."""
+
+    case: str
+    bare: float
+    mass: float
+    stiffness: float
+    both: float
+    area_fraction: float
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def patch_effect_study(case: Case, layout: PatchLayout | None = None,
+                       actuator: str = "pzt5a") -> PatchEffect:
+    """λ_cr of `case` bare, with `layout`'s patch mass only, stiffness only, and both (default
+    layout: `patched_reduced_model`'s): which of the two sets the patched panel's λ_cr."""
+    if layout is None:
+        layout = case_layout(case, check_actuator(actuator))
+    abd, mass = patched_element_properties(case.panel, layout)
+    laminate = case.panel.laminate
+    host_abd = jnp.broadcast_to(laminate.abd_matrix()[None], abd.shape)
+    host_mass = jnp.broadcast_to(laminate.mass_per_area, mass.shape)
+
+    def lambda_cr(element_abd, element_mass):
+        model = assemble(case.panel, element_abd=element_abd, element_mass_per_area=element_mass)
+        return float(flutter_boundary(model, float(case.yaw), float(case.ca)).lambda_cr)
+
+    return PatchEffect(case.name, lambda_cr(host_abd, host_mass), lambda_cr(host_abd, mass),
+                       lambda_cr(abd, host_mass), lambda_cr(abd, mass),
+                       float(layout.area_fraction))
