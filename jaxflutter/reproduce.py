@@ -30,7 +30,7 @@ from tqdm import tqdm
 
 from ._checkpoint import load_result, save_result
 from .assembly import assemble
-from .cases import CASES, is_multi_yaw_basis, load_case, multi_yaw_basis
+from .cases import CASES, case_layout, is_multi_yaw_basis, load_case, multi_yaw_basis
 from .control import (
     BRACKET_START,
     ROBUST_PHASES,
@@ -59,6 +59,7 @@ from .studies import (
     control_study,
     flutter_study,
     lambda_max_study,
+    patch_effect_study,
     patched_reduced_model,
     placement_study,
     robust_lambda_max_study,
@@ -416,7 +417,10 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
     one switch-on phase, checked by a sweep), robust (`robust_lambda_max_study`: sweeps with
     `SWEEP_PHASES` switch-on states per λ) on the design model and on the truth plant
     `TRUTH_PLANT`, and with one gain fixed at the paper-procedure λ_max; the suppression
-    history there; the spillover of the controller onto truth plants (`spillover_study`).
+    history there; the spillover of the controller onto truth plants (`spillover_study`);
+    the experiments behind the differences from the paper: λ_cr split into the patches' mass
+    and stiffness (`patch_effect_study`) for this layout and the case's default one, and the
+    paper's procedure on the default layout and at `PAPER_WEIGHT_VARIANTS`.
     `yaw`, `basis` override the case's. The result is written to `<tag>.json` and reused by a
     rerun with the same inputs; each stage's is written as it ends (`<tag>_<stage>.json`, with
     its wall time, `result["wall_s"]`), so an interrupted `--all` run loses at most the stage
@@ -440,7 +444,8 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
                          "fractions": list(SPILLOVER_FRACTIONS)}}
     saved = out / f"{tag}.json"
     cached = load_result(saved, key)
-    if cached is not None:
+    # A row cached before a stage was added resumes at that stage (the others are cached).
+    if cached is not None and set(CONTROL_STAGES) <= set(cached.get("wall_s", {})):
         return cached
     wall = {}
 
@@ -520,17 +525,44 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
                                         "v_peak_demanded", "status")}
 
     history = stage("history", suppression_history)
+
+    # The experiments behind the differences from the paper (`_differences_lines`).
+    default = case_layout(case, actuator)
+    patch_effect = stage("patch_effect", lambda: {
+        "placed": patch_effect_study(case, layout).to_dict(),
+        "default": patch_effect_study(case, default).to_dict()})
+
+    def paper_procedure(patched_model, weights):
+        try:
+            return lambda_max_study(case, patched=patched_model, weights=weights).to_dict()
+        except ValueError as err:  # not suppressed at the bracket's start
+            return {"error": str(err), "weights": dataclasses.asdict(weights)}
+
+    default_layout = stage("default_layout", lambda: paper_procedure(
+        patched_reduced_model(case, default), ControlWeights()))
+    paper_weights = stage("paper_weights", lambda: [
+        paper_procedure(patched, weights) for weights in PAPER_WEIGHT_VARIANTS])
     result = {"placement": placement, "lambda_cr_bare": bare, "redesigned": redesigned,
               "robust": judged["design"], "truth": judged["truth"],
               "truth_weights": judged["truth_weights"], "fixed": fixed,
-              "spillover": spillover, "history": history, "wall_s": wall}
+              "spillover": spillover, "history": history, "patch_effect": patch_effect,
+              "default_layout": default_layout, "paper_weights": paper_weights,
+              "wall_s": wall}
     save_result(saved, key, result)
     return result
 
 
 #: The stages of a control row (`_control_case`), in the order they run.
 CONTROL_STAGES = ("placement", "lambda_cr_bare", "redesigned", "robust_design", "robust_truth",
-                  "robust_truth_weights", "fixed", "spillover", "history")
+                  "robust_truth_weights", "fixed", "spillover", "history", "patch_effect",
+                  "default_layout", "paper_weights")
+#: The weights of the paper's procedure besides the default (c_R = 1e-4): eq. 38–39 write
+#: Q, R and Q_e with one constant c whose value the paper does not give. c_R over five decades
+#: at c_Q = 1, c_e = 1e3, and the one-constant form at c = 1 (c_Q = c_R = c_e = 1; c_R = 1
+#: above is that form at c = 1e3, the LQR depending on c_R / c_Q alone).
+PAPER_WEIGHT_VARIANTS = (ControlWeights(c_r=1e-5), ControlWeights(c_r=1e-3),
+                         ControlWeights(c_r=1e-2), ControlWeights(c_r=0.1),
+                         ControlWeights(c_r=1.0), ControlWeights(c_r=1.0, c_e=1.0))
 
 
 def _stage_times(rows, data) -> list[str]:
@@ -549,6 +581,128 @@ def _stage_times(rows, data) -> list[str]:
         lines.append(f"| {name} | {actuator} | {d['redesigned']['inputs']['yaw']:g} | "
                      f"{d['redesigned']['inputs']['basis']} | " + " | ".join(cells)
                      + f" | {_fmt(total, '.1f')} |")
+    return lines
+
+
+def _outcome_counts(outcomes) -> str:
+    """"a × 3, b × 5" of a list of outcome names, in order of first appearance."""
+    names = list(dict.fromkeys(outcomes))
+    return ", ".join(f"{n} × {list(outcomes).count(n)}" for n in names)
+
+
+def _differences_lines(rows, data) -> list[str]:
+    """The summary's account of each difference from the paper (`PAPER_CONTROL`) with the
+    experiment behind it: each row's `patch_effect`, `default_layout` and `paper_weights`
+    stages, its robust λ_max records and its spillover."""
+    lines = ["", "### Differences from the paper, and the experiments behind them", "",
+             "The paper's yaw Λ is our −Λ (`composite-clamped-yaw`): its Λ = 60° figures are set "
+             "beside our −60° row only.", "", "#### λ_cr with the patches on", "",
+             "λ_cr of each row's panel (FE, its yaw and C_a) bare, with only the patches' mass "
+             "(the host's stiffness kept), only their stiffness (the host's mass kept) and both "
+             "(`jaxflutter.studies.patch_effect_study`), for the row's NFCG layout and for the "
+             "case's default layout (`jaxflutter.cases.default_layout`) of the same area; the "
+             "composite cases' patches embedded at the faces "
+             "(`jaxflutter.cases.COMPOSITE_EMBEDDED_DEPTH`).", "",
+             "| case | actuator | yaw | basis | layout | area | bare | mass only | "
+             "stiffness only | both | paper |", "|" + " --- |" * 11]
+    spans, mass_moves = {}, []
+    for name, actuator, yaw, basis, _ in rows:
+        d = data[_control_tag(name, actuator, yaw, basis)]
+        r = d["redesigned"]
+        yaw_, basis_ = r["inputs"]["yaw"], r["inputs"]["basis"]
+        paper = PAPER_CONTROL[(name, actuator)][1] if yaw_ <= 0 else None
+        for which, label in (("placed", "NFCG"), ("default", "default")):
+            e = d["patch_effect"][which]
+            mass_moves.append(e["mass"] / e["bare"] - 1)
+            spans.setdefault((name, actuator, yaw_), (paper, []))[1].append(e["both"])
+            lines.append(f"| {name} | {actuator} | {yaw_:g} | {basis_} | {label} | "
+                         f"{e['area_fraction']:.3f} | {e['bare']:.1f} | {e['mass']:.1f} | "
+                         f"{e['stiffness']:.1f} | {e['both']:.1f} | "
+                         f"{_fmt(paper, 'g') if paper else '—'} |")
+    inside = [f"{n}, {a}, Λ = {y:g}°: paper {p:g} in {min(v):.1f}…{max(v):.1f}"
+              for (n, a, y), (p, v) in spans.items() if p and min(v) <= p <= max(v)]
+    outside = [f"{n}, {a}, Λ = {y:g}°: paper {p:g}, ours {min(v):.1f}…{max(v):.1f}"
+               for (n, a, y), (p, v) in spans.items() if p and not min(v) <= p <= max(v)]
+    lines += ["", f"The patches' mass alone moves λ_cr by {100 * min(mass_moves):+.0f} % to "
+              f"{100 * max(mass_moves):+.0f} %, by where it sits: at equal area the patched "
+              "λ_cr is set by the layout, which the paper gives only as figures (its Figs. 4, 6, "
+              "8, 11). The paper's patched λ_cr within the span of our two layouts: "
+              + ("; ".join(inside) if inside else "none") + ". Outside it: "
+              + ("; ".join(outside) if outside else "none") + "."]
+
+    heads = [f"c_R = {w.c_r:g}" + (f", c_e = {w.c_e:g}" if w.c_e != ControlWeights().c_e
+                                    else "") for w in PAPER_WEIGHT_VARIANTS]
+    lines += ["", "#### λ_max/λ_cr on the design model, against the weights", "",
+              "The paper's procedure (one switch-on phase, bracketing and bisection, the design "
+              "model) with the controller weights the paper leaves free: eq. 38–39 write Q, R "
+              "and Q_e with one constant c and give no value. c_R at c_Q = 1, c_e = 1e3 "
+              f"(ours c_R = {ControlWeights().c_r:g}); c_R = 1 is the one-constant form at "
+              "c = 1e3, c_R = c_e = 1 at c = 1 (the LQR depends on c_R / c_Q alone). Then the "
+              "same procedure at c_R = 1e-4 on the case's default layout (its own λ_cr). "
+              "— : not suppressed at the bracket's start (1.1 λ_cr).", "",
+              "| case | actuator | yaw | basis | " + " | ".join(
+                  [heads[0], f"c_R = {ControlWeights().c_r:g} (ours)", *heads[1:]])
+              + " | default layout | paper |", "|" + " --- |" * (7 + len(heads))]
+    weights_spans = []
+    for name, actuator, yaw, basis, _ in rows:
+        d = data[_control_tag(name, actuator, yaw, basis)]
+        r = d["redesigned"]
+        yaw_, basis_ = r["inputs"]["yaw"], r["inputs"]["basis"]
+        by_weights = [d["paper_weights"][0], r, *d["paper_weights"][1:]]
+        ratios = [x.get("ratio") for x in by_weights]
+        cells = ["—" if x is None else f"{x:.2f}" for x in ratios]
+        default = d["default_layout"]
+        cells.append("—" if "error" in default else
+                     f"{default['ratio']:.2f} (λ_cr {default['lambda_cr']:.1f})")
+        paper = PAPER_CONTROL[(name, actuator)][3] if yaw_ <= 0 else None
+        found = [x for x in ratios if x is not None]
+        if paper and found:
+            weights_spans.append(f"{name}, {actuator}, Λ = {yaw_:g}°, {basis_}: "
+                                 f"{min(found):.2f}…{max(found):.2f} against {paper:g} ("
+                                 + ("inside" if min(found) <= paper <= max(found) else
+                                    "outside") + ")")
+        lines.append(f"| {name} | {actuator} | {yaw_:g} | {basis_} | " + " | ".join(cells)
+                     + f" | {_fmt(paper, 'g') if paper else '—'} |")
+    lines += ["", "Over the weights, the ratio on the design model spans: "
+              + "; ".join(weights_spans) + ". Where the paper's ratio lies inside, the "
+              "unstated constant alone can account for the difference; no value of it is the "
+              "paper's, so none is chosen to match."]
+
+    lines += ["", "#### The truth plant", "",
+              "The paper judges λ_max on the model the controller was designed on. The same "
+              f"controllers on the converged patched panel ({TRUTH_PLANT}; robust λ_max, "
+              f"{SWEEP_PHASES} switch-on states): the first failure's outcomes on the design "
+              "model, the growth rate (per unit τ) of the truth loop linearised about rest at "
+              f"{BRACKET_START:g} λ_cr with the filter's estimate and with the exact "
+              "state (the spillover table), and λ_max/λ_cr with the truth-plant weights.", "",
+              "| case | actuator | yaw | basis | design model | its first failure | "
+              f"truth plant, our weights | rest growth at {BRACKET_START:g} λ_cr "
+              "(estimate / exact state) | truth plant, truth-plant weights | paper |",
+              "|" + " --- |" * 10]
+    for name, actuator, yaw, basis, _ in rows:
+        d = data[_control_tag(name, actuator, yaw, basis)]
+        r, robust = d["redesigned"], d["robust"]
+        yaw_, basis_ = r["inputs"]["yaw"], r["inputs"]["basis"]
+
+        def ratio(x):
+            return "none found" if "error" in x else f"{x['ratio']:.2f}"
+
+        first = ("—" if "error" in robust else _outcome_counts(next(
+            p["outcomes"] for p in robust["points"] if p["lam"] == robust["lambda_fail"])))
+        spill = d["spillover"]
+        k = list(SPILLOVER_FRACTIONS).index(BRACKET_START)
+        growth = spill["rest_growth"].get(TRUTH_PLANT, [np.nan] * (k + 1))[k]
+        exact = spill.get("state_feedback_growth", {}).get(TRUTH_PLANT, [np.nan] * (k + 1))[k]
+        paper = PAPER_CONTROL[(name, actuator)][3] if yaw_ <= 0 else None
+        lines.append(f"| {name} | {actuator} | {yaw_:g} | {basis_} | {ratio(robust)} | {first} "
+                     f"| {ratio(d['truth'])} | {growth:+.3g} / {exact:+.3g} | "
+                     f"{ratio(d['truth_weights'])} | {_fmt(paper, 'g') if paper else '—'} |")
+    lines += ["", "A positive rest growth with the estimate and a negative one with the exact "
+              "state: the filter, built on the truncated model, drives the modes it lacks "
+              "(spillover); positive with both: the truncated model's gain itself fails. "
+              "`open_loop_diverged` at the first failure: the design model's own open loop "
+              "diverges there instead of settling to an LCO, so the design-model λ_max is a "
+              "bound set by the model, not by the controller."]
     return lines
 
 
@@ -771,6 +925,7 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
                                      f"V (demanded {_fmt(r['v_peak_demanded'], '.0f')} V); loop "
                                      "linearised about rest: max Re s "
                                      f"{_fmt(r['linear_max_real'], '.3g')}.")
+    lines += _differences_lines(rows, data)
     return data, lines
 
 

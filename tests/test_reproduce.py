@@ -97,14 +97,25 @@ def test_control_table_lists_spillover_from_stubbed_cases(tmp_path, monkeypatch)
                                "lambda_cr": 500.0, "lambda_max": 1500.0, "ratio": 3.0,
                                "consistent": True, "lambda_max_conservative": None},
                 "lambda_cr_bare": 450.0,
-                "robust": {"lambda_max": 1400.0, "ratio": 2.8}, "fixed": {"error": "fails at 1.1"},
+                "robust": {"lambda_max": 1400.0, "ratio": 2.8, "lambda_fail": 1450.0,
+                           "points": [{"lam": 1400.0, "outcomes": ["suppressed"] * 8},
+                                      {"lam": 1450.0, "outcomes": ["open_loop_diverged"] * 6
+                                       + ["not_suppressed"] * 2}]},
+                "fixed": {"error": "fails at 1.1"},
                 "truth": {"error": "not suppressed at every switch-on state", "plant": "aem:12"},
                 "truth_weights": {"lambda_max": 700.0, "ratio": 1.4},
                 "spillover": {"basis": design, "rest_growth": growth,
                               "rest_frequency": {k: [335.0] * len(fractions) for k in growth},
                               "design_band": [97.0] * len(fractions),
                               "state_feedback_growth": {k: [-2.0] * len(fractions)
-                                                        for k in growth}}}
+                                                        for k in growth}},
+                "patch_effect": {"placed": {"bare": 450.0, "mass": 430.0, "stiffness": 520.0,
+                                            "both": 500.0, "area_fraction": area},
+                                 "default": {"bare": 450.0, "mass": 495.0, "stiffness": 600.0,
+                                             "both": 620.0, "area_fraction": area}},
+                "default_layout": {"ratio": 2.5, "lambda_cr": 620.0},
+                "paper_weights": [{"error": "not suppressed even at 1.1 x lambda_cr"}]
+                + [{"ratio": 3.0 + k} for k in range(len(reproduce.PAPER_WEIGHT_VARIANTS) - 1)]}
 
     monkeypatch.setattr(reproduce, "_control_case", fake)
     data, lines = reproduce._control_study(tmp_path, False)
@@ -118,7 +129,8 @@ def test_control_table_lists_spillover_from_stubbed_cases(tmp_path, monkeypatch)
     failed = [line for line in lines if line.startswith("- ") and "plant aem:12:" in line]
     assert len(failed) == len(cases) and all("not suppressed" in f for f in failed)
     start = lines.index("### Spillover: the same controllers on truth plants")
-    rows = [line for line in lines[start:] if line.startswith("| ") and "---" not in line][1:]
+    end = lines.index("### Differences from the paper, and the experiments behind them")
+    rows = [line for line in lines[start:end] if line.startswith("| ") and "---" not in line][1:]
     assert len(rows) == len(cases) * (1 + 2 * len(reproduce.SPILLOVER_PLANTS))
     assert sum(r.endswith(", exact state | " + " | ".join(["-2"] * len(fractions)) + " |")
                for r in rows) == len(cases) * len(reproduce.SPILLOVER_PLANTS)
@@ -134,6 +146,22 @@ def test_control_table_lists_spillover_from_stubbed_cases(tmp_path, monkeypatch)
         t.count("|") == len(reproduce.CONTROL_STAGES) + 6 for t in times)
     assert all(t.endswith(" | ".join(["—"] * (len(reproduce.CONTROL_STAGES) + 1)) + " |")
                for t in times[2:])
+    # The differences from the paper: λ_cr split per layout, λ_max against the weights, and the
+    # truth plant, each a row per case; the paper's figures placed against our spans.
+    differences = lines[end:]
+    split = [line for line in differences if "| 450.0 | 430.0 | 520.0 | 500.0 | 612 |" in line
+             or "| 450.0 | 495.0 | 600.0 | 620.0 | 612 |" in line]
+    assert len(split) == 2 * len(cases)
+    assert any("mass alone moves λ_cr by -4 % to +10 %" in line
+               and "isotropic-ss, pzt5a, Λ = 0°: paper 612 in 500.0…620.0" in line
+               for line in differences)
+    by_weights = [line for line in differences if line.startswith("| isotropic-ss")
+                  and "| — | 3.00 | 3.00 | 4.00 |" in line and "2.50 (λ_cr 620.0) | 2.54 |" in line]
+    assert len(by_weights) == len(cases)
+    assert any("3.00…7.00 against 2.54 (outside)" in line for line in differences)
+    truth = [line for line in differences if "| 2.80 | open_loop_diverged × 6, not_suppressed × 2 "
+             "| none found | +25 / -2 | 1.40 | 2.54 |" in line]
+    assert len(truth) == len(cases)
 
 
 def test_fig13_lines_from_stubbed_runs(tmp_path, monkeypatch):
@@ -227,7 +255,12 @@ def test_a_control_row_resumes_at_its_first_unfinished_stage(tmp_path, monkeypat
         assert layout_to_dict(given) == layout_to_dict(layout)
         return SimpleNamespace(lambda_cr=lambda case: 500.0)
 
-    def fixed_or_redesigned(case, *, patched, lambda_cr, check_points=0, design_lam=None):
+    def fixed_or_redesigned(case, *, patched, lambda_cr=None, check_points=0, design_lam=None,
+                            weights=reproduce.ControlWeights()):
+        if lambda_cr is None:  # the paper's procedure on the default layout or other weights
+            if weights.c_r == 1e-5:
+                raise ValueError("not suppressed even at 1.1 x lambda_cr")
+            return study({"lambda_max": 1000.0 / weights.c_r ** 0.1, "ratio": 2.0})
         assert lambda_cr == 500.0 and design_lam in (None, 1500.0)
         return study({"lambda_max": 1500.0 if design_lam is None else 1200.0})
 
@@ -246,7 +279,9 @@ def test_a_control_row_resumes_at_its_first_unfinished_stage(tmp_path, monkeypat
             (reproduce, "lambda_max_study", fixed_or_redesigned),
             (reproduce, "robust_lambda_max_study", robust),
             (reproduce, "spillover_study", study({"basis": "aem:2"})),
-            (reproduce, "control_study", run), (plotting, "plot_placement", None),
+            (reproduce, "control_study", run),
+            (reproduce, "patch_effect_study", study({"bare": 450.0, "both": 500.0})),
+            (plotting, "plot_placement", None),
             (plotting, "plot_pass_rate", None), (plotting, "plot_control", None)):
         monkeypatch.setattr(module, name, stub(name, value))
 
@@ -258,8 +293,10 @@ def test_a_control_row_resumes_at_its_first_unfinished_stage(tmp_path, monkeypat
     assert calls.count("robust_lambda_max_study") == 3 and calls[-1] == "spillover_study"
     del calls[:]
     result = row()
+    n_weights = len(reproduce.PAPER_WEIGHT_VARIANTS)
     assert calls == ["patched_reduced_model", "spillover_study", "control_study",
-                     "plot_control"]
+                     "plot_control", "patch_effect_study", "patch_effect_study",
+                     "patched_reduced_model", "lambda_max_study"] + ["lambda_max_study"] * n_weights
     assert result["redesigned"]["lambda_max"] == 1500.0
     assert result["fixed"]["lambda_max"] == 1200.0
     assert result["robust"]["lambda_max"] == 1400.0 and "error" in result["truth"]
@@ -267,8 +304,21 @@ def test_a_control_row_resumes_at_its_first_unfinished_stage(tmp_path, monkeypat
     assert result["history"]["status"] == "suppressed"
     assert list(result["wall_s"]) == list(reproduce.CONTROL_STAGES)
     assert all(t >= 0 for t in result["wall_s"].values())
+    assert result["patch_effect"]["default"]["both"] == 500.0
+    assert "error" in result["paper_weights"][0] and result["paper_weights"][1]["ratio"] == 2.0
     del calls[:]
     assert json.dumps(row()) == json.dumps(result) and calls == []
+
+    # A row cached before its last stage was added: only that stage runs.
+    saved = tmp_path / "isotropic-ss_pzt5a.json"
+    older = json.loads(saved.read_text())
+    del older["result"]["paper_weights"], older["result"]["wall_s"]["paper_weights"]
+    reproduce.save_result(saved, older["key"], older["result"])
+    (tmp_path / "isotropic-ss_pzt5a_paper_weights.json").unlink()
+    resumed = reproduce._control_case(tmp_path, "isotropic-ss", "pzt5a", 0.153)
+    assert list(resumed.pop("wall_s")) == list(result["wall_s"])
+    assert resumed == {k: v for k, v in result.items() if k != "wall_s"}
+    assert calls == ["patched_reduced_model"] + ["lambda_max_study"] * n_weights
 
 
 def test_control_rows_are_shared_with_another_process_by_locks(tmp_path, monkeypatch):
