@@ -594,6 +594,8 @@ def _differences_lines(rows, data) -> list[str]:
     """The summary's account of each difference from the paper (`PAPER_CONTROL`) with the
     experiment behind it: each row's `patch_effect`, `default_layout` and `paper_weights`
     stages, its robust λ_max records and its spillover."""
+    if not rows:
+        return []
     lines = ["", "### Differences from the paper, and the experiments behind them", "",
              "The paper's yaw Λ is our −Λ (`composite-clamped-yaw`): its Λ = 60° figures are set "
              "beside our −60° row only.", "", "#### λ_cr with the patches on", "",
