@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from ._checks import file_integer, file_number
+from ._checks import check_positive_integer, file_integer, file_number
 from .assembly import FEModel, Panel, assemble
 from .laminate import transformed_reduced_stiffness
 from .materials import Piezoelectric
@@ -115,6 +115,23 @@ def patch_layout(mesh: tuple[int, int], material: Piezoelectric,
     return PatchLayout(material, jnp.asarray(fibre_angle, dtype=float), density,
                        jnp.asarray(act), jnp.asarray(sen), (nx, ny), len(actuators),
                        len(sensors), embedded_depth)
+
+
+def shuffled_layouts(layout: PatchLayout, count: int, seed: int = 0) -> list[PatchLayout]:
+    """`count` layouts with `layout`'s patches moved to random elements: each a random
+    permutation of the mesh's elements applied to the density and both channel maps, so the
+    material, fibre angle, mounting, area, channels, their element counts and the
+    self-sensing pairs are kept (NumPy generator of `seed`)."""
+    check_positive_integer("count", count)
+    rng = np.random.default_rng(seed)
+    nelem = layout.density.shape[0]
+    shuffled = []
+    for _ in range(count):
+        p = rng.permutation(nelem)
+        shuffled.append(eqx.tree_at(
+            lambda x: (x.density, x.actuator_channel, x.sensor_channel), layout,
+            (layout.density[p], layout.actuator_channel[p], layout.sensor_channel[p])))
+    return shuffled
 
 
 def _inner_face(material: Piezoelectric, h, embedded_depth):

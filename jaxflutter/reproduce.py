@@ -34,16 +34,18 @@ from .cases import CASES, case_layout, is_multi_yaw_basis, load_case, multi_yaw_
 from .control import (
     BRACKET_START,
     ROBUST_PHASES,
+    SETTLE_PERIODS,
     SWEEP_GROWTH,
     SWEEP_PHASES,
     SWEEP_POINTS,
     TRUTH_PLANT_WEIGHTS,
+    WINDOW_PERIODS,
     ControlWeights,
 )
 from .flutter import flutter_boundary
 from .io import atomic_write_text, read_layout, write_layout
 from .outcome import Outcome, outcome_name
-from .piezo import layout_from_dict
+from .piezo import assemble_with_patches, layout_from_dict, shuffled_layouts
 from .rom import (
     aeroelastic_modes,
     critical_pressure,
@@ -419,8 +421,9 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
     `TRUTH_PLANT`, and with one gain fixed at the paper-procedure λ_max; the suppression
     history there; the spillover of the controller onto truth plants (`spillover_study`);
     the experiments behind the differences from the paper: λ_cr split into the patches' mass
-    and stiffness (`patch_effect_study`) for this layout and the case's default one, and the
-    paper's procedure on the default layout and at `PAPER_WEIGHT_VARIANTS`.
+    and stiffness (`patch_effect_study`) for this layout and the case's default one, λ_cr of
+    `SHUFFLED_LAYOUTS` random placements of its patches, and the paper's procedure on the
+    default layout, at `PAPER_WEIGHT_VARIANTS` and judged after `PAPER_SETTLE_PERIODS`.
     `yaw`, `basis` override the case's. The result is written to `<tag>.json` and reused by a
     rerun with the same inputs; each stage's is written as it ends (`<tag>_<stage>.json`, with
     its wall time, `result["wall_s"]`), so an interrupted `--all` run loses at most the stage
@@ -532,21 +535,39 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
         "placed": patch_effect_study(case, layout).to_dict(),
         "default": patch_effect_study(case, default).to_dict()})
 
-    def paper_procedure(patched_model, weights):
+    def paper_procedure(patched_model, weights=ControlWeights(), settle=SETTLE_PERIODS):
         try:
-            return lambda_max_study(case, patched=patched_model, weights=weights).to_dict()
+            return lambda_max_study(case, patched=patched_model, weights=weights,
+                                    settle_periods=settle).to_dict()
         except ValueError as err:  # not suppressed at the bracket's start
-            return {"error": str(err), "weights": dataclasses.asdict(weights)}
+            return {"error": str(err), "weights": dataclasses.asdict(weights),
+                    "settle_periods": settle}
 
     default_layout = stage("default_layout", lambda: paper_procedure(
-        patched_reduced_model(case, default), ControlWeights()))
+        patched_reduced_model(case, default)))
     paper_weights = stage("paper_weights", lambda: [
         paper_procedure(patched, weights) for weights in PAPER_WEIGHT_VARIANTS])
+    paper_horizons = stage("paper_horizons", lambda: [
+        paper_procedure(patched, settle=settle) for settle in PAPER_SETTLE_PERIODS])
+
+    def shuffled():
+        found = {"lambda_cr": [], "errors": []}
+        for moved in shuffled_layouts(layout, SHUFFLED_LAYOUTS):
+            try:
+                found["lambda_cr"].append(float(flutter_boundary(
+                    assemble_with_patches(case.panel, moved), float(case.yaw),
+                    float(case.ca)).lambda_cr))
+            except RuntimeError as err:  # no boundary found (or confirmed) for this layout
+                found["errors"].append(str(err))
+        return found
+
+    shuffled_lambda_cr = stage("shuffled_layouts", shuffled)
     result = {"placement": placement, "lambda_cr_bare": bare, "redesigned": redesigned,
               "robust": judged["design"], "truth": judged["truth"],
               "truth_weights": judged["truth_weights"], "fixed": fixed,
               "spillover": spillover, "history": history, "patch_effect": patch_effect,
               "default_layout": default_layout, "paper_weights": paper_weights,
+              "paper_horizons": paper_horizons, "shuffled_lambda_cr": shuffled_lambda_cr,
               "wall_s": wall}
     save_result(saved, key, result)
     return result
@@ -555,7 +576,7 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
 #: The stages of a control row (`_control_case`), in the order they run.
 CONTROL_STAGES = ("placement", "lambda_cr_bare", "redesigned", "robust_design", "robust_truth",
                   "robust_truth_weights", "fixed", "spillover", "history", "patch_effect",
-                  "default_layout", "paper_weights")
+                  "default_layout", "paper_weights", "paper_horizons", "shuffled_layouts")
 #: The weights of the paper's procedure besides the default (c_R = 1e-4): eq. 38–39 write
 #: Q, R and Q_e with one constant c whose value the paper does not give. c_R over five decades
 #: at c_Q = 1, c_e = 1e3, and the one-constant form at c = 1 (c_Q = c_R = c_e = 1; c_R = 1
@@ -563,6 +584,13 @@ CONTROL_STAGES = ("placement", "lambda_cr_bare", "redesigned", "robust_design", 
 PAPER_WEIGHT_VARIANTS = (ControlWeights(c_r=1e-5), ControlWeights(c_r=1e-3),
                          ControlWeights(c_r=1e-2), ControlWeights(c_r=0.1),
                          ControlWeights(c_r=1.0), ControlWeights(c_r=1.0, c_e=1.0))
+#: The paper's procedure judged sooner after switch-on: LCO periods before the judged window
+#: (ours `SETTLE_PERIODS`). The paper says only that the LCO "is then completely suppressed
+#: after several input cycles" (its Fig. 5).
+PAPER_SETTLE_PERIODS = (4.0, 10.0)
+#: Random placements of each row's patches (`shuffled_layouts`, seed 0) whose patched λ_cr
+#: show how far the layout alone moves it.
+SHUFFLED_LAYOUTS = 24
 
 
 def _stage_times(rows, data) -> list[str]:
@@ -590,10 +618,21 @@ def _outcome_counts(outcomes) -> str:
     return ", ".join(f"{n} × {list(outcomes).count(n)}" for n in names)
 
 
+def _span(label: str, values, paper) -> str | None:
+    """"label: min…max against paper (inside/outside)" of the finite `values`; None without
+    a paper figure or values."""
+    values = [v for v in values if v is not None]
+    if paper is None or not values:
+        return None
+    where = "inside" if min(values) <= paper <= max(values) else "outside"
+    return f"{label}: {min(values):.2f}…{max(values):.2f} against {paper:g} ({where})"
+
+
 def _differences_lines(rows, data) -> list[str]:
     """The summary's account of each difference from the paper (`PAPER_CONTROL`) with the
-    experiment behind it: each row's `patch_effect`, `default_layout` and `paper_weights`
-    stages, its robust λ_max records and its spillover."""
+    experiment behind it: each row's `patch_effect`, `shuffled_layouts`, `default_layout`,
+    `paper_weights` and `paper_horizons` stages, its robust λ_max records and its
+    spillover."""
     if not rows:
         return []
     lines = ["", "### Differences from the paper, and the experiments behind them", "",
@@ -602,9 +641,11 @@ def _differences_lines(rows, data) -> list[str]:
              "λ_cr of each row's panel (FE, its yaw and C_a) bare, with only the patches' mass "
              "(the host's stiffness kept), only their stiffness (the host's mass kept) and both "
              "(`jaxflutter.studies.patch_effect_study`), for the row's NFCG layout and for the "
-             "case's default layout (`jaxflutter.cases.default_layout`) of the same area; the "
-             "composite cases' patches embedded at the faces "
-             "(`jaxflutter.cases.COMPOSITE_EMBEDDED_DEPTH`).", "",
+             "case's default layout (`jaxflutter.cases.default_layout`) of the same area; and "
+             f"λ_cr of {SHUFFLED_LAYOUTS} random placements of the NFCG layout's patches "
+             "(`jaxflutter.shuffled_layouts`, seed 0: the same patches, channels and sensors on "
+             "other elements; min…max, median). The composite cases' patches are embedded at "
+             "the faces (`jaxflutter.cases.COMPOSITE_EMBEDDED_DEPTH`).", "",
              "| case | actuator | yaw | basis | layout | area | bare | mass only | "
              "stiffness only | both | paper |", "|" + " --- |" * 11]
     spans, mass_moves = {}, []
@@ -613,62 +654,76 @@ def _differences_lines(rows, data) -> list[str]:
         r = d["redesigned"]
         yaw_, basis_ = r["inputs"]["yaw"], r["inputs"]["basis"]
         paper = PAPER_CONTROL[(name, actuator)][1] if yaw_ <= 0 else None
+        paper_cell = _fmt(paper, "g") if paper else "—"
+        both = spans.setdefault((name, actuator, yaw_), (paper, []))[1]
         for which, label in (("placed", "NFCG"), ("default", "default")):
             e = d["patch_effect"][which]
             mass_moves.append(e["mass"] / e["bare"] - 1)
-            spans.setdefault((name, actuator, yaw_), (paper, []))[1].append(e["both"])
+            both.append(e["both"])
             lines.append(f"| {name} | {actuator} | {yaw_:g} | {basis_} | {label} | "
                          f"{e['area_fraction']:.3f} | {e['bare']:.1f} | {e['mass']:.1f} | "
-                         f"{e['stiffness']:.1f} | {e['both']:.1f} | "
-                         f"{_fmt(paper, 'g') if paper else '—'} |")
-    inside = [f"{n}, {a}, Λ = {y:g}°: paper {p:g} in {min(v):.1f}…{max(v):.1f}"
-              for (n, a, y), (p, v) in spans.items() if p and min(v) <= p <= max(v)]
-    outside = [f"{n}, {a}, Λ = {y:g}°: paper {p:g}, ours {min(v):.1f}…{max(v):.1f}"
-               for (n, a, y), (p, v) in spans.items() if p and not min(v) <= p <= max(v)]
+                         f"{e['stiffness']:.1f} | {e['both']:.1f} | {paper_cell} |")
+        moved = d["shuffled_lambda_cr"]
+        both += moved["lambda_cr"]
+        failed = f", {len(moved['errors'])} without a boundary" if moved["errors"] else ""
+        lines.append(f"| {name} | {actuator} | {yaw_:g} | {basis_} | NFCG's patches placed at "
+                     f"random ×{len(moved['lambda_cr'])}{failed} | "
+                     f"{d['patch_effect']['placed']['area_fraction']:.3f} | "
+                     f"{d['patch_effect']['placed']['bare']:.1f} | | | "
+                     f"{min(moved['lambda_cr']):.1f}…{max(moved['lambda_cr']):.1f} (median "
+                     f"{np.median(moved['lambda_cr']):.1f}) | {paper_cell} |")
+    verdicts = [_span(f"{n}, {a}, Λ = {y:g}°", v, p) for (n, a, y), (p, v) in spans.items()]
     lines += ["", f"The patches' mass alone moves λ_cr by {100 * min(mass_moves):+.0f} % to "
-              f"{100 * max(mass_moves):+.0f} %, by where it sits: at equal area the patched "
-              "λ_cr is set by the layout, which the paper gives only as figures (its Figs. 4, 6, "
-              "8, 11). The paper's patched λ_cr within the span of our two layouts: "
-              + ("; ".join(inside) if inside else "none") + ". Outside it: "
-              + ("; ".join(outside) if outside else "none") + "."]
+              f"{100 * max(mass_moves):+.0f} % on the two layouts, by where it sits: at equal "
+              "area the patched λ_cr is set by the layout, which the paper gives only as "
+              "figures (its Figs. 4, 6, 8, 11). Our patched λ_cr over all the layouts above "
+              "against the paper's: " + "; ".join(v for v in verdicts if v) + "."]
 
     heads = [f"c_R = {w.c_r:g}" + (f", c_e = {w.c_e:g}" if w.c_e != ControlWeights().c_e
                                     else "") for w in PAPER_WEIGHT_VARIANTS]
-    lines += ["", "#### λ_max/λ_cr on the design model, against the weights", "",
+    lines += ["", "#### λ_max/λ_cr on the design model: the weights, the judged horizon and "
+              "the layout", "",
               "The paper's procedure (one switch-on phase, bracketing and bisection, the design "
-              "model) with the controller weights the paper leaves free: eq. 38–39 write Q, R "
-              "and Q_e with one constant c and give no value. c_R at c_Q = 1, c_e = 1e3 "
+              "model) with what the paper leaves free. The weights: eq. 38–39 write Q, R and "
+              "Q_e with one constant c and give no value; c_R at c_Q = 1, c_e = 1e3 "
               f"(ours c_R = {ControlWeights().c_r:g}); c_R = 1 is the one-constant form at "
-              "c = 1e3, c_R = c_e = 1 at c = 1 (the LQR depends on c_R / c_Q alone). Then the "
-              "same procedure at c_R = 1e-4 on the case's default layout (its own λ_cr). "
-              "— : not suppressed at the bracket's start (1.1 λ_cr).", "",
+              "c = 1e3, c_R = c_e = 1 at c = 1 (the LQR depends on c_R / c_Q alone). The "
+              "horizon: the paper says only that the LCO is \"completely suppressed after "
+              f"several input cycles\"; ours judges the last {WINDOW_PERIODS:g} of "
+              f"{SETTLE_PERIODS + WINDOW_PERIODS:g} LCO periods after switch-on, the columns "
+              f"\"judged after k\" the {WINDOW_PERIODS:g} after k (our weights). The layout: "
+              "our weights and horizon on the case's default layout (its own λ_cr). — : not "
+              f"suppressed at the bracket's start ({BRACKET_START:g} λ_cr).", "",
               "| case | actuator | yaw | basis | " + " | ".join(
-                  [heads[0], f"c_R = {ControlWeights().c_r:g} (ours)", *heads[1:]])
-              + " | default layout | paper |", "|" + " --- |" * (7 + len(heads))]
-    weights_spans = []
+                  [heads[0], f"c_R = {ControlWeights().c_r:g} (ours)", *heads[1:]]
+                  + [f"judged after {k:g}" for k in PAPER_SETTLE_PERIODS])
+              + " | default layout | paper |",
+              "|" + " --- |" * (7 + len(heads) + len(PAPER_SETTLE_PERIODS))]
+    weights_spans, horizon_spans = [], []
     for name, actuator, yaw, basis, _ in rows:
         d = data[_control_tag(name, actuator, yaw, basis)]
         r = d["redesigned"]
         yaw_, basis_ = r["inputs"]["yaw"], r["inputs"]["basis"]
-        by_weights = [d["paper_weights"][0], r, *d["paper_weights"][1:]]
-        ratios = [x.get("ratio") for x in by_weights]
-        cells = ["—" if x is None else f"{x:.2f}" for x in ratios]
+        by_weights = [x.get("ratio") for x in [d["paper_weights"][0], r,
+                                                 *d["paper_weights"][1:]]]
+        by_horizon = [x.get("ratio") for x in d["paper_horizons"]]
         default = d["default_layout"]
+        cells = ["—" if x is None else f"{x:.2f}" for x in by_weights + by_horizon]
         cells.append("—" if "error" in default else
                      f"{default['ratio']:.2f} (λ_cr {default['lambda_cr']:.1f})")
         paper = PAPER_CONTROL[(name, actuator)][3] if yaw_ <= 0 else None
-        found = [x for x in ratios if x is not None]
-        if paper and found:
-            weights_spans.append(f"{name}, {actuator}, Λ = {yaw_:g}°, {basis_}: "
-                                 f"{min(found):.2f}…{max(found):.2f} against {paper:g} ("
-                                 + ("inside" if min(found) <= paper <= max(found) else
-                                    "outside") + ")")
+        label = f"{name}, {actuator}, Λ = {yaw_:g}°, {basis_}"
+        weights_spans.append(_span(label, by_weights, paper))
+        horizon_spans.append(_span(label, [*by_horizon, r["ratio"]], paper))
         lines.append(f"| {name} | {actuator} | {yaw_:g} | {basis_} | " + " | ".join(cells)
                      + f" | {_fmt(paper, 'g') if paper else '—'} |")
     lines += ["", "Over the weights, the ratio on the design model spans: "
-              + "; ".join(weights_spans) + ". Where the paper's ratio lies inside, the "
-              "unstated constant alone can account for the difference; no value of it is the "
-              "paper's, so none is chosen to match."]
+              + "; ".join(v for v in weights_spans if v) + ". Over the horizons "
+              f"({', '.join(f'{k:g}' for k in PAPER_SETTLE_PERIODS)} and our "
+              f"{SETTLE_PERIODS:g} periods): " + "; ".join(v for v in horizon_spans if v)
+              + ". Where the paper's ratio lies inside a span, what the paper leaves unstated "
+              "can account for the difference; no value is the paper's, so none is chosen to "
+              "match."]
 
     lines += ["", "#### The truth plant", "",
               "The paper judges λ_max on the model the controller was designed on. The same "

@@ -218,3 +218,26 @@ def test_layout_to_dict_is_the_inverse_of_layout_from_dict(patched):
     softer = eqx.tree_at(lambda x: x.material.v_max, embedded, jnp.asarray(100.0))
     with pytest.raises(ValueError, match="material"):
         piezo.layout_to_dict(softer)
+
+
+def test_shuffled_layouts_keep_everything_but_the_places():
+    """`shuffled_layouts` of an embedded MFC layout with a self-sensing element: the same
+    material, angle, mounting, area, channels with their element counts, and self-sensing
+    pairs, on other elements; reproducible by seed, different between draws."""
+    layout = jf.patch_layout((6, 6), jf.mfc(), [[(0, 1), (0, 2)], [(4, 1), (4, 2), (4, 3)]],
+                             [[(0, 2), (3, 3)]], fibre_angle=30.0, embedded_depth=0.0)
+    draws = jf.shuffled_layouts(layout, 4, seed=3)
+    again = jf.shuffled_layouts(layout, 4, seed=3)
+    for d, same in zip(draws, again):
+        assert eqx.tree_equal(d.material, layout.material) and float(d.fibre_angle) == 30.0
+        assert d.embedded_depth == 0.0 and d.area_fraction == layout.area_fraction
+        assert (d.n_actuators, d.n_sensors) == (2, 1)
+        for name in ("actuator_channel", "sensor_channel"):
+            old, new = np.asarray(getattr(layout, name)), np.asarray(getattr(d, name))
+            assert all(np.sum(new == c) == np.sum(old == c) for c in (-1, 0, 1))
+            np.testing.assert_array_equal(new, np.asarray(getattr(same, name)))
+        both = (np.asarray(d.actuator_channel) >= 0) & (np.asarray(d.sensor_channel) >= 0)
+        assert both.sum() == 1
+    assert len({tuple(np.flatnonzero(d.covered)) for d in draws}) == 4
+    with pytest.raises(ValueError, match="count"):
+        jf.shuffled_layouts(layout, 0)

@@ -114,6 +114,9 @@ def test_control_table_lists_spillover_from_stubbed_cases(tmp_path, monkeypatch)
                                  "default": {"bare": 450.0, "mass": 495.0, "stiffness": 600.0,
                                              "both": 620.0, "area_fraction": area}},
                 "default_layout": {"ratio": 2.5, "lambda_cr": 620.0},
+                "paper_horizons": [{"ratio": 2.2}, {"ratio": 2.7}],
+                "shuffled_lambda_cr": {"lambda_cr": [380.0, 560.0, 700.0],
+                                       "errors": ["no flutter boundary found"]},
                 "paper_weights": [{"error": "not suppressed even at 1.1 x lambda_cr"}]
                 + [{"ratio": 3.0 + k} for k in range(len(reproduce.PAPER_WEIGHT_VARIANTS) - 1)]}
 
@@ -152,13 +155,18 @@ def test_control_table_lists_spillover_from_stubbed_cases(tmp_path, monkeypatch)
     split = [line for line in differences if "| 450.0 | 430.0 | 520.0 | 500.0 | 612 |" in line
              or "| 450.0 | 495.0 | 600.0 | 620.0 | 612 |" in line]
     assert len(split) == 2 * len(cases)
+    shuffled = [line for line in differences if "placed at random ×3, 1 without a boundary | "
+                "0.153 | 450.0 | | | 380.0…700.0 (median 560.0) | 612 |" in line]
+    assert len(shuffled) == len(cases)
     assert any("mass alone moves λ_cr by -4 % to +10 %" in line
-               and "isotropic-ss, pzt5a, Λ = 0°: paper 612 in 500.0…620.0" in line
+               and "isotropic-ss, pzt5a, Λ = 0°: 380.00…700.00 against 612 (inside)" in line
                for line in differences)
     by_weights = [line for line in differences if line.startswith("| isotropic-ss")
-                  and "| — | 3.00 | 3.00 | 4.00 |" in line and "2.50 (λ_cr 620.0) | 2.54 |" in line]
+                  and "| — | 3.00 | 3.00 | 4.00 |" in line
+                  and "| 7.00 | 2.20 | 2.70 | 2.50 (λ_cr 620.0) | 2.54 |" in line]
     assert len(by_weights) == len(cases)
-    assert any("3.00…7.00 against 2.54 (outside)" in line for line in differences)
+    assert any("3.00…7.00 against 2.54 (outside)" in line
+               and "2.20…3.00 against 2.54 (inside)" in line for line in differences)
     truth = [line for line in differences if "| 2.80 | open_loop_diverged × 6, not_suppressed × 2 "
              "| none found | +25 / -2 | 1.40 | 2.54 |" in line]
     assert len(truth) == len(cases)
@@ -256,11 +264,12 @@ def test_a_control_row_resumes_at_its_first_unfinished_stage(tmp_path, monkeypat
         return SimpleNamespace(lambda_cr=lambda case: 500.0)
 
     def fixed_or_redesigned(case, *, patched, lambda_cr=None, check_points=0, design_lam=None,
-                            weights=reproduce.ControlWeights()):
-        if lambda_cr is None:  # the paper's procedure on the default layout or other weights
+                            weights=reproduce.ControlWeights(), settle_periods=None):
+        if lambda_cr is None:  # the paper's procedure: default layout, weights, horizons
             if weights.c_r == 1e-5:
                 raise ValueError("not suppressed even at 1.1 x lambda_cr")
-            return study({"lambda_max": 1000.0 / weights.c_r ** 0.1, "ratio": 2.0})
+            return study({"lambda_max": 1000.0 / weights.c_r ** 0.1, "ratio": 2.0,
+                          "settle_periods": settle_periods})
         assert lambda_cr == 500.0 and design_lam in (None, 1500.0)
         return study({"lambda_max": 1500.0 if design_lam is None else 1200.0})
 
@@ -281,6 +290,7 @@ def test_a_control_row_resumes_at_its_first_unfinished_stage(tmp_path, monkeypat
             (reproduce, "spillover_study", study({"basis": "aem:2"})),
             (reproduce, "control_study", run),
             (reproduce, "patch_effect_study", study({"bare": 450.0, "both": 500.0})),
+            (reproduce, "assemble_with_patches", None),
             (plotting, "plot_placement", None),
             (plotting, "plot_pass_rate", None), (plotting, "plot_control", None)):
         monkeypatch.setattr(module, name, stub(name, value))
@@ -294,9 +304,12 @@ def test_a_control_row_resumes_at_its_first_unfinished_stage(tmp_path, monkeypat
     del calls[:]
     result = row()
     n_weights = len(reproduce.PAPER_WEIGHT_VARIANTS)
+    n_horizons = len(reproduce.PAPER_SETTLE_PERIODS)
     assert calls == ["patched_reduced_model", "spillover_study", "control_study",
                      "plot_control", "patch_effect_study", "patch_effect_study",
-                     "patched_reduced_model", "lambda_max_study"] + ["lambda_max_study"] * n_weights
+                     "patched_reduced_model", "lambda_max_study"] + ["lambda_max_study"] * (
+        n_weights + n_horizons) + ["assemble_with_patches", "flutter_boundary"] * (
+        reproduce.SHUFFLED_LAYOUTS)
     assert result["redesigned"]["lambda_max"] == 1500.0
     assert result["fixed"]["lambda_max"] == 1200.0
     assert result["robust"]["lambda_max"] == 1400.0 and "error" in result["truth"]
@@ -306,19 +319,24 @@ def test_a_control_row_resumes_at_its_first_unfinished_stage(tmp_path, monkeypat
     assert all(t >= 0 for t in result["wall_s"].values())
     assert result["patch_effect"]["default"]["both"] == 500.0
     assert "error" in result["paper_weights"][0] and result["paper_weights"][1]["ratio"] == 2.0
+    assert [x["settle_periods"] for x in result["paper_horizons"]] == list(
+        reproduce.PAPER_SETTLE_PERIODS)
+    assert result["shuffled_lambda_cr"] == {"lambda_cr": [450.0] * reproduce.SHUFFLED_LAYOUTS,
+                                            "errors": []}
     del calls[:]
     assert json.dumps(row()) == json.dumps(result) and calls == []
 
     # A row cached before its last stage was added: only that stage runs.
     saved = tmp_path / "isotropic-ss_pzt5a.json"
     older = json.loads(saved.read_text())
-    del older["result"]["paper_weights"], older["result"]["wall_s"]["paper_weights"]
+    del older["result"]["shuffled_lambda_cr"], older["result"]["wall_s"]["shuffled_layouts"]
     reproduce.save_result(saved, older["key"], older["result"])
-    (tmp_path / "isotropic-ss_pzt5a_paper_weights.json").unlink()
+    (tmp_path / "isotropic-ss_pzt5a_shuffled_layouts.json").unlink()
     resumed = reproduce._control_case(tmp_path, "isotropic-ss", "pzt5a", 0.153)
     assert list(resumed.pop("wall_s")) == list(result["wall_s"])
     assert resumed == {k: v for k, v in result.items() if k != "wall_s"}
-    assert calls == ["patched_reduced_model"] + ["lambda_max_study"] * n_weights
+    assert calls == ["patched_reduced_model"] + ["assemble_with_patches", "flutter_boundary"] * (
+        reproduce.SHUFFLED_LAYOUTS)
 
 
 def test_control_rows_are_shared_with_another_process_by_locks(tmp_path, monkeypatch):

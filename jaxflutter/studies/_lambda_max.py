@@ -6,10 +6,12 @@ import dataclasses
 
 import numpy as np
 
-from .._checks import check_positive_integer
+from .._checks import check_positive, check_positive_integer
 from ..cases import Case
 from ..control import (
+    SETTLE_PERIODS,
     SWEEP_PHASES,
+    WINDOW_PERIODS,
     ControlWeights,
     LambdaMax,
     RobustLambdaMax,
@@ -41,7 +43,8 @@ class _Figures:
 class LambdaMaxStudy(_Figures):
     """λ_max of the case named `case` with the patches of `patched`: `record` (the bracket,
     bisection and check runs, each with its outcome, `jaxflutter.control.LambdaMax`), `lambda_cr`
-    (FE, patches on), `switch_on_phases`, `weights` and the case's `inputs`."""
+    (FE, patches on), `switch_on_phases`, `weights`, `settle_periods` (LCO periods after
+    switch-on before the judged window) and the case's `inputs`."""
 
     case: str
     patched: PatchedModel
@@ -50,14 +53,18 @@ class LambdaMaxStudy(_Figures):
     switch_on_phases: int
     weights: ControlWeights
     inputs: dict
+    settle_periods: float = SETTLE_PERIODS
 
     def to_dict(self) -> dict:
         r = self.record
+        total = self.settle_periods + WINDOW_PERIODS
         return _summary(self, {"check": [run._asdict() for run in r.check],
                                "consistent": r.consistent,
                                "lambda_max_conservative": r.lambda_max_conservative},
-                        "W_max/h < 0.01 over the last 2 of 22 periods of the developed LCO "
-                        "after switch-on", {"switch_on_phases": self.switch_on_phases},
+                        f"W_max/h < 0.01 over the last {WINDOW_PERIODS:g} of {total:g} periods "
+                        "of the developed LCO after switch-on",
+                        {"switch_on_phases": self.switch_on_phases,
+                         "settle_periods": self.settle_periods},
                         {"runs": [run._asdict() for run in r.runs]})
 
 
@@ -82,23 +89,27 @@ def lambda_max_study(case: Case, layout: PatchLayout | None = None, *, actuator:
                      weights: ControlWeights = ControlWeights(), design_lam: float | None = None,
                      check_points: int = 0, switch_on_phases: int = 1,
                      patched: PatchedModel | None = None,
-                     lambda_cr: float | None = None) -> LambdaMaxStudy:
+                     lambda_cr: float | None = None,
+                     settle_periods: float = SETTLE_PERIODS) -> LambdaMaxStudy:
     """λ_cr with the patches of `layout` on (default: the case's, `patched_reduced_model`),
     λ_max and their ratio (`jaxflutter.control.lambda_max`): the controller redesigned at each
     λ, or fixed at `design_lam`; suppressed at a λ only if at every one of `switch_on_phases`
-    switch-on phases of the developed LCO; checked by a vectorised sweep of `check_points` λ
-    if > 0. `patched` and `lambda_cr` reuse what a caller already computed for this layout."""
+    switch-on phases of the developed LCO, judged over the `WINDOW_PERIODS` after
+    `settle_periods` LCO periods from switch-on; checked by a vectorised sweep of
+    `check_points` λ if > 0. `patched` and `lambda_cr` reuse what a caller already computed
+    for this layout."""
     _check_design_lam(design_lam)
     if isinstance(check_points, bool) or not isinstance(check_points, int) or check_points < 0:
         raise ValueError(f"check_points must be a non-negative integer, got {check_points!r}")
     check_positive_integer("switch_on_phases", switch_on_phases)
+    check_positive("settle_periods", settle_periods)
     patched, lambda_cr = _patched(case, layout, actuator, patched, lambda_cr)
     record = lambda_max(patched.rom, lambda_cr, v_max=float(patched.layout.material.v_max),
                         yaw_deg=float(case.yaw), ca=float(case.ca), weights=weights,
                         design_lam=design_lam, rtol=BISECTION_RTOL, check_points=check_points,
-                        switch_on_phases=switch_on_phases)
+                        switch_on_phases=switch_on_phases, settle_periods=float(settle_periods))
     return LambdaMaxStudy(case.name, patched, record, float(lambda_cr), int(switch_on_phases),
-                          weights, case.inputs())
+                          weights, case.inputs(), float(settle_periods))
 
 
 def _check_design_lam(design_lam) -> None:
