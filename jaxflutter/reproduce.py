@@ -1195,11 +1195,19 @@ def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False,
         seen.add(r["case"])
         lines.append(f"| {r['case']} | " + " | ".join(f"{w:.2f}" for w in
                                                         r["frequencies_rad_s"]) + " |")
-    lines += ["", "The paper's composite λ_cr (243 PZT5A, 275 MFC, 480 MFC at Λ = 60°) are with "
-              "piezo patches on; they come with the piezo and placement work."]
+    lines += ["", "The paper's composite λ_cr (243 PZT5A, 275 MFC, 480 MFC at its Λ = 60°) are "
+              "with piezo patches on: the control study below sets them beside ours."]
     summary = {"flutter": rows}
     iso = next(r for r in rows if r["case"] == "isotropic-ss")
-    summary["isotropic_lco"], more = _isotropic_lco_study(out, quick, iso["lambda_coalescence"])
+
+    def isotropic_lco():
+        return _isotropic_lco_study(out, quick, iso["lambda_coalescence"])
+
+    # Minutes: cached with `all_cases`, as the studies below.
+    summary["isotropic_lco"], more = (_cached(
+        out, "isotropic_lco", {"quick": quick, "case": load_case("isotropic-ss").inputs(),
+                               "lambda_coalescence": iso["lambda_coalescence"]}, isotropic_lco)
+        if all_cases else isotropic_lco())
     lines += more
     if all_cases:  # minutes each: cached, so that an interrupted `--all` resumes past them
         summary["isotropic_convergence"], more = _cached(
