@@ -681,6 +681,8 @@ def _differences_lines(rows, data) -> list[str]:
 
     heads = [f"c_R = {w.c_r:g}" + (f", c_e = {w.c_e:g}" if w.c_e != ControlWeights().c_e
                                     else "") for w in PAPER_WEIGHT_VARIANTS]
+    columns = [heads[0], f"c_R = {ControlWeights().c_r:g} (ours)", *heads[1:],
+               *(f"judged after {k:g}" for k in PAPER_SETTLE_PERIODS), "default layout"]
     lines += ["", "#### λ_max/λ_cr on the design model: the weights, the judged horizon and "
               "the layout", "",
               "The paper's procedure (one switch-on phase, bracketing and bisection, the design "
@@ -692,31 +694,37 @@ def _differences_lines(rows, data) -> list[str]:
               f"several input cycles\"; ours judges the last {WINDOW_PERIODS:g} of "
               f"{SETTLE_PERIODS + WINDOW_PERIODS:g} LCO periods after switch-on, the columns "
               f"\"judged after k\" the {WINDOW_PERIODS:g} after k (our weights). The layout: "
-              "our weights and horizon on the case's default layout (its own λ_cr). — : not "
-              f"suppressed at the bracket's start ({BRACKET_START:g} λ_cr).", "",
-              "| case | actuator | yaw | basis | " + " | ".join(
-                  [heads[0], f"c_R = {ControlWeights().c_r:g} (ours)", *heads[1:]]
-                  + [f"judged after {k:g}" for k in PAPER_SETTLE_PERIODS])
-              + " | default layout | paper |",
-              "|" + " --- |" * (7 + len(heads) + len(PAPER_SETTLE_PERIODS))]
-    weights_spans, horizon_spans = [], []
+              "our weights and horizon on the case's default layout (its own λ_cr). — [k]: no "
+              "λ_max, for the reason listed under the table.", "",
+              "| case | actuator | yaw | basis | " + " | ".join(columns) + " | paper |",
+              "|" + " --- |" * (5 + len(columns))]
+    weights_spans, horizon_spans, notes = [], [], []
     for name, actuator, yaw, basis, _ in rows:
         d = data[_control_tag(name, actuator, yaw, basis)]
         r = d["redesigned"]
         yaw_, basis_ = r["inputs"]["yaw"], r["inputs"]["basis"]
-        by_weights = [x.get("ratio") for x in [d["paper_weights"][0], r,
-                                                 *d["paper_weights"][1:]]]
-        by_horizon = [x.get("ratio") for x in d["paper_horizons"]]
-        default = d["default_layout"]
-        cells = ["—" if x is None else f"{x:.2f}" for x in by_weights + by_horizon]
-        cells.append("—" if "error" in default else
-                     f"{default['ratio']:.2f} (λ_cr {default['lambda_cr']:.1f})")
+        runs = [d["paper_weights"][0], r, *d["paper_weights"][1:], *d["paper_horizons"],
+                d["default_layout"]]
+        cells = []
+        for column, x in zip(columns, runs):
+            if "error" in x:
+                notes.append(f"- [{len(notes) + 1}] {name}, {actuator}, Λ = {yaw_:g}°, "
+                             f"{basis_}, {column}: {x['error']}")
+                cells.append(f"— [{len(notes)}]")
+            else:
+                cells.append(f"{x['ratio']:.2f}" + (f" (λ_cr {x['lambda_cr']:.1f})"
+                                                     if column == columns[-1] else ""))
+        ratios = [x.get("ratio") for x in runs]
+        by_weights = ratios[:len(heads) + 1]
+        by_horizon = ratios[len(heads) + 1:-1]
         paper = PAPER_CONTROL[(name, actuator)][3] if yaw_ <= 0 else None
         label = f"{name}, {actuator}, Λ = {yaw_:g}°, {basis_}"
         weights_spans.append(_span(label, by_weights, paper))
         horizon_spans.append(_span(label, [*by_horizon, r["ratio"]], paper))
         lines.append(f"| {name} | {actuator} | {yaw_:g} | {basis_} | " + " | ".join(cells)
                      + f" | {_fmt(paper, 'g') if paper else '—'} |")
+    if notes:
+        lines += ["", *notes]
     lines += ["", "Over the weights, the ratio on the design model spans: "
               + "; ".join(v for v in weights_spans if v) + ". Over the horizons "
               f"({', '.join(f'{k:g}' for k in PAPER_SETTLE_PERIODS)} and our "

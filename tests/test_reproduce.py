@@ -162,9 +162,11 @@ def test_control_table_lists_spillover_from_stubbed_cases(tmp_path, monkeypatch)
                and "isotropic-ss, pzt5a, Λ = 0°: 380.00…700.00 against 612 (inside)" in line
                for line in differences)
     by_weights = [line for line in differences if line.startswith("| isotropic-ss")
-                  and "| — | 3.00 | 3.00 | 4.00 |" in line
+                  and "| — [" in line and "] | 3.00 | 3.00 | 4.00 |" in line
                   and "| 7.00 | 2.20 | 2.70 | 2.50 (λ_cr 620.0) | 2.54 |" in line]
     assert len(by_weights) == len(cases)
+    assert sum(line.startswith("- [") and "c_R = 1e-05: not suppressed even at 1.1" in line
+               for line in differences) == len(cases)
     assert any("3.00…7.00 against 2.54 (outside)" in line
                and "2.20…3.00 against 2.54 (inside)" in line for line in differences)
     truth = [line for line in differences if "| 2.80 | open_loop_diverged × 6, not_suppressed × 2 "
