@@ -55,6 +55,7 @@ from .rom import (
 )
 from .simulate import LCOSettings, lco_transient, limit_cycle
 from .studies import (
+    BISECTION_RTOL,
     SPILLOVER_FRACTIONS,
     SPILLOVER_PLANTS,
     compare_layouts,
@@ -562,13 +563,27 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
         return found
 
     shuffled_lambda_cr = stage("shuffled_layouts", shuffled)
+
+    def mounted():
+        """λ_cr of both layouts bonded on the faces and embedded at `PATCH_DEPTHS` (the
+        composite cases; the isotropic one is bonded, as the paper's)."""
+        if case.patch_depth is None:
+            return None
+        depths = {}
+        for label, given in (("placed", layout), ("default", default)):
+            depths[label] = [float(flutter_boundary(assemble_with_patches(
+                case.panel, dataclasses.replace(given, embedded_depth=depth)),
+                float(case.yaw), float(case.ca)).lambda_cr) for depth in PATCH_DEPTHS]
+        return depths
+
+    patch_depths = stage("patch_depths", mounted)
     result = {"placement": placement, "lambda_cr_bare": bare, "redesigned": redesigned,
               "robust": judged["design"], "truth": judged["truth"],
               "truth_weights": judged["truth_weights"], "fixed": fixed,
               "spillover": spillover, "history": history, "patch_effect": patch_effect,
               "default_layout": default_layout, "paper_weights": paper_weights,
               "paper_horizons": paper_horizons, "shuffled_lambda_cr": shuffled_lambda_cr,
-              "wall_s": wall}
+              "patch_depths": patch_depths, "wall_s": wall}
     save_result(saved, key, result)
     return result
 
@@ -576,7 +591,8 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
 #: The stages of a control row (`_control_case`), in the order they run.
 CONTROL_STAGES = ("placement", "lambda_cr_bare", "redesigned", "robust_design", "robust_truth",
                   "robust_truth_weights", "fixed", "spillover", "history", "patch_effect",
-                  "default_layout", "paper_weights", "paper_horizons", "shuffled_layouts")
+                  "default_layout", "paper_weights", "paper_horizons", "shuffled_layouts",
+                  "patch_depths")
 #: The weights of the paper's procedure besides the default (c_R = 1e-4): eq. 38–39 write
 #: Q, R and Q_e with one constant c whose value the paper does not give. c_R over five decades
 #: at c_Q = 1, c_e = 1e3, and the one-constant form at c = 1 (c_Q = c_R = c_e = 1; c_R = 1
@@ -591,6 +607,11 @@ PAPER_SETTLE_PERIODS = (4.0, 10.0)
 #: Random placements of each row's patches (`shuffled_layouts`, seed 0) whose patched λ_cr
 #: show how far the layout alone moves it.
 SHUFFLED_LAYOUTS = 24
+#: Mountings of the composite cases' patch layers whose λ_cr the summary sets beside the
+#: paper's (it says "embedded into composite plates", not how deep): bonded on the faces
+#: (None), and embedded 0 (ours, `COMPOSITE_EMBEDDED_DEPTH`), 0.0035, 0.007 (the outer/middle
+#: ply interface) and 0.015 in (the deepest two 0.009 in layers fit in 0.048 in) below each face.
+PATCH_DEPTHS = (None, 0.0, 0.0035, 0.007, 0.015)
 
 
 def _stage_times(rows, data) -> list[str]:
@@ -618,14 +639,15 @@ def _outcome_counts(outcomes) -> str:
     return ", ".join(f"{n} × {list(outcomes).count(n)}" for n in names)
 
 
-def _span(label: str, values, paper) -> str | None:
-    """"label: min…max against paper (inside/outside)" of the finite `values`; None without
-    a paper figure or values."""
+def _span(label: str, values, paper, spec: str = ".2f", rtol: float = 0.0) -> str | None:
+    """"label: min…max against paper (inside/outside)" of the `values` that are not None,
+    inside if within `rtol` (relative) of the span; None without a paper figure or values."""
     values = [v for v in values if v is not None]
     if paper is None or not values:
         return None
-    where = "inside" if min(values) <= paper <= max(values) else "outside"
-    return f"{label}: {min(values):.2f}…{max(values):.2f} against {paper:g} ({where})"
+    lo, hi = min(values), max(values)
+    where = "inside" if lo * (1 - rtol) <= paper <= hi * (1 + rtol) else "outside"
+    return f"{label}: {lo:{spec}}…{hi:{spec}} against {paper:g} ({where})"
 
 
 def _differences_lines(rows, data) -> list[str]:
@@ -672,12 +694,35 @@ def _differences_lines(rows, data) -> list[str]:
                      f"{d['patch_effect']['placed']['bare']:.1f} | | | "
                      f"{min(moved['lambda_cr']):.1f}…{max(moved['lambda_cr']):.1f} (median "
                      f"{np.median(moved['lambda_cr']):.1f}) | {paper_cell} |")
-    verdicts = [_span(f"{n}, {a}, Λ = {y:g}°", v, p) for (n, a, y), (p, v) in spans.items()]
+    verdicts = [_span(f"{n}, {a}, Λ = {y:g}°", v, p, ".1f")
+                for (n, a, y), (p, v) in spans.items()]
     lines += ["", f"The patches' mass alone moves λ_cr by {100 * min(mass_moves):+.0f} % to "
               f"{100 * max(mass_moves):+.0f} % on the two layouts, by where it sits: at equal "
               "area the patched λ_cr is set by the layout, which the paper gives only as "
               "figures (its Figs. 4, 6, 8, 11). Our patched λ_cr over all the layouts above "
               "against the paper's: " + "; ".join(v for v in verdicts if v) + "."]
+    mounted = [(name, actuator, yaw, basis) for name, actuator, yaw, basis, _ in rows
+               if data[_control_tag(name, actuator, yaw, basis)].get("patch_depths")]
+    if mounted:
+        labels = ["bonded" if d is None else f"{d:g} in" for d in PATCH_DEPTHS]
+        lines += ["", "The composite cases' mounting, which the paper does not give (\"embedded "
+                  "into composite plates\"): λ_cr with both layouts bonded on the faces and "
+                  "embedded at depths below each face (ours 0).", "",
+                  "| case | actuator | yaw | layout | " + " | ".join(labels) + " | paper |",
+                  "|" + " --- |" * (5 + len(labels))]
+        depth_verdicts = []
+        for name, actuator, yaw, basis in mounted:
+            d = data[_control_tag(name, actuator, yaw, basis)]
+            yaw_ = d["redesigned"]["inputs"]["yaw"]
+            paper = PAPER_CONTROL[(name, actuator)][1] if yaw_ <= 0 else None
+            for which, label in (("placed", "NFCG"), ("default", "default")):
+                values = d["patch_depths"][which]
+                lines.append(f"| {name} | {actuator} | {yaw_:g} | {label} | " + " | ".join(
+                    f"{v:.1f}" for v in values) + f" | {_fmt(paper, 'g') if paper else '—'} |")
+                depth_verdicts.append(_span(f"{name}, {actuator}, Λ = {yaw_:g}°, {label}",
+                                            values, paper, ".1f"))
+        lines += ["", "Over the mountings: " + "; ".join(v for v in depth_verdicts if v)
+                  + "."]
 
     heads = [f"c_R = {w.c_r:g}" + (f", c_e = {w.c_e:g}" if w.c_e != ControlWeights().c_e
                                     else "") for w in PAPER_WEIGHT_VARIANTS]
@@ -719,8 +764,10 @@ def _differences_lines(rows, data) -> list[str]:
         by_horizon = ratios[len(heads) + 1:-1]
         paper = PAPER_CONTROL[(name, actuator)][3] if yaw_ <= 0 else None
         label = f"{name}, {actuator}, Λ = {yaw_:g}°, {basis_}"
-        weights_spans.append(_span(label, by_weights, paper))
-        horizon_spans.append(_span(label, [*by_horizon, r["ratio"]], paper))
+        # Within λ_max's own bisection width of the span counts as inside.
+        weights_spans.append(_span(label, by_weights, paper, rtol=BISECTION_RTOL))
+        horizon_spans.append(_span(label, [*by_horizon, r["ratio"]], paper,
+                                   rtol=BISECTION_RTOL))
         lines.append(f"| {name} | {actuator} | {yaw_:g} | {basis_} | " + " | ".join(cells)
                      + f" | {_fmt(paper, 'g') if paper else '—'} |")
     if notes:

@@ -115,6 +115,8 @@ def test_control_table_lists_spillover_from_stubbed_cases(tmp_path, monkeypatch)
                                              "both": 620.0, "area_fraction": area}},
                 "default_layout": {"ratio": 2.5, "lambda_cr": 620.0},
                 "paper_horizons": [{"ratio": 2.2}, {"ratio": 2.7}],
+                "patch_depths": {"placed": [650.0, 600.0, 580.0, 560.0, 540.0],
+                                 "default": [600.0, 590.0, 570.0, 550.0, 530.0]},
                 "shuffled_lambda_cr": {"lambda_cr": [380.0, 560.0, 700.0],
                                        "errors": ["no flutter boundary found"]},
                 "paper_weights": [{"error": "not suppressed even at 1.1 x lambda_cr"}]
@@ -159,7 +161,7 @@ def test_control_table_lists_spillover_from_stubbed_cases(tmp_path, monkeypatch)
                 "0.153 | 450.0 | | | 380.0…700.0 (median 560.0) | 612 |" in line]
     assert len(shuffled) == len(cases)
     assert any("mass alone moves λ_cr by -4 % to +10 %" in line
-               and "isotropic-ss, pzt5a, Λ = 0°: 380.00…700.00 against 612 (inside)" in line
+               and "isotropic-ss, pzt5a, Λ = 0°: 380.0…700.0 against 612 (inside)" in line
                for line in differences)
     by_weights = [line for line in differences if line.startswith("| isotropic-ss")
                   and "| — [" in line and "] | 3.00 | 3.00 | 4.00 |" in line
@@ -172,6 +174,12 @@ def test_control_table_lists_spillover_from_stubbed_cases(tmp_path, monkeypatch)
     truth = [line for line in differences if "| 2.80 | open_loop_diverged × 6, not_suppressed × 2 "
              "| none found | +25 / -2 | 1.40 | 2.54 |" in line]
     assert len(truth) == len(cases)
+    depths = [line for line in differences if line.startswith("| isotropic-ss | pzt5a | 0 | ")
+              and ("| 650.0 | 600.0 | 580.0 | 560.0 | 540.0 | 612 |" in line
+                   or "| 600.0 | 590.0 | 570.0 | 550.0 | 530.0 | 612 |" in line)]
+    assert len(depths) == 2 * len(cases)
+    assert any("Over the mountings:" in line and "NFCG: 540.0…650.0 against 612 (inside)" in line
+               and "default: 530.0…600.0 against 612 (outside)" in line for line in differences)
 
 
 def test_fig13_lines_from_stubbed_runs(tmp_path, monkeypatch):

@@ -36,6 +36,7 @@ from ._flutter import FlutterStudy as FlutterStudy
 from ._flutter import convergence_study as convergence_study
 from ._flutter import flutter_study as flutter_study
 from ._flutter import richardson_estimate as richardson_estimate
+from ._lambda_max import BISECTION_RTOL as BISECTION_RTOL
 from ._lambda_max import SPILLOVER_FRACTIONS as SPILLOVER_FRACTIONS
 from ._lambda_max import SPILLOVER_PLANTS as SPILLOVER_PLANTS
 from ._lambda_max import LambdaMaxStudy as LambdaMaxStudy
