@@ -639,14 +639,17 @@ def _outcome_counts(outcomes) -> str:
     return ", ".join(f"{n} × {list(outcomes).count(n)}" for n in names)
 
 
-def _span(label: str, values, paper, spec: str = ".2f", rtol: float = 0.0) -> str | None:
+def _span(label: str, values, paper, spec: str = ".2f", rtol: float = 0.0,
+          rounding: float = 0.0) -> str | None:
     """"label: min…max against paper (inside/outside)" of the `values` that are not None,
-    inside if within `rtol` (relative) of the span; None without a paper figure or values."""
+    inside if within `rtol` (relative) of the span and `rounding` (the paper figure's half
+    last digit); None without a paper figure or values."""
     values = [v for v in values if v is not None]
     if paper is None or not values:
         return None
     lo, hi = min(values), max(values)
-    where = "inside" if lo * (1 - rtol) <= paper <= hi * (1 + rtol) else "outside"
+    inside = lo * (1 - rtol) - rounding <= paper <= hi * (1 + rtol) + rounding
+    where = "inside" if inside else "outside"
     return f"{label}: {lo:{spec}}…{hi:{spec}} against {paper:g} ({where})"
 
 
@@ -764,10 +767,11 @@ def _differences_lines(rows, data) -> list[str]:
         by_horizon = ratios[len(heads) + 1:-1]
         paper = PAPER_CONTROL[(name, actuator)][3] if yaw_ <= 0 else None
         label = f"{name}, {actuator}, Λ = {yaw_:g}°, {basis_}"
-        # Within λ_max's own bisection width of the span counts as inside.
-        weights_spans.append(_span(label, by_weights, paper, rtol=BISECTION_RTOL))
+        # Within λ_max's bisection width and the paper's rounding (ratios to 0.01) is inside.
+        weights_spans.append(_span(label, by_weights, paper, rtol=BISECTION_RTOL,
+                                   rounding=0.005))
         horizon_spans.append(_span(label, [*by_horizon, r["ratio"]], paper,
-                                   rtol=BISECTION_RTOL))
+                                   rtol=BISECTION_RTOL, rounding=0.005))
         lines.append(f"| {name} | {actuator} | {yaw_:g} | {basis_} | " + " | ".join(cells)
                      + f" | {_fmt(paper, 'g') if paper else '—'} |")
     if notes:
@@ -776,9 +780,10 @@ def _differences_lines(rows, data) -> list[str]:
               + "; ".join(v for v in weights_spans if v) + ". Over the horizons "
               f"({', '.join(f'{k:g}' for k in PAPER_SETTLE_PERIODS)} and our "
               f"{SETTLE_PERIODS:g} periods): " + "; ".join(v for v in horizon_spans if v)
-              + ". Where the paper's ratio lies inside a span, what the paper leaves unstated "
-              "can account for the difference; no value is the paper's, so none is chosen to "
-              "match."]
+              + f" (inside: within λ_max's bisection width, {100 * BISECTION_RTOL:g} %, and "
+              "the paper's rounding to 0.01). Where the paper's ratio lies inside a span, what "
+              "the paper leaves unstated can account for the difference; no value is the "
+              "paper's, so none is chosen to match."]
 
     lines += ["", "#### The truth plant", "",
               "The paper judges λ_max on the model the controller was designed on. The same "

@@ -382,3 +382,16 @@ def test_control_rows_are_shared_with_another_process_by_locks(tmp_path, monkeyp
     timer.cancel()
     with pytest.raises(ValueError, match="jobs"):
         reproduce.reproduce(tmp_path, jobs=0)
+
+
+def test_a_paper_figure_is_inside_a_span_within_the_tolerances():
+    """`_span`: inside within the relative tolerance of our figures and the paper's rounding,
+    outside beyond them; values of None left out; no paper figure, no verdict."""
+    from jaxflutter.reproduce import _span
+
+    assert _span("x", [2.274, None], 2.26, rtol=5e-3, rounding=0.005) == (
+        "x: 2.27…2.27 against 2.26 (inside)")
+    assert _span("x", [2.274], 2.26).endswith("(outside)")
+    assert _span("x", [2.30, 2.40], 2.26, rtol=5e-3, rounding=0.005).endswith("(outside)")
+    assert _span("x", [140.4, 312.45], 275, ".1f") == "x: 140.4…312.4 against 275 (inside)"
+    assert _span("x", [1.0], None) is None and _span("x", [None], 2.0) is None
