@@ -655,14 +655,29 @@ def _span(label: str, values, paper, spec: str = ".2f", rtol: float = 0.0,
 
 def _differences_lines(rows, data) -> list[str]:
     """The summary's account of each difference from the paper (`PAPER_CONTROL`) with the
-    experiment behind it: each row's `patch_effect`, `shuffled_layouts`, `default_layout`,
-    `paper_weights` and `paper_horizons` stages, its robust λ_max records and its
-    spillover."""
+    experiments behind it: the patched λ_cr, λ_max on the design model, and the truth plant."""
     if not rows:
         return []
-    lines = ["", "### Differences from the paper, and the experiments behind them", "",
+    return (["", "### Differences from the paper, and the experiments behind them", "",
              "The paper's yaw Λ is our −Λ (`composite-clamped-yaw`): its Λ = 60° figures are set "
-             "beside our −60° row only.", "", "#### λ_cr with the patches on", "",
+             "beside our −60° row only."] + _patched_lambda_cr_lines(rows, data)
+            + _design_model_lines(rows, data) + _truth_plant_lines(rows, data))
+
+
+def _row_labels(rows, data):
+    """(row data, yaw, basis, label) of each control row, with the paper's λ_cr and ratio
+    where they concern it (the paper's yaw is our −Λ: none for a positive yaw)."""
+    for name, actuator, yaw, basis, _ in rows:
+        d = data[_control_tag(name, actuator, yaw, basis)]
+        yaw_, basis_ = d["redesigned"]["inputs"]["yaw"], d["redesigned"]["inputs"]["basis"]
+        paper = PAPER_CONTROL[(name, actuator)] if yaw_ <= 0 else (None,) * 4
+        yield name, actuator, d, yaw_, basis_, paper[1], paper[3]
+
+
+def _patched_lambda_cr_lines(rows, data) -> list[str]:
+    """The patched λ_cr against the paper's: each row's `patch_effect`, `shuffled_layouts` and
+    `patch_depths` stages."""
+    lines = ["", "#### λ_cr with the patches on", "",
              "λ_cr of each row's panel (FE, its yaw and C_a) bare, with only the patches' mass "
              "(the host's stiffness kept), only their stiffness (the host's mass kept) and both "
              "(`jaxflutter.studies.patch_effect_study`), for the row's NFCG layout and for the "
@@ -674,11 +689,7 @@ def _differences_lines(rows, data) -> list[str]:
              "| case | actuator | yaw | basis | layout | area | bare | mass only | "
              "stiffness only | both | paper |", "|" + " --- |" * 11]
     spans, mass_moves = {}, []
-    for name, actuator, yaw, basis, _ in rows:
-        d = data[_control_tag(name, actuator, yaw, basis)]
-        r = d["redesigned"]
-        yaw_, basis_ = r["inputs"]["yaw"], r["inputs"]["basis"]
-        paper = PAPER_CONTROL[(name, actuator)][1] if yaw_ <= 0 else None
+    for name, actuator, d, yaw_, basis_, paper, _ in _row_labels(rows, data):
         paper_cell = _fmt(paper, "g") if paper else "—"
         both = spans.setdefault((name, actuator, yaw_), (paper, []))[1]
         for which, label in (("placed", "NFCG"), ("default", "default")):
@@ -704,8 +715,7 @@ def _differences_lines(rows, data) -> list[str]:
               "area the patched λ_cr is set by the layout, which the paper gives only as "
               "figures (its Figs. 4, 6, 8, 11). Our patched λ_cr over all the layouts above "
               "against the paper's: " + "; ".join(v for v in verdicts if v) + "."]
-    mounted = [(name, actuator, yaw, basis) for name, actuator, yaw, basis, _ in rows
-               if data[_control_tag(name, actuator, yaw, basis)].get("patch_depths")]
+    mounted = [row for row in _row_labels(rows, data) if row[2].get("patch_depths")]
     if mounted:
         labels = ["bonded" if d is None else f"{d:g} in" for d in PATCH_DEPTHS]
         lines += ["", "The composite cases' mounting, which the paper does not give (\"embedded "
@@ -714,10 +724,7 @@ def _differences_lines(rows, data) -> list[str]:
                   "| case | actuator | yaw | layout | " + " | ".join(labels) + " | paper |",
                   "|" + " --- |" * (5 + len(labels))]
         depth_verdicts = []
-        for name, actuator, yaw, basis in mounted:
-            d = data[_control_tag(name, actuator, yaw, basis)]
-            yaw_ = d["redesigned"]["inputs"]["yaw"]
-            paper = PAPER_CONTROL[(name, actuator)][1] if yaw_ <= 0 else None
+        for name, actuator, d, yaw_, _, paper, _ in mounted:
             for which, label in (("placed", "NFCG"), ("default", "default")):
                 values = d["patch_depths"][which]
                 lines.append(f"| {name} | {actuator} | {yaw_:g} | {label} | " + " | ".join(
@@ -726,13 +733,18 @@ def _differences_lines(rows, data) -> list[str]:
                                             values, paper, ".1f"))
         lines += ["", "Over the mountings: " + "; ".join(v for v in depth_verdicts if v)
                   + "."]
+    return lines
 
+
+def _design_model_lines(rows, data) -> list[str]:
+    """The paper's procedure on the design model against the paper's ratio: each row's
+    `paper_weights`, `paper_horizons` and `default_layout` stages."""
     heads = [f"c_R = {w.c_r:g}" + (f", c_e = {w.c_e:g}" if w.c_e != ControlWeights().c_e
                                     else "") for w in PAPER_WEIGHT_VARIANTS]
     columns = [heads[0], f"c_R = {ControlWeights().c_r:g} (ours)", *heads[1:],
                *(f"judged after {k:g}" for k in PAPER_SETTLE_PERIODS), "default layout"]
-    lines += ["", "#### λ_max/λ_cr on the design model: the weights, the judged horizon and "
-              "the layout", "",
+    lines = ["", "#### λ_max/λ_cr on the design model: the weights, the judged horizon and "
+             "the layout", "",
               "The paper's procedure (one switch-on phase, bracketing and bisection, the design "
               "model) with what the paper leaves free. The weights: eq. 38–39 write Q, R and "
               "Q_e with one constant c and give no value; c_R at c_Q = 1, c_e = 1e3 "
@@ -747,10 +759,8 @@ def _differences_lines(rows, data) -> list[str]:
               "| case | actuator | yaw | basis | " + " | ".join(columns) + " | paper |",
               "|" + " --- |" * (5 + len(columns))]
     weights_spans, horizon_spans, notes = [], [], []
-    for name, actuator, yaw, basis, _ in rows:
-        d = data[_control_tag(name, actuator, yaw, basis)]
+    for name, actuator, d, yaw_, basis_, _, paper in _row_labels(rows, data):
         r = d["redesigned"]
-        yaw_, basis_ = r["inputs"]["yaw"], r["inputs"]["basis"]
         runs = [d["paper_weights"][0], r, *d["paper_weights"][1:], *d["paper_horizons"],
                 d["default_layout"]]
         cells = []
@@ -765,7 +775,6 @@ def _differences_lines(rows, data) -> list[str]:
         ratios = [x.get("ratio") for x in runs]
         by_weights = ratios[:len(heads) + 1]
         by_horizon = ratios[len(heads) + 1:-1]
-        paper = PAPER_CONTROL[(name, actuator)][3] if yaw_ <= 0 else None
         label = f"{name}, {actuator}, Λ = {yaw_:g}°, {basis_}"
         # Within λ_max's bisection width and the paper's rounding (ratios to 0.01) is inside.
         weights_spans.append(_span(label, by_weights, paper, rtol=BISECTION_RTOL,
@@ -784,8 +793,14 @@ def _differences_lines(rows, data) -> list[str]:
               "the paper's rounding to 0.01). Where the paper's ratio lies inside a span, what "
               "the paper leaves unstated can account for the difference; no value is the "
               "paper's, so none is chosen to match."]
+    return lines
 
-    lines += ["", "#### The truth plant", "",
+
+def _truth_plant_lines(rows, data) -> list[str]:
+    """The design model's robust λ_max beside the truth plant's, with the design model's first
+    failure and the truth loop's rest growth (each row's robust records and spillover)."""
+    k = list(SPILLOVER_FRACTIONS).index(BRACKET_START)
+    lines = ["", "#### The truth plant", "",
               "The paper judges λ_max on the model the controller was designed on. The same "
               f"controllers on the converged patched panel ({TRUTH_PLANT}; robust λ_max, "
               f"{SWEEP_PHASES} switch-on states): the first failure's outcomes on the design "
@@ -796,21 +811,17 @@ def _differences_lines(rows, data) -> list[str]:
               f"truth plant, our weights | rest growth at {BRACKET_START:g} λ_cr "
               "(estimate / exact state) | truth plant, truth-plant weights | paper |",
               "|" + " --- |" * 10]
-    for name, actuator, yaw, basis, _ in rows:
-        d = data[_control_tag(name, actuator, yaw, basis)]
-        r, robust = d["redesigned"], d["robust"]
-        yaw_, basis_ = r["inputs"]["yaw"], r["inputs"]["basis"]
 
-        def ratio(x):
-            return "none found" if "error" in x else f"{x['ratio']:.2f}"
+    def ratio(x):
+        return "none found" if "error" in x else f"{x['ratio']:.2f}"
 
+    for name, actuator, d, yaw_, basis_, _, paper in _row_labels(rows, data):
+        robust = d["robust"]
         first = ("—" if "error" in robust else _outcome_counts(next(
             p["outcomes"] for p in robust["points"] if p["lam"] == robust["lambda_fail"])))
         spill = d["spillover"]
-        k = list(SPILLOVER_FRACTIONS).index(BRACKET_START)
         growth = spill["rest_growth"].get(TRUTH_PLANT, [np.nan] * (k + 1))[k]
         exact = spill.get("state_feedback_growth", {}).get(TRUTH_PLANT, [np.nan] * (k + 1))[k]
-        paper = PAPER_CONTROL[(name, actuator)][3] if yaw_ <= 0 else None
         lines.append(f"| {name} | {actuator} | {yaw_:g} | {basis_} | {ratio(robust)} | {first} "
                      f"| {ratio(d['truth'])} | {growth:+.3g} / {exact:+.3g} | "
                      f"{ratio(d['truth_weights'])} | {_fmt(paper, 'g') if paper else '—'} |")
