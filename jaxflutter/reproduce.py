@@ -376,16 +376,27 @@ def _control_row_tag(row) -> str:
     return _control_tag(name, actuator, yaw, basis)
 
 
-def _control_rows(out: Path, rows, progress: bool = True) -> dict:
-    """`_control_case` of each of `rows` (`CONTROL_ROWS`' form), shared with any other process
-    computing the rows into `out` (`_each_claimed`)."""
+def _control_rows(out: Path, rows, checks=(), progress: bool = True) -> dict:
+    """`_control_case` of each of `rows` (`CONTROL_ROWS`' form), then `_yaw_check` of each of
+    `checks` (`YAW_CHECKS`' form), shared with any other process computing them into `out`
+    (`_each_claimed`): a process with no row left to claim takes a check instead of waiting."""
     data = {}
-    for row in tqdm(_each_claimed(out, rows, _control_row_tag), total=len(rows),
-                    desc="placement and lambda_max", unit="case", disable=not progress):
-        name, actuator, yaw, basis, _ = row
-        data[_control_row_tag(row)] = _control_case(
+    items = [("row", row) for row in rows] + [("check", check) for check in checks]
+    for kind, item in tqdm(_each_claimed(out, items, _item_tag), total=len(items),
+                           desc="placement and lambda_max", unit="case", disable=not progress):
+        if kind == "check":
+            data[_item_tag((kind, item))] = _yaw_check(out, *item)
+            continue
+        name, actuator, yaw, basis, _ = item
+        data[_control_row_tag(item)] = _control_case(
             out, name, actuator, PAPER_CONTROL[(name, actuator)][0], yaw, basis)
-    return {_control_row_tag(row): data[_control_row_tag(row)] for row in rows}
+    return {_item_tag(item): data[_item_tag(item)] for item in items}
+
+
+def _item_tag(item) -> str:
+    """The cache and lock name of a `_control_rows` item: a row's tag, a check's key."""
+    kind, value = item
+    return _control_row_tag(value) if kind == "row" else _yaw_check_key(*value)
 
 
 def _control_worker(out: Path, all_cases: bool, cpu: int | None) -> None:
@@ -396,7 +407,8 @@ def _control_worker(out: Path, all_cases: bool, cpu: int | None) -> None:
 
     if cpu is not None:
         os.sched_setaffinity(0, {cpu})
-    _control_rows(out, _selected_rows(all_cases), progress=False)
+    _control_rows(out, _selected_rows(all_cases), YAW_CHECKS if all_cases else (),
+                  progress=False)
 
 
 def _selected_rows(all_cases: bool) -> list:
@@ -903,11 +915,37 @@ def _yaw_robustness(out: Path, layout_file: Path, yaw_design: float, yaw_test: f
             "runs_by_c_r": {f"{c:g}": v for c, v in by_weight.items()}}
 
 
+#: The yaw-robustness checks of `--all` (paper Fig. 13): (the yaw the yawed composite's MFC
+#: row designs its layout and controller at, the yaw they are tried at).
+YAW_CHECKS = ((60.0, 15.0), (-60.0, -15.0))
+
+
+def _yaw_check_key(yaw_design: float, yaw_test: float) -> str:
+    return f"yaw{yaw_test:g}_with_yaw{yaw_design:g}_controller"
+
+
+def _yaw_check(out: Path, yaw_design: float, yaw_test: float) -> dict:
+    """`_yaw_robustness` of the layout the `yaw_design` row placed, cached in `out` under its
+    inputs; if that row's placement is not written yet (another process is running the row),
+    after the row."""
+    tag = _control_tag("composite-clamped-yaw", "mfc", yaw_design)
+    layout_file = out / f"{tag}_layout.toml"
+    if not layout_file.exists():
+        _lock(out / f"{tag}.lock", wait=True).close()
+    return _cached(
+        out, _yaw_check_key(yaw_design, yaw_test),
+        {"layout": layout_file.read_text() if layout_file.exists() else None,
+         "yaw_design": yaw_design, "yaw_test": yaw_test, "c_r": list(ROBUSTNESS_C_R),
+         "basis": _robustness_basis(yaw_design), "truth_plant": TRUTH_PLANT,
+         "closed_loop_tolerances": _CLOSED_LOOP_TOLERANCES},
+        lambda: _yaw_robustness(out, layout_file, yaw_design, yaw_test))
+
+
 def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
     """λ_max/λ_cr of the paper's cases (`CONTROL_ROWS`; the default-mode rows unless
     `all_cases`)."""
     rows = _selected_rows(all_cases)
-    data = _control_rows(out, rows)
+    data = _control_rows(out, rows, YAW_CHECKS if all_cases else ())
     lines = ["", "## Active control: placement and λ_max", "",
              "NFCG/NKFEG placement (design λ = 1.5 λ_coalescence of the bare panel, 2/3 of the "
              "area to actuators, two channels each; mirror-symmetric about y = b/2 for the "
@@ -1015,17 +1053,8 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
                 lines.append(f"| {name} | {actuator} | {plant}, exact state | " + " | ".join(
                     "—" if not np.isfinite(g) else f"{g:+.3g}" for g in exact) + " |")
     if all_cases:
-        for yaw_design, yaw_test in ((60.0, 15.0), (-60.0, -15.0)):
-            tag = _control_tag("composite-clamped-yaw", "mfc", yaw_design)
-            key = f"yaw{yaw_test:g}_with_yaw{yaw_design:g}_controller"
-            layout_file = out / f"{tag}_layout.toml"
-            data[key] = y = _cached(
-                out, key, {"layout": layout_file.read_text() if layout_file.exists() else None,
-                           "yaw_design": yaw_design,
-                           "yaw_test": yaw_test, "c_r": list(ROBUSTNESS_C_R),
-                           "basis": _robustness_basis(yaw_design), "truth_plant": TRUTH_PLANT,
-                           "closed_loop_tolerances": _CLOSED_LOOP_TOLERANCES},
-                lambda: _yaw_robustness(out, layout_file, yaw_design, yaw_test))
+        for yaw_design, yaw_test in YAW_CHECKS:
+            y = data[_yaw_check_key(yaw_design, yaw_test)]
             lines += ["", f"Paper Fig. 13: the Λ = {yaw_design:g}° layout at "
                       f"Λ = {yaw_test:g}°, λ = {y['lam']:g}, basis {y['basis']} "
                       f"({y['basis_size']} modes on the patched panel: one basis for both "

@@ -384,6 +384,55 @@ def test_control_rows_are_shared_with_another_process_by_locks(tmp_path, monkeyp
         reproduce.reproduce(tmp_path, jobs=0)
 
 
+def test_a_process_with_no_row_left_takes_a_yaw_check_instead_of_waiting(tmp_path,
+                                                                         monkeypatch):
+    """`_control_rows` with the Fig. 13 checks: while another process holds a row, the checks
+    are taken before waiting for it; a check whose row's placement is not written yet waits
+    for that row; the rows and checks come back in their order."""
+    import threading
+
+    from jaxflutter import reproduce
+
+    rows = reproduce.CONTROL_ROWS[:2]
+    other = reproduce._lock(tmp_path / f"{reproduce._control_row_tag(rows[0])}.lock", True)
+    timer = threading.Timer(10.0, other.close)  # the order check fails rather than hangs
+    timer.daemon = True
+    timer.start()
+    order = []
+
+    def case(out, name, actuator, area, yaw=None, basis=None):
+        order.append((name, basis))
+        return {"row": basis}
+
+    def robustness(out, layout_file, yaw_design, yaw_test):
+        order.append(yaw_design)
+        if len(order) == 3:
+            other.close()  # the other process has finished its row
+        return {"check": yaw_design}
+
+    monkeypatch.setattr(reproduce, "_control_case", case)
+    monkeypatch.setattr(reproduce, "_yaw_robustness", robustness)
+    data = reproduce._control_rows(tmp_path, rows, reproduce.YAW_CHECKS, progress=False)
+    timer.cancel()
+    assert order == [(rows[1][0], rows[1][3]), 60.0, -60.0, (rows[0][0], rows[0][3])]
+    assert list(data) == [reproduce._control_row_tag(r) for r in rows] + [
+        reproduce._yaw_check_key(*c) for c in reproduce.YAW_CHECKS]
+
+    # The check of a row whose placement another process is still running waits for it.
+    tag = reproduce._control_tag("composite-clamped-yaw", "mfc", 60.0)
+    held = reproduce._lock(tmp_path / f"{tag}.lock", True)
+
+    def place():
+        (tmp_path / f"{tag}_layout.toml").write_text("placed")
+        held.close()
+
+    threading.Timer(0.5, place).start()
+    del order[:]
+    assert reproduce._yaw_check(tmp_path, 60.0, 30.0) == {"check": 60.0}
+    assert json.loads((tmp_path / "yaw30_with_yaw60_controller.json").read_text())[
+        "key"]["layout"] == "placed"
+
+
 def test_a_paper_figure_is_inside_a_span_within_the_tolerances():
     """`_span`: inside within the relative tolerance of our figures and the paper's rounding,
     outside beyond them; values of None left out; no paper figure, no verdict."""
