@@ -129,8 +129,8 @@ from .piezo import (  # noqa: E402
     layout_from_dict as layout_from_dict,
     layout_to_dict as layout_to_dict,
     patch_layout as patch_layout,
-    shuffled_layouts as shuffled_layouts,
     sensor_coupling as sensor_coupling,
+    shuffled_layouts as shuffled_layouts,
 )
 from .riccati import (  # noqa: E402
     lqr_gain as lqr_gain,

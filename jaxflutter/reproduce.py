@@ -563,13 +563,15 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
     paper_horizons = stage("paper_horizons", lambda: [
         paper_procedure(patched, settle=settle) for settle in PAPER_SETTLE_PERIODS])
 
+    def patched_lambda_cr(given):
+        return float(flutter_boundary(assemble_with_patches(case.panel, given),
+                                      float(case.yaw), float(case.ca)).lambda_cr)
+
     def shuffled():
         found = {"lambda_cr": [], "errors": []}
         for moved in shuffled_layouts(layout, SHUFFLED_LAYOUTS):
             try:
-                found["lambda_cr"].append(float(flutter_boundary(
-                    assemble_with_patches(case.panel, moved), float(case.yaw),
-                    float(case.ca)).lambda_cr))
+                found["lambda_cr"].append(patched_lambda_cr(moved))
             except RuntimeError as err:  # no boundary found (or confirmed) for this layout
                 found["errors"].append(str(err))
         return found
@@ -581,12 +583,9 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
         composite cases; the isotropic one is bonded, as the paper's)."""
         if case.patch_depth is None:
             return None
-        depths = {}
-        for label, given in (("placed", layout), ("default", default)):
-            depths[label] = [float(flutter_boundary(assemble_with_patches(
-                case.panel, dataclasses.replace(given, embedded_depth=depth)),
-                float(case.yaw), float(case.ca)).lambda_cr) for depth in PATCH_DEPTHS]
-        return depths
+        return {label: [patched_lambda_cr(dataclasses.replace(given, embedded_depth=depth))
+                        for depth in PATCH_DEPTHS]
+                for label, given in (("placed", layout), ("default", default))}
 
     patch_depths = stage("patch_depths", mounted)
     result = {"placement": placement, "lambda_cr_bare": bare, "redesigned": redesigned,
