@@ -458,22 +458,27 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
            "closed_loop_tolerances": _CLOSED_LOOP_TOLERANCES,
            "spillover": {"plants": list(SPILLOVER_PLANTS),
                          "fractions": list(SPILLOVER_FRACTIONS)}}
+    # The inputs of the experiment stages only (`DIFFERENCE_EXPERIMENTS`): changing one
+    # recomputes the stages it feeds and the row, not the others.
+    experiments = {name: value() for name, value in DIFFERENCE_EXPERIMENTS.items()}
     saved = out / f"{tag}.json"
-    cached = load_result(saved, key)
+    cached = load_result(saved, {**key, "experiments": experiments})
     # A row cached before a stage was added resumes at that stage (the others are cached).
     if cached is not None and set(CONTROL_STAGES) <= set(cached.get("wall_s", {})):
         return cached
     wall = {}
 
     def stage(name, compute):
-        """`compute()`, cached in `<tag>_<name>.json` under the row's key with its wall time:
-        a killed row resumes at its first unfinished stage."""
+        """`compute()`, cached in `<tag>_<name>.json` under the row's key (and the stage's
+        own experiment inputs) with its wall time: a killed row resumes at its first
+        unfinished stage."""
         def timed():
             start = time.perf_counter()
             value = compute()
             return {"result": value, "wall_s": time.perf_counter() - start}
 
-        done = _cached(out, f"{tag}_{name}", key, timed)
+        stage_key = key if name not in experiments else {**key, name: experiments[name]}
+        done = _cached(out, f"{tag}_{name}", stage_key, timed)
         wall[name] = done["wall_s"]
         return done["result"]
 
@@ -595,7 +600,7 @@ def _control_case(out: Path, name: str, actuator: str, area: float, yaw: float |
               "default_layout": default_layout, "paper_weights": paper_weights,
               "paper_horizons": paper_horizons, "shuffled_lambda_cr": shuffled_lambda_cr,
               "patch_depths": patch_depths, "wall_s": wall}
-    save_result(saved, key, result)
+    save_result(saved, {**key, "experiments": experiments}, result)
     return result
 
 
@@ -606,11 +611,13 @@ CONTROL_STAGES = ("placement", "lambda_cr_bare", "redesigned", "robust_design", 
                   "patch_depths")
 #: The weights of the paper's procedure besides the default (c_R = 1e-4): eq. 38–39 write
 #: Q, R and Q_e with one constant c whose value the paper does not give. c_R over five decades
-#: at c_Q = 1, c_e = 1e3, and the one-constant form at c = 1 (c_Q = c_R = c_e = 1; c_R = 1
-#: above is that form at c = 1e3, the LQR depending on c_R / c_Q alone).
+#: at c_Q = 1, c_e = 1e3, and the one-constant form at c = 1 and 1e5 (c_Q = c_R = c_e = c;
+#: c_R = 1 above is that form at c = 1e3, the LQR depending on c_R / c_Q alone): c_e over the
+#: decades of `jaxflutter.studies.WEIGHT_GRID`.
 PAPER_WEIGHT_VARIANTS = (ControlWeights(c_r=1e-5), ControlWeights(c_r=1e-3),
                          ControlWeights(c_r=1e-2), ControlWeights(c_r=0.1),
-                         ControlWeights(c_r=1.0), ControlWeights(c_r=1.0, c_e=1.0))
+                         ControlWeights(c_r=1.0), ControlWeights(c_r=1.0, c_e=1.0),
+                         ControlWeights(c_r=1.0, c_e=1e5))
 #: The paper's procedure judged sooner after switch-on: LCO periods before the judged window
 #: (ours `SETTLE_PERIODS`). The paper says only that the LCO "is then completely suppressed
 #: after several input cycles" (its Fig. 5).
@@ -623,6 +630,12 @@ SHUFFLED_LAYOUTS = 24
 #: (None), and embedded 0 (ours, `COMPOSITE_EMBEDDED_DEPTH`), 0.0035, 0.007 (the outer/middle
 #: ply interface) and 0.015 in (the deepest two 0.009 in layers fit in 0.048 in) below each face.
 PATCH_DEPTHS = (None, 0.0, 0.0035, 0.007, 0.015)
+#: The inputs of each experiment stage of a control row, in its stage's cache key.
+DIFFERENCE_EXPERIMENTS = {
+    "paper_weights": lambda: [dataclasses.asdict(w) for w in PAPER_WEIGHT_VARIANTS],
+    "paper_horizons": lambda: list(PAPER_SETTLE_PERIODS),
+    "shuffled_layouts": lambda: {"count": SHUFFLED_LAYOUTS, "seed": 0},
+    "patch_depths": lambda: list(PATCH_DEPTHS)}
 
 
 def _stage_times(rows, data) -> list[str]:
@@ -760,7 +773,8 @@ def _design_model_lines(rows, data) -> list[str]:
               "model) with what the paper leaves free. The weights: eq. 38–39 write Q, R and "
               "Q_e with one constant c and give no value; c_R at c_Q = 1, c_e = 1e3 "
               f"(ours c_R = {ControlWeights().c_r:g}); c_R = 1 is the one-constant form at "
-              "c = 1e3, c_R = c_e = 1 at c = 1 (the LQR depends on c_R / c_Q alone). The "
+              "c = 1e3, c_R = 1 with c_e = 1 or 1e5 that form at c = 1 or 1e5 (the LQR depends "
+              "on c_R / c_Q alone). The "
               "horizon: the paper says only that the LCO is \"completely suppressed after "
               f"several input cycles\"; ours judges the last {WINDOW_PERIODS:g} of "
               f"{SETTLE_PERIODS + WINDOW_PERIODS:g} LCO periods after switch-on, the columns "

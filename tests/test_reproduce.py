@@ -163,13 +163,14 @@ def test_control_table_lists_spillover_from_stubbed_cases(tmp_path, monkeypatch)
     assert any("mass alone moves λ_cr by -4 % to +10 %" in line
                and "isotropic-ss, pzt5a, Λ = 0°: 380.0…700.0 against 612 (inside)" in line
                for line in differences)
+    last = 3.0 + len(reproduce.PAPER_WEIGHT_VARIANTS) - 2  # the stubs' last variant ratio
     by_weights = [line for line in differences if line.startswith("| isotropic-ss")
                   and "| — [" in line and "] | 3.00 | 3.00 | 4.00 |" in line
-                  and "| 7.00 | 2.20 | 2.70 | 2.50 (λ_cr 620.0) | 2.54 |" in line]
+                  and f"| {last:.2f} | 2.20 | 2.70 | 2.50 (λ_cr 620.0) | 2.54 |" in line]
     assert len(by_weights) == len(cases)
     assert sum(line.startswith("- [") and "c_R = 1e-05: not suppressed even at 1.1" in line
                for line in differences) == len(cases)
-    assert any("3.00…7.00 against 2.54 (outside)" in line
+    assert any(f"3.00…{last:.2f} against 2.54 (outside)" in line
                and "2.20…3.00 against 2.54 (inside)" in line for line in differences)
     truth = [line for line in differences if "| 2.80 | open_loop_diverged × 6, not_suppressed × 2 "
              "| none found | +25 / -2 | 1.40 | 2.54 |" in line]
@@ -347,6 +348,13 @@ def test_a_control_row_resumes_at_its_first_unfinished_stage(tmp_path, monkeypat
     assert resumed == {k: v for k, v in result.items() if k != "wall_s"}
     assert calls == ["patched_reduced_model"] + ["assemble_with_patches", "flutter_boundary"] * (
         reproduce.SHUFFLED_LAYOUTS)
+
+    # Other inputs of one experiment (here the horizons) recompute that stage alone.
+    del calls[:]
+    monkeypatch.setattr(reproduce, "PAPER_SETTLE_PERIODS", (6.0,))
+    again = reproduce._control_case(tmp_path, "isotropic-ss", "pzt5a", 0.153)
+    assert calls == ["patched_reduced_model", "lambda_max_study"]
+    assert [x["settle_periods"] for x in again["paper_horizons"]] == [6.0]
 
 
 def test_control_rows_are_shared_with_another_process_by_locks(tmp_path, monkeypatch):
