@@ -689,8 +689,9 @@ def _differences_lines(rows, data) -> list[str]:
 
 
 def _row_labels(rows, data):
-    """(row data, yaw, basis, label) of each control row, with the paper's λ_cr and ratio
-    where they concern it (the paper's yaw is our −Λ: none for a positive yaw)."""
+    """(case name, actuator, row data, yaw, basis, paper λ_cr, paper ratio) of each control
+    row; the paper's figures None where they do not concern it (the paper's yaw is our −Λ:
+    none for a positive yaw)."""
     for name, actuator, yaw, basis, _ in rows:
         d = data[_control_tag(name, actuator, yaw, basis)]
         yaw_, basis_ = d["redesigned"]["inputs"]["yaw"], d["redesigned"]["inputs"]["basis"]
