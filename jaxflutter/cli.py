@@ -363,7 +363,7 @@ def _cmd_weights(args) -> int:
 def _cmd_reproduce(args) -> int:
     from .reproduce import reproduce  # the paper study, imported for this command only
     reproduce(Path(args.out), quick=args.quick, all_cases=args.all, design=args.design,
-              docs=args.docs, jobs=args.jobs)
+              correlation=args.correlation, docs=args.docs, jobs=args.jobs)
     print(f"wrote {Path(args.out) / 'summary.md'}" + (f" and {args.docs}" if args.docs else ""))
     return 0
 
@@ -509,6 +509,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="all three cases, all the paper's studies (hours on 2 cores)")
     p.add_argument("--design", action="store_true",
                    help="also the gradient-design comparison, beyond the paper (hours more)")
+    p.add_argument("--correlation", action="store_true",
+                   help="also which design objective ranks layouts by the truth-plant "
+                        "lambda_max (beyond the paper; about 20 min a case on one core)")
     p.add_argument("--docs", metavar="RESULTS.md", help="also write the summary there")
     p.add_argument("--jobs", type=int, default=1,
                    help="processes, each on one CPU: the others compute the control rows "

@@ -56,12 +56,15 @@ from .rom import (
 from .simulate import LCOSettings, lco_transient, limit_cycle
 from .studies import (
     BISECTION_RTOL,
+    PASS_RATE_ABOVE,
+    PASS_RATE_PHASES,
     SPILLOVER_FRACTIONS,
     SPILLOVER_PLANTS,
     compare_layouts,
     control_study,
     flutter_study,
     lambda_max_study,
+    layout_correlation_study,
     patch_effect_study,
     patched_reduced_model,
     placement_study,
@@ -1224,6 +1227,99 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
     return data, lines
 
 
+#: The rows of the objective correlation (`--correlation`, issue 21 item 1): the design rows,
+#: each with the basis its controller is designed on. The isotropic rows use 6 AEMs: every
+#: 2-AEM controller measured is unstable about rest on the truth plant (the control study's
+#: aem:2 row), so it would leave no λ_max to rank.
+CORRELATION_ROWS = tuple((name, actuator, yaw, "aem:6" if name == "isotropic-ss" else None)
+                         for name, actuator, yaw in DESIGN_ROWS)
+#: Random and perturbed (1–3 swaps) layouts per row, besides the gain-norm one.
+CORRELATION_LAYOUTS = (15, 15)
+
+
+def _correlation_case(out: Path, name: str, actuator: str, yaw: float | None,
+                      basis: str | None) -> dict:
+    """`layout_correlation_study` of one `CORRELATION_ROWS` row around its NFCG/NKFEG layout at
+    the paper's area, judged on `TRUTH_PLANT` with `TRUTH_PLANT_WEIGHTS`: cached in
+    `correlation_<tag>.json`, each layout checkpointed as it ends (`correlation_<tag>_layouts
+    .json`), so an interrupted run resumes at its next layout."""
+    case = load_case(name)
+    if yaw is not None:
+        case = case.replace(yaw=yaw)
+    if basis is not None:
+        case = case.replace(basis=basis)
+    elif is_multi_yaw_basis(case.basis):
+        case = case.replace(basis=PATCHED_YAW_BASIS)
+    tag = f"correlation_{_control_tag(name, actuator, yaw, basis)}"
+    area = PAPER_CONTROL[(name, actuator)][0]
+    random, perturbed = CORRELATION_LAYOUTS
+    key = {"case": case.inputs(), "actuator": actuator, "area": area, "plant": TRUTH_PLANT,
+           "weights": dataclasses.asdict(TRUTH_PLANT_WEIGHTS), "layouts": [random, perturbed],
+           "sweep_phases": SWEEP_PHASES, "closed_loop_tolerances": _CLOSED_LOOP_TOLERANCES}
+
+    def compute():
+        start = time.perf_counter()
+        placed = placement_study(case, actuator, area)
+        try:
+            study = layout_correlation_study(
+                case, placed.layout, plant_basis=TRUTH_PLANT, weights=TRUTH_PLANT_WEIGHTS,
+                random=random, perturbed=perturbed, checkpoint=out / f"{tag}_layouts.json")
+        except ValueError as err:  # e.g. the gain-norm layout has no λ_max on the plant
+            return {"error": str(err), "inputs": case.inputs()}
+        return {**study.to_dict(), "inputs": case.inputs(), "actuator": actuator,
+                "wall_s": time.perf_counter() - start}
+
+    return _cached(out, tag, json.loads(json.dumps(key)), compute)
+
+
+def _correlation_study(out: Path) -> tuple[dict, list[str]]:
+    """Issue 21 item 1's table: per `CORRELATION_ROWS` row, Spearman's ρ of each candidate
+    design objective against the truth plant's robust λ_max over the layouts."""
+    data = {}
+    for name, actuator, yaw, basis in tqdm(CORRELATION_ROWS, desc="objective correlation",
+                                           unit="case"):
+        data[_control_tag(name, actuator, yaw, basis)] = _correlation_case(
+            out, name, actuator, yaw, basis)
+    random, perturbed = CORRELATION_LAYOUTS
+    names = ("soft_pass_rate", "rest_margin", "suppression_margin")
+    lines = ["", "## Beyond the paper: which design objective ranks layouts by λ_max", "",
+             f"Per case: the gain-norm (NFCG/NKFEG) layout at the paper's area, {random} random "
+             f"layouts and {perturbed} perturbed ones (1, 2 or 3 of its elements swapped), all "
+             "with its area, channels (each channel's element count), sensors and V_max "
+             "(`jaxflutter.studies.layout_correlation_study`). Each is judged by the robust "
+             f"λ_max ({SWEEP_PHASES} switch-on states) on the truth plant {TRUTH_PLANT} of the "
+             "gain-norm layout's patched panel, its controller designed on the case's basis "
+             "there (6 AEMs for the isotropic panel), with the truth-plant weights; the "
+             "layouts' models are projections on those fixed bases. The candidates are "
+             f"evaluated at {PASS_RATE_ABOVE:g} × the gain-norm layout's λ_max (where the "
+             "pass-rate design descends): the truth plant's soft pass rate "
+             f"({PASS_RATE_PHASES} switch-on states), minus its rest growth (the loop "
+             "linearised about rest on the plant), and the design model's Riccati "
+             "suppression margin. Spearman's ρ against λ_max over the layouts with one "
+             "(p, two-sided, in brackets); λ_cr of the layout for scale.", "",
+             "| case | yaw | controller | layouts with λ_max | λ_max: gain-norm (range) | "
+             "design λ | ρ soft pass rate | ρ rest margin | ρ suppression margin | ρ λ_cr |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for (name, actuator, yaw, basis), r in zip(CORRELATION_ROWS, data.values()):
+        if "error" in r:
+            lines.append(f"| {name} | {r['inputs']['yaw']:g} | {r['inputs']['basis']} | — | "
+                         f"failed: {r['error']} | | | | | |")
+            continue
+        c = r["correlation"]
+        found = [v for v in c["lambda_max"] if v is not None]
+
+        def rho(value, p):
+            return f"{_fmt(value, '+.2f')} ({_fmt(p, '.1g')})"
+
+        lines.append(
+            f"| {name} | {r['inputs']['yaw']:g} | {r['inputs']['basis']} | "
+            f"{len(found)} of {len(c['lambda_max'])} | {r['reference_lambda_max']:.1f} "
+            f"({min(found):.1f}–{max(found):.1f}) | {r['design_lambda']:.1f} | "
+            + " | ".join(rho(c["rank_correlation"][n], c["p_value"][n]) for n in names)
+            + f" | {rho(c['lambda_cr_rank_correlation'], c['lambda_cr_p_value'])} |")
+    return data, lines
+
+
 def _start_helpers(out: Path, all_cases: bool, jobs: int) -> list:
     """`jobs` − 1 helper processes (`_control_worker`), each pinned to a CPU of this process's
     set after the first (cycling if there are fewer CPUs than jobs); then this process pinned
@@ -1247,7 +1343,8 @@ def _start_helpers(out: Path, all_cases: bool, jobs: int) -> list:
 
 
 def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False,
-              design: bool = False, docs: str | Path | None = None, jobs: int = 1) -> dict:
+              design: bool = False, correlation: bool = False,
+              docs: str | Path | None = None, jobs: int = 1) -> dict:
     """Run the study and write `summary.md`, `summary.json` and figures into `out`; with
     `docs`, the summary also to that file (the project's `docs/results.md`, its published
     results, is written this way and never by hand).
@@ -1256,7 +1353,8 @@ def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False,
     runs for all three cases in either mode; `all_cases` adds the convergence and composite
     LCO studies, every control row and Fig. 13. `design` adds the gradient-design comparison
     (`DESIGN_ROWS` × `DESIGN_VARIANTS`, beyond the paper; hours on 2 cores, each run cached
-    and checkpointed); not with `quick`.
+    and checkpointed); `correlation` the objective correlation (`CORRELATION_ROWS`, about
+    20 min a row on one core, cached per layout); neither with `quick`.
 
     `jobs` > 1 starts `jobs` − 1 helper processes that compute the control rows (the longest
     part) while this process runs the rest, each process pinned to one CPU (`_start_helpers`);
@@ -1266,6 +1364,9 @@ def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False,
     if quick and design:
         raise ValueError("design: the design comparison runs on the cases' own meshes, not "
                          "with quick")
+    if quick and correlation:
+        raise ValueError("correlation: the objective correlation runs on the cases' own "
+                         "meshes, not with quick")
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ValueError(f"jobs must be a positive integer, got {jobs!r}")
     out.mkdir(parents=True, exist_ok=True)
@@ -1344,12 +1445,16 @@ def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False,
     if design:
         summary["design"], more = _design_study(out)
         lines += more
+    if correlation:
+        summary["correlation"], more = _correlation_study(out)
+        lines += more
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     text = "\n".join(lines) + "\n"
     atomic_write_text(out / "summary.md", text)
     if docs is not None:
         command = "jaxflutter reproduce" + (" --quick" if quick else "") + (
-            " --all" if all_cases else "") + (" --design" if design else "")
+            " --all" if all_cases else "") + (" --design" if design else "") + (
+            " --correlation" if correlation else "")
         atomic_write_text(docs, f"<!-- written by `{command}`; do not edit by hand -->\n\n"
                           + text)
     return summary

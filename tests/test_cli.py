@@ -84,6 +84,7 @@ def test_bad_case_file_gets_one_clear_message(tmp_path, capsys, edit, field):
     (["sweep", "isotropic-ss", "--lam=-500:900:3"], "lam"),
     (["lco", "isotropic-ss", "--lam", "800", "--duration", "0"], "duration"),
     (["reproduce", "--quick", "--design"], "design"),
+    (["reproduce", "--quick", "--correlation"], "correlation"),
 ])
 def test_bad_cli_arguments(capsys, args, field):
     assert cli.main(args) == 2

@@ -746,3 +746,93 @@ def test_objective_correlation_ranks_layouts_and_resumes(space, tmp_path, monkey
     assert truth.values["with_plant"] == [lcr + 2 for lcr in truth.lambda_cr]
     assert truth.settings["plant_modes"] == 2
     assert len(seen) == 3 and all(p is not None and p.size == 2 for p in seen)
+    # NaN values are left out of their objective's ρ; λ_cr's own ρ is reported for scale.
+    gappy = {"gappy": lambda rom, lcr, plant: float("nan") if lcr == max(truth.lambda_cr)
+             else -lcr}
+    r = jf.studies.objective_correlation(space, layouts, gappy, progress=False)
+    kept = [k for k in range(5) if r.lambda_cr[k] != max(r.lambda_cr)]
+    np.testing.assert_allclose(r.rank_correlation["gappy"], scipy.stats.spearmanr(
+        [-r.lambda_cr[k] for k in kept], [r.lambda_max[k] for k in kept]).statistic)
+    np.testing.assert_allclose(r.lambda_cr_rank_correlation, scipy.stats.spearmanr(
+        r.lambda_cr, r.lambda_max).statistic)
+
+
+def test_correlation_layouts_keep_area_and_channels(space):
+    """`correlation_layouts`: the reference first, then random layouts and layouts 1, 2, 3
+    swaps from it, each with the reference's element count on every channel and only
+    candidates; bad references are refused by name."""
+    from jaxflutter.studies import correlation_layouts
+
+    channel = np.asarray(space.actuator_channel)
+    reference = np.zeros(36)
+    for c in (0, 1):
+        reference[np.flatnonzero(channel == c)[:2 + c]] = 1.0
+    layouts = correlation_layouts(space, reference, random=6, perturbed=6, seed=1)
+    assert layouts.shape == (13, 36)
+    np.testing.assert_array_equal(layouts[0], reference)
+    for d in layouts:
+        assert set(np.unique(d)) <= {0.0, 1.0} and not np.any((d > 0) & (channel < 0))
+        for c in (0, 1):
+            assert np.sum((d > 0) & (channel == c)) == np.sum((reference > 0) & (channel == c))
+    assert [int(np.sum((d > 0) & (reference == 0))) for d in layouts[7:]] == [1, 2, 3] * 2
+    assert len({tuple(d) for d in layouts[1:7]}) == 6
+    np.testing.assert_array_equal(
+        layouts, correlation_layouts(space, reference, random=6, perturbed=6, seed=1))
+    off = reference.copy()
+    off[np.flatnonzero(channel < 0)[0]] = 1.0
+    for bad, match in ((off, "not an actuator candidate"), (reference[:5], "reference"),
+                       (0.5 * reference, "reference")):
+        with pytest.raises(ValueError, match=match):
+            correlation_layouts(space, bad)
+    with pytest.raises(ValueError, match="random"):
+        correlation_layouts(space, reference, random=-1)
+
+
+def test_candidate_rest_margin_is_minus_the_separated_spectrum(space):
+    """`candidate_objectives`' rest margin on the design model as its own plant: by the
+    separation principle, minus the largest real part of eig(A − BK) ∪ eig(A − LC)."""
+    from jaxflutter.studies import candidate_objectives
+
+    density = jnp.asarray(np.where(space.candidates, 0.5, 0.0))
+    rom = design.design_reduced_model(space, density)
+    lam, weights = 900.0, jf.ControlWeights(c_r=100.0, c_e=1e3, r_e_regularisation=1.0)
+    objectives = candidate_objectives(lam, v_max=820.0, weights=weights)
+    assert sorted(objectives) == ["rest_margin", "soft_pass_rate", "suppression_margin"]
+    A, B, C = (np.asarray(m) for m in (rom.linear_state_matrix(lam, 0.0, 0.0),
+                                       rom.input_matrix(), rom.output_matrix()))
+    K = np.asarray(control.controller_gain(rom, lam, weights=weights))
+    L = np.asarray(control.kalman_gain(rom, lam, weights=weights))
+    separated = np.concatenate([np.linalg.eigvals(A - B @ K), np.linalg.eigvals(A - L @ C)])
+    np.testing.assert_allclose(objectives["rest_margin"](rom, 700.0, rom),
+                               -separated.real.max(), rtol=1e-8)
+
+
+def test_layout_correlation_study_judges_the_reference_first_and_resumes(spillover,
+                                                                          tmp_path,
+                                                                          monkeypatch):
+    """`layout_correlation_study` with a stand-in λ_max and stand-in candidates: the
+    reference layout is judged first, the candidates are evaluated at `above` × its λ_max,
+    the reference is the first of the 1 + random + perturbed layouts, and a rerun from the
+    checkpoints judges nothing."""
+    from jaxflutter.studies import _objectives
+
+    case, layout, _, _, weights = spillover
+    judged, lams = [], []
+    monkeypatch.setattr(_objectives, "robust_lambda_max", lambda rom, lcr, **kwargs: (
+        judged.append(kwargs["plant"].size) or type("R", (), {"lambda_max": 2.0 * lcr})()))
+    monkeypatch.setattr(_objectives, "candidate_objectives", lambda lam, **kwargs: (
+        lams.append(lam) or {"lcr": lambda rom, lcr, plant: lcr}))
+    path = tmp_path / "corr.json"
+    r = jf.studies.layout_correlation_study(case, layout, plant_basis="aem:6", weights=weights,
+                                            random=2, perturbed=2, above=1.5,
+                                            checkpoint=path, progress=False)
+    assert judged == [6] * 6 and r.plant_basis == "aem:6"
+    assert r.reference_lambda_max == r.correlation.lambda_max[0] == 2.0 * r.correlation.lambda_cr[0]
+    np.testing.assert_allclose(lams, [1.5 * r.reference_lambda_max])
+    assert r.design_lambda == lams[0] and len(r.correlation.layouts) == 5
+    assert r.correlation.layouts[0] == tuple(np.flatnonzero(
+        np.asarray(layout.actuator_channel) >= 0).tolist())
+    again = jf.studies.layout_correlation_study(case, layout, plant_basis="aem:6",
+                                                weights=weights, random=2, perturbed=2,
+                                                above=1.5, checkpoint=path, progress=False)
+    assert len(judged) == 6 and again.to_dict() == r.to_dict()

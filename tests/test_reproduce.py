@@ -76,6 +76,47 @@ def test_design_table_from_stubbed_runs(tmp_path, monkeypatch):
     assert len(calls) == len(rows) and again == data
 
 
+def test_correlation_table_from_stubbed_studies(tmp_path, monkeypatch):
+    """The `reproduce --correlation` table from stubbed correlation studies: one row per
+    `CORRELATION_ROWS` entry with its controller basis, ρ and p of every candidate, a failed
+    row, and the cache (a rerun computes nothing)."""
+    from jaxflutter import reproduce
+
+    calls = []
+
+    class Placed:
+        layout = "the gain-norm layout"
+
+    def study(case, layout, **kwargs):
+        calls.append((case.name, float(case.yaw), case.basis, layout, kwargs["plant_basis"]))
+        assert kwargs["weights"] == reproduce.TRUTH_PLANT_WEIGHTS
+        assert kwargs["checkpoint"].parent == tmp_path
+        if case.name == "composite-clamped-yaw":
+            raise ValueError("the reference layout has no robust λ_max")
+        names = ("soft_pass_rate", "rest_margin", "suppression_margin")
+        correlation = {"lambda_max": [500.0, None, 450.0, 520.0],
+                       "rank_correlation": dict(zip(names, (0.61, -0.2, float("nan")))),
+                       "p_value": dict(zip(names, (0.001, 0.3, float("nan")))),
+                       "lambda_cr_rank_correlation": 0.4, "lambda_cr_p_value": 0.02}
+        return type("S", (), {"to_dict": lambda self: {
+            "reference_lambda_max": 500.0, "design_lambda": 510.0,
+            "plant_basis": kwargs["plant_basis"], "correlation": correlation}})()
+
+    monkeypatch.setattr(reproduce, "placement_study", lambda case, actuator, area: Placed())
+    monkeypatch.setattr(reproduce, "layout_correlation_study", study)
+    data, lines = reproduce._correlation_study(tmp_path)
+    rows = [line for line in lines if line.startswith("| ") and "---" not in line][1:]
+    assert len(rows) == len(reproduce.CORRELATION_ROWS) == len(calls) == len(data)
+    assert [c[2] for c in calls] == ["aem:6", "aem:6", "aem:6", reproduce.PATCHED_YAW_BASIS]
+    assert all(c[3] == "the gain-norm layout" and c[4] == reproduce.TRUTH_PLANT for c in calls)
+    assert sum("failed: the reference layout has no robust λ_max" in r for r in rows) == 1
+    assert sum("| 3 of 4 | 500.0 (450.0–520.0) | 510.0 | +0.61 (0.001) | -0.20 (0.3) | — (—) "
+               "| +0.40 (0.02) |" in r for r in rows) == 3
+    assert all(r.count("|") == rows[0].count("|") for r in rows)
+    again, _ = reproduce._correlation_study(tmp_path)
+    assert len(calls) == len(rows) and again == data
+
+
 def test_control_table_lists_spillover_from_stubbed_cases(tmp_path, monkeypatch):
     """The control study's tables (default mode: hours of runs, never whole in the suite) from
     stubbed cases: one λ_max row per case with the robust λ_max on both plants (a failed one

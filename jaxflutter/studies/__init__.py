@@ -13,7 +13,9 @@ and writes files only where a checkpoint path is given.
   `robust_lambda_max_study` judges it at K switch-on states per λ on sweeps;
   `spillover_study` linearises the loop about rest on truth plants (spillover).
 - `compare_layouts`: gradient-designed actuator layouts against the gain-norm layout;
-  `objective_correlation` how well a candidate design objective ranks layouts by λ_max;
+  `objective_correlation` how well a candidate design objective ranks layouts by λ_max,
+  `layout_correlation_study` that for a case over random and perturbed layouts
+  (`correlation_layouts`) with the truth-plant candidates (`candidate_objectives`);
   `layout_design_space` the design space around a given layout.
 - `rest_growth_design`: a layout refined by the truth loop's rest growth against the gain-norm
   layout, both judged by the robust λ_max on the truth plant; `rest_growth_gains` tunes the
@@ -47,7 +49,11 @@ from ._lambda_max import robust_lambda_max_study as robust_lambda_max_study
 from ._lambda_max import spillover_study as spillover_study
 from ._lco import LCOStudy as LCOStudy
 from ._lco import lco_study as lco_study
+from ._objectives import LayoutCorrelation as LayoutCorrelation
 from ._objectives import ObjectiveCorrelation as ObjectiveCorrelation
+from ._objectives import candidate_objectives as candidate_objectives
+from ._objectives import correlation_layouts as correlation_layouts
+from ._objectives import layout_correlation_study as layout_correlation_study
 from ._objectives import objective_correlation as objective_correlation
 from ._pass_rate import PASS_RATE_ABOVE as PASS_RATE_ABOVE
 from ._pass_rate import PASS_RATE_PHASES as PASS_RATE_PHASES

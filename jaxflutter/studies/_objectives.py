@@ -1,4 +1,7 @@
-"""How well a candidate design objective ranks layouts by their robust λ_max."""
+"""How well a candidate design objective ranks layouts by their robust λ_max: the machinery
+(`objective_correlation`), the layouts it is measured over (`correlation_layouts`), the
+candidates on a truth plant (`candidate_objectives`) and the whole study for a case and its
+gain-norm layout (`layout_correlation_study`)."""
 
 from __future__ import annotations
 
@@ -14,15 +17,28 @@ from scipy.stats import spearmanr
 from tqdm.auto import tqdm
 
 from .._checkpoint import load_json, save_json
+from .._checks import check_nonnegative, check_positive, check_positive_integer
+from ..cases import Case
 from ..control import (
+    BRACKET_START,
     SWEEP_GROWTH,
     SWEEP_PHASES,
     SWEEP_POINTS,
+    TRUTH_PLANT_WEIGHTS,
+    ControlWeights,
     LambdaMaxNotFound,
+    closed_loop_spectrum,
+    controller_gain,
     robust_lambda_max,
+    suppression_margin,
 )
-from ..design import DesignSpace, design_plant_model, design_reduced_model
-from ..rom import ReducedModel, critical_pressure
+from ..design import DesignSpace, design_plant_model, design_reduced_model, soft_pass_rate
+from ..piezo import PatchLayout
+from ..rom import ReducedModel, critical_pressure, modal_basis
+from ._compare import layout_design_space
+from ._lambda_max import SPILLOVER_PLANTS
+from ._pass_rate import PASS_RATE_ABOVE, PASS_RATE_PHASES
+from ._patched import patched_reduced_model
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,7 +46,9 @@ class ObjectiveCorrelation:
     """Per layout (lists over `layouts`, each the elements on): `lambda_cr` of its reduced
     model, `lambda_max` (`robust_lambda_max`; None where it was not found, `errors` says why),
     and each objective's value (`values[name]`); `rank_correlation[name]` Spearman's ρ of the
-    values against λ_max over the layouts with one, `p_value[name]` its two-sided p."""
+    values against λ_max over the layouts with one, `p_value[name]` its two-sided p;
+    `lambda_cr_rank_correlation`, `lambda_cr_p_value` the same of λ_cr (for scale: what the
+    patches' passive effect alone ranks)."""
 
     layouts: tuple[tuple[int, ...], ...]
     lambda_cr: tuple[float, ...]
@@ -40,6 +58,8 @@ class ObjectiveCorrelation:
     rank_correlation: dict
     p_value: dict
     settings: dict
+    lambda_cr_rank_correlation: float = float("nan")
+    lambda_cr_p_value: float = float("nan")
 
     def to_dict(self) -> dict:
         return json.loads(json.dumps(dataclasses.asdict(self)))
@@ -55,7 +75,8 @@ def objective_correlation(space: DesignSpace, densities,
     """Rank correlation of candidate objectives with the robust λ_max over layouts (0/1
     densities (B, nelem) of `space`): each layout's reduced model on the space's basis, its
     λ_cr, every `objectives[name](rom, lambda_cr, plant)` (a float; larger should mean a larger
-    λ_max — a negative ρ says the opposite) and `robust_lambda_max` with the space's reference
+    λ_max — a negative ρ says the opposite; NaN where it has no value, and then that layout
+    is left out of that objective's ρ) and `robust_lambda_max` with the space's reference
     weights, V_max, first yaw and C_a (`phases`, `points`, `growth`, `rtol` as there). Where the
     space has a truth plant (`DesignSpace.plant_basis`), `plant` is the layout's
     (`design_plant_model`) and λ_max is judged on it; elsewhere `plant` is None.
@@ -93,14 +114,149 @@ def objective_correlation(space: DesignSpace, densities,
     found = [k for k, r in enumerate(rows) if r["lambda_max"] is not None]
     correlation, p_value = {}, {}
     for n in names:
-        if len(found) < 3:
-            correlation[n] = p_value[n] = float("nan")
-            continue
-        result = spearmanr([rows[k]["values"][n] for k in found],
-                           [rows[k]["lambda_max"] for k in found])
-        correlation[n], p_value[n] = float(result.statistic), float(result.pvalue)
+        ranked = [k for k in found if np.isfinite(rows[k]["values"][n])]
+        correlation[n], p_value[n] = _spearman([rows[k]["values"][n] for k in ranked],
+                                               [rows[k]["lambda_max"] for k in ranked])
+    lambda_cr_correlation = _spearman([rows[k]["lambda_cr"] for k in found],
+                                      [rows[k]["lambda_max"] for k in found])
     return ObjectiveCorrelation(
         tuple(tuple(np.flatnonzero(d > 0.5).tolist()) for d in rho),
         tuple(r["lambda_cr"] for r in rows), tuple(r["lambda_max"] for r in rows),
         tuple(r["error"] for r in rows), {n: [r["values"][n] for r in rows] for n in names},
-        correlation, p_value, settings)
+        correlation, p_value, settings, *lambda_cr_correlation)
+
+
+def _spearman(values, lambda_max) -> tuple[float, float]:
+    """Spearman's ρ and its two-sided p; NaN for fewer than 3 pairs."""
+    if len(values) < 3:
+        return float("nan"), float("nan")
+    result = spearmanr(values, lambda_max)
+    return float(result.statistic), float(result.pvalue)
+
+
+def correlation_layouts(space: DesignSpace, reference, *, random: int = 15,
+                        perturbed: int = 15, max_swaps: int = 3, seed: int = 0) -> np.ndarray:
+    """0/1 densities (1 + `random` + `perturbed`, nelem) over `space`'s candidates, all at
+    the area and channel counts of `reference` (nelem,) 0/1: `reference` first; then
+    `random` layouts, each channel's count of elements drawn at random among that channel's
+    candidates; then `perturbed` ones, `reference` with k = 1, 2, …, `max_swaps` (cycling) of
+    its elements each swapped for a candidate of the same channel that it lacks (NumPy
+    generator of `seed`)."""
+    check_nonnegative("random", random)
+    check_nonnegative("perturbed", perturbed)
+    check_positive_integer("max_swaps", max_swaps)
+    ref = np.asarray(reference, dtype=float)
+    channel = np.asarray(space.actuator_channel)
+    if ref.shape != channel.shape or not np.all((ref == 0) | (ref == 1)):
+        raise ValueError(f"reference must be 0/1 of shape {channel.shape}")
+    if np.any((ref > 0) & (channel < 0)):
+        raise ValueError("reference: an element is not an actuator candidate of the space")
+    rng = np.random.default_rng(seed)
+    layouts = [ref]
+    for _ in range(random):
+        d = np.zeros_like(ref)
+        for c in range(space.n_actuators):
+            count = int(np.sum((ref > 0) & (channel == c)))
+            d[rng.choice(np.flatnonzero(channel == c), count, replace=False)] = 1.0
+        layouts.append(d)
+    chosen = np.flatnonzero(ref > 0)
+    for k in range(perturbed):
+        d = ref.copy()
+        for e in rng.choice(chosen, min(k % max_swaps + 1, chosen.size), replace=False):
+            free = np.flatnonzero((channel == channel[e]) & (ref == 0))
+            if free.size:  # a channel whose candidates are all chosen keeps its element
+                d[e], d[rng.choice(free)] = 0.0, 1.0
+        layouts.append(d)
+    return np.stack(layouts)
+
+
+def candidate_objectives(lam: float, *, v_max: float, yaw_deg: float = 0.0, ca: float = 0.0,
+                         weights: ControlWeights = TRUTH_PLANT_WEIGHTS,
+                         phases: int = PASS_RATE_PHASES) -> dict:
+    """The candidate design objectives of issue 21 at the design λ `lam`, as
+    `objective_correlation` takes them (larger should mean a larger λ_max), for a space with a
+    truth plant:
+
+    - `soft_pass_rate`: `jaxflutter.design.soft_pass_rate` of `phases` switch-on states on the
+      plant (the pass-rate descents' objective);
+    - `rest_margin`: minus the rest growth, the largest real part of the LQR + Kalman loop
+      linearised about rest on the plant (`closed_loop_spectrum`; the rest-growth designs'
+      objective);
+    - `suppression_margin`: the Riccati level-set margin of the design model's LQR loop
+      (`jaxflutter.control.suppression_margin`; phase-free).
+
+    Each with the controller `weights`; NaN where the loop has no stabilising gain."""
+    check_positive("lam", lam)
+
+    def soft(rom, lambda_cr, plant):
+        return soft_pass_rate(rom, lam, yaw_deg, ca, v_max=v_max, weights=weights,
+                              phases=phases, plant=plant).rate
+
+    def rest(rom, lambda_cr, plant):
+        try:
+            gain = controller_gain(rom, lam, yaw_deg, ca, weights)
+            return -float(closed_loop_spectrum(rom, gain, lam, yaw_deg, ca, weights=weights,
+                                               plant=plant)[0].real)
+        except ValueError:  # no stabilising LQR or Kalman gain
+            return float("nan")
+
+    def margin(rom, lambda_cr, plant):
+        return float(suppression_margin(rom, lam, yaw_deg, ca, v_max=v_max,
+                                        weights=weights).margin)
+
+    return {"soft_pass_rate": soft, "rest_margin": rest, "suppression_margin": margin}
+
+
+@dataclasses.dataclass(frozen=True)
+class LayoutCorrelation:
+    """`layout_correlation_study`: the `reference_lambda_max` of the reference layout (its
+    first layout's), the `design_lambda` the candidates are evaluated at, the truth
+    `plant_basis`, and the `correlation` over the layouts."""
+
+    reference_lambda_max: float
+    design_lambda: float
+    plant_basis: str
+    correlation: ObjectiveCorrelation
+
+    def to_dict(self) -> dict:
+        return {"reference_lambda_max": self.reference_lambda_max,
+                "design_lambda": self.design_lambda, "plant_basis": self.plant_basis,
+                "correlation": self.correlation.to_dict()}
+
+
+def layout_correlation_study(case: Case, layout: PatchLayout, *,
+                             plant_basis: str = SPILLOVER_PLANTS[0],
+                             weights: ControlWeights = TRUTH_PLANT_WEIGHTS,
+                             random: int = 15, perturbed: int = 15, max_swaps: int = 3,
+                             above: float = PASS_RATE_ABOVE, phases: int = SWEEP_PHASES,
+                             seed: int = 0, checkpoint: str | Path | None = None,
+                             progress: bool = True) -> LayoutCorrelation:
+    """Issue 21's correlation table for one case: the design space around `layout`
+    (`layout_design_space`, the fixed basis the case's basis on the patched panel, the truth
+    plant `plant_basis` of it), the layouts of `correlation_layouts` (`layout`'s own first),
+    each judged by the robust λ_max on its truth plant with `weights` and `phases` switch-on
+    states, and the `candidate_objectives` at `above` × the reference layout's λ_max.
+    With `checkpoint`, the reference's judge (`<stem>_reference.json` beside it) and each
+    layout are written as they finish and a rerun resumes."""
+    check_positive("above", above)
+    patched = patched_reduced_model(case, layout)
+    yaw = float(case.yaw)
+    plant = modal_basis(patched.model, plant_basis, yaw)
+    lambda_cr = patched.lambda_cr(case)
+    space, reference = layout_design_space(case, patched, [BRACKET_START * lambda_cr],
+                                           plant_basis=plant, reference=weights)
+    path = None if checkpoint is None else Path(checkpoint)
+    judged = objective_correlation(
+        space, reference[None].astype(float), {}, phases=phases, progress=False,
+        checkpoint=None if path is None else path.with_name(f"{path.stem}_reference.json"))
+    if judged.lambda_max[0] is None:
+        raise LambdaMaxNotFound(f"the reference layout has no robust λ_max on {plant_basis}: "
+                                f"{judged.errors[0]}")
+    design_lambda = above * judged.lambda_max[0]
+    objectives = candidate_objectives(design_lambda, v_max=space.v_max, yaw_deg=yaw,
+                                      ca=float(case.ca), weights=weights)
+    layouts = correlation_layouts(space, reference, random=random, perturbed=perturbed,
+                                  max_swaps=max_swaps, seed=seed)
+    correlation = objective_correlation(space, layouts, objectives, phases=phases,
+                                        checkpoint=path, progress=progress)
+    return LayoutCorrelation(judged.lambda_max[0], design_lambda, plant_basis, correlation)
