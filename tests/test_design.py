@@ -755,6 +755,20 @@ def test_objective_correlation_ranks_layouts_and_resumes(space, tmp_path, monkey
         [-r.lambda_cr[k] for k in kept], [r.lambda_max[k] for k in kept]).statistic)
     np.testing.assert_allclose(r.lambda_cr_rank_correlation, scipy.stats.spearmanr(
         r.lambda_cr, r.lambda_max).statistic)
+    # Models of the caller's (e.g. each layout's own bases); one that cannot be built is kept
+    # with its error.
+    rom = design.design_reduced_model(space, layouts[0])
+
+    def models(density):
+        if density[candidates[1]] > 0:
+            raise ValueError("the panel is unstable at λ = 0")
+        return rom, None, 500.0 + density @ np.arange(36)
+
+    r = jf.studies.objective_correlation(space, layouts, {"lcr": lambda rom, lcr, p: lcr},
+                                         models=models, progress=False)
+    assert r.settings["bases"] == "own" and r.lambda_max[1] is None
+    assert "unstable at λ = 0" in r.errors[1] and np.isnan(r.values["lcr"][1])
+    assert r.values["lcr"][0] == r.lambda_cr[0] == 500.0 + candidates[[0, 7, 20]].sum()
 
 
 def test_correlation_layouts_keep_area_and_channels(space):
@@ -827,6 +841,7 @@ def test_layout_correlation_study_judges_the_reference_first_and_resumes(spillov
                                             random=2, perturbed=2, above=1.5,
                                             checkpoint=path, progress=False)
     assert judged == [6] * 6 and r.plant_basis == "aem:6"
+    assert r.correlation.settings["bases"] == "own"
     assert r.reference_lambda_max == r.correlation.lambda_max[0] == 2.0 * r.correlation.lambda_cr[0]
     np.testing.assert_allclose(lams, [1.5 * r.reference_lambda_max])
     assert r.design_lambda == lams[0] and len(r.correlation.layouts) == 5

@@ -70,6 +70,9 @@ def objective_correlation(space: DesignSpace, densities,
                                                              ReducedModel | None], float]], *,
                           phases: int = SWEEP_PHASES, points: int = SWEEP_POINTS,
                           growth: float = SWEEP_GROWTH, rtol: float = 5e-3,
+                          models: Callable[[np.ndarray], tuple[ReducedModel,
+                                                               ReducedModel | None,
+                                                               float]] | None = None,
                           checkpoint: str | Path | None = None,
                           progress: bool = True) -> ObjectiveCorrelation:
     """Rank correlation of candidate objectives with the robust λ_max over layouts (0/1
@@ -79,7 +82,11 @@ def objective_correlation(space: DesignSpace, densities,
     is left out of that objective's ρ) and `robust_lambda_max` with the space's reference
     weights, V_max, first yaw and C_a (`phases`, `points`, `growth`, `rtol` as there). Where the
     space has a truth plant (`DesignSpace.plant_basis`), `plant` is the layout's
-    (`design_plant_model`) and λ_max is judged on it; elsewhere `plant` is None.
+    (`design_plant_model`) and λ_max is judged on it; elsewhere `plant` is None. `models`:
+    instead of those fixed-basis projections, a function of a layout's 0/1 densities that
+    returns its (rom, plant or None, λ_cr), e.g. on the layout's own patched bases (a
+    projection of another panel's modes can be unstable at λ = 0). A layout whose models
+    cannot be built (a ValueError) is kept with its error, no λ_max and NaN values.
     With `checkpoint`, each layout is written as it finishes and a rerun resumes."""
     rho = np.atleast_2d(np.asarray(densities, dtype=float))
     names = sorted(objectives)
@@ -87,27 +94,39 @@ def objective_correlation(space: DesignSpace, densities,
     settings = {"phases": phases, "points": points, "growth": growth, "rtol": rtol,
                 "objectives": names, "yaw": yaw, "ca": ca, "v_max": space.v_max,
                 "plant_modes": (None if space.plant_basis is None
-                                else int(space.plant_basis.right.shape[1]))}
+                                else int(space.plant_basis.right.shape[1])),
+                "bases": "fixed" if models is None else "own"}
     key = json.dumps({**settings, "layouts": rho.tolist()}, sort_keys=True)
     path = None if checkpoint is None else Path(checkpoint)
     saved = None if path is None else load_json(path, key, "objective correlation", ("rows",))
     rows = [] if saved is None else saved["rows"]
-    build = jax.jit(lambda d: design_reduced_model(space, d))
-    build_plant = (None if space.plant_basis is None
-                   else jax.jit(lambda d: design_plant_model(space, d)))
+    if models is None:
+        build = jax.jit(lambda d: design_reduced_model(space, d))
+        build_plant = (None if space.plant_basis is None
+                       else jax.jit(lambda d: design_plant_model(space, d)))
+
+        def models(density):
+            rom = build(jnp.asarray(density))
+            plant = None if build_plant is None else build_plant(jnp.asarray(density))
+            return rom, plant, float(critical_pressure(rom, yaw, ca))
+
     for density in tqdm(rho[len(rows):], desc="objective correlation", unit="layout",
                         disable=not progress, initial=len(rows), total=len(rho)):
-        rom = build(jnp.asarray(density))
-        plant = None if build_plant is None else build_plant(jnp.asarray(density))
-        lambda_cr = float(critical_pressure(rom, yaw, ca))
-        row = {"lambda_cr": lambda_cr, "error": None,
-               "values": {n: float(objectives[n](rom, lambda_cr, plant)) for n in names}}
         try:
-            row["lambda_max"] = robust_lambda_max(
-                rom, lambda_cr, v_max=space.v_max, yaw_deg=yaw, ca=ca, weights=space.reference,
-                phases=phases, points=points, growth=growth, rtol=rtol, plant=plant).lambda_max
-        except LambdaMaxNotFound as err:
-            row["lambda_max"], row["error"] = None, str(err)
+            rom, plant, lambda_cr = models(density)
+        except ValueError as err:  # e.g. a projected model unstable at λ = 0
+            row = {"lambda_cr": float("nan"), "error": str(err), "lambda_max": None,
+                   "values": {n: float("nan") for n in names}}
+        else:
+            row = {"lambda_cr": float(lambda_cr), "error": None,
+                   "values": {n: float(objectives[n](rom, lambda_cr, plant)) for n in names}}
+            try:
+                row["lambda_max"] = robust_lambda_max(
+                    rom, lambda_cr, v_max=space.v_max, yaw_deg=yaw, ca=ca,
+                    weights=space.reference, phases=phases, points=points, growth=growth,
+                    rtol=rtol, plant=plant).lambda_max
+            except LambdaMaxNotFound as err:
+                row["lambda_max"], row["error"] = None, str(err)
         rows.append(row)
         if path is not None:
             save_json(path, {"key": key, "rows": rows})
@@ -231,11 +250,12 @@ def layout_correlation_study(case: Case, layout: PatchLayout, *,
                              above: float = PASS_RATE_ABOVE, phases: int = SWEEP_PHASES,
                              seed: int = 0, checkpoint: str | Path | None = None,
                              progress: bool = True) -> LayoutCorrelation:
-    """Issue 21's correlation table for one case: the design space around `layout`
-    (`layout_design_space`, the fixed basis the case's basis on the patched panel, the truth
-    plant `plant_basis` of it), the layouts of `correlation_layouts` (`layout`'s own first),
-    each judged by the robust λ_max on its truth plant with `weights` and `phases` switch-on
-    states, and the `candidate_objectives` at `above` × the reference layout's λ_max.
+    """Issue 21's correlation table for one case: the layouts of `correlation_layouts`
+    (`layout`'s own first) over the design space around `layout` (`layout_design_space`: its
+    candidates, channels, sensors and V_max), each on its own patched panel — the case's
+    basis for the controller, `plant_basis` for the truth plant, its FE λ_cr — judged by the
+    robust λ_max on that plant with `weights` and `phases` switch-on states, and the
+    `candidate_objectives` at `above` × the reference layout's λ_max.
     With `checkpoint`, the reference's judge (`<stem>_reference.json` beside it) and each
     layout are written as they finish and a rerun resumes."""
     check_positive("above", above)
@@ -246,8 +266,16 @@ def layout_correlation_study(case: Case, layout: PatchLayout, *,
     space, reference = layout_design_space(case, patched, [BRACKET_START * lambda_cr],
                                            plant_basis=plant, reference=weights)
     path = None if checkpoint is None else Path(checkpoint)
+
+    def own_bases(density):
+        """The layout's own patched panel: the case's basis and the plant's, and its FE λ_cr
+        (how the control study judges a layout)."""
+        own = patched_reduced_model(case, space.layout(np.asarray(density) > 0.5))
+        return own.rom, own.reduced_model(plant_basis, yaw), own.lambda_cr(case)
+
     judged = objective_correlation(
-        space, reference[None].astype(float), {}, phases=phases, progress=False,
+        space, reference[None].astype(float), {}, phases=phases, models=own_bases,
+        progress=False,
         checkpoint=None if path is None else path.with_name(f"{path.stem}_reference.json"))
     if judged.lambda_max[0] is None:
         raise LambdaMaxNotFound(f"the reference layout has no robust λ_max on {plant_basis}: "
@@ -258,5 +286,5 @@ def layout_correlation_study(case: Case, layout: PatchLayout, *,
     layouts = correlation_layouts(space, reference, random=random, perturbed=perturbed,
                                   max_swaps=max_swaps, seed=seed)
     correlation = objective_correlation(space, layouts, objectives, phases=phases,
-                                        checkpoint=path, progress=progress)
+                                        models=own_bases, checkpoint=path, progress=progress)
     return LayoutCorrelation(judged.lambda_max[0], design_lambda, plant_basis, correlation)
