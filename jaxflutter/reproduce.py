@@ -10,9 +10,11 @@
   the first AEM against the LCO shape at λ = 800 (Fig. 1) and the LCO at λ = 800 (Fig. 3).
 - With `all_cases`: the NM-basis convergence study of `isotropic-ss` behind the reference, and
   `composite-clamped` at Λ = 0 (6 AEMs) and Λ = 60° (the 7-AEM multi-yaw basis) against a
-  converged NM basis (25 lowest modes) across λ; the control study of all the paper's cases
-  and, beyond the paper, gradient-designed actuator layouts against the NFCG/NKFEG ones
-  (`DESIGN_ROWS`: `isotropic-ss` at Λ = 0 and 60°, the composite at Λ = 0 and −60°).
+  converged NM basis (25 lowest modes) across λ; the control study of all the paper's cases.
+- Beyond the paper (`DESIGN_ROWS`: `isotropic-ss` at Λ = 0 and 60°, the composite at Λ = 0
+  and −60°): with `design`, layouts and gains designed against the truth plant beside the
+  NFCG/NKFEG layout; with `correlation`, how well each candidate design objective ranks
+  layouts by the truth plant's λ_max.
 
 Everything is written to `summary.md`, `summary.json` and PNG figures in the output folder.
 """
@@ -21,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import shutil
 import time
 from pathlib import Path
 
@@ -33,7 +34,6 @@ from .assembly import assemble
 from .cases import CASES, case_layout, is_multi_yaw_basis, load_case, multi_yaw_basis
 from .control import (
     BRACKET_START,
-    ROBUST_PHASES,
     SETTLE_PERIODS,
     SWEEP_GROWTH,
     SWEEP_PHASES,
@@ -60,7 +60,6 @@ from .studies import (
     PASS_RATE_PHASES,
     SPILLOVER_FRACTIONS,
     SPILLOVER_PLANTS,
-    compare_layouts,
     control_study,
     flutter_study,
     lambda_max_study,
@@ -68,6 +67,7 @@ from .studies import (
     patch_effect_study,
     patched_reduced_model,
     placement_study,
+    rest_growth_design,
     robust_lambda_max_study,
     spillover_study,
 )
@@ -1103,136 +1103,124 @@ def _control_study(out: Path, all_cases: bool) -> tuple[dict, list[str]]:
     return data, lines
 
 
-#: The rows of the design comparison (`--all`): (case, actuator, yaw override); the yawed
-#: composite uses `PATCHED_YAW_BASIS` as in the control study.
+#: The rows of the design comparison (`--design`) and of the objective correlation
+#: (`--correlation`): (case, actuator, yaw override, the controller's basis override). The
+#: isotropic rows use 6 AEMs: every 2-AEM controller measured is unstable about rest on the
+#: truth plant (the control study's aem:2 row), so it would leave no λ_max to compare.
 DESIGN_ROWS = (
-    ("isotropic-ss", "pzt5a", None),
-    ("isotropic-ss", "pzt5a", 60.0),
-    ("composite-clamped", "mfc", None),
-    ("composite-clamped-yaw", "mfc", -60.0),
+    ("isotropic-ss", "pzt5a", None, "aem:6"),
+    ("isotropic-ss", "pzt5a", 60.0, "aem:6"),
+    ("composite-clamped", "mfc", None, None),
+    ("composite-clamped-yaw", "mfc", -60.0, None),
 )
-#: Adam steps of each design run.
-DESIGN_STEPS = 15
-#: The design variants each row runs: (RAMP q of the actuation's density interpolation,
-#: rounds of swap refinement of the 0/1 layout, `jaxflutter.refine`). q = 0: linear; neither q
-#: wins everywhere (see the design table's notes); the swaps refine the q = 0 descent.
-DESIGN_VARIANTS = ((0.0, 0), (3.0, 0), (0.0, 8))
+CORRELATION_ROWS = DESIGN_ROWS
+#: Continuation stages of the gains' tuning in each design row (`rest_growth_gains`' own
+#: default; the tuning stops at the first stage that does not raise the rest-stable limit).
+DESIGN_GAIN_STAGES = 4
 
 
-def _design_tag(name, actuator, yaw, ramp, swaps=0) -> str:
-    return (f"design_{_control_tag(name, actuator, yaw)}" + (f"_ramp{ramp:g}" if ramp else "")
-            + (f"_swaps{swaps}" if swaps else ""))
+def _beyond_case(name: str, yaw: float | None, basis: str | None):
+    """The case of a `DESIGN_ROWS` row: the yaw and the controller's basis overridden, the
+    yawed composite on `PATCHED_YAW_BASIS` as in the control study."""
+    case = load_case(name)
+    if yaw is not None:
+        case = case.replace(yaw=yaw)
+    if basis is not None:
+        return case.replace(basis=basis)
+    if is_multi_yaw_basis(case.basis):
+        return case.replace(basis=PATCHED_YAW_BASIS)
+    return case
 
 
-def _design_run(case, actuator: str, area: float, steps: int, *, files: Path, checkpoint: str,
-                actuation_ramp: float, swap_rounds: int) -> dict:
-    """One row of the design table: `compare_layouts` with `steps` Adam steps, its record, the
-    optimised layout written to `<files>_layout.toml` and its figure to `<files>.png`."""
-    from .design import OptimizeSettings
-    from .plotting import plot_optimized_layout
+def _design_case(out: Path, name: str, actuator: str, yaw: float | None,
+                 basis: str | None) -> dict:
+    """One row of the design table: `rest_growth_design` of the NFCG/NKFEG layout at the
+    paper's area on the truth plant `TRUTH_PLANT` with `TRUTH_PLANT_WEIGHTS` — the layout by
+    swaps, the gains (`DESIGN_GAIN_STAGES`), both — each judged by the robust λ_max there;
+    cached in `design_<tag>.json`, checkpointed in `design_<tag>_checkpoint.json`."""
+    case = _beyond_case(name, yaw, basis)
+    tag = f"design_{_control_tag(name, actuator, yaw, basis)}"
+    area = PAPER_CONTROL[(name, actuator)][0]
+    key = {"case": case.inputs(), "actuator": actuator, "area": area, "plant": TRUTH_PLANT,
+           "weights": dataclasses.asdict(TRUTH_PLANT_WEIGHTS),
+           "gain_stages": DESIGN_GAIN_STAGES, "sweep_phases": SWEEP_PHASES,
+           "closed_loop_tolerances": _CLOSED_LOOP_TOLERANCES}
 
-    study = compare_layouts(case, actuator, area, steps, checkpoint=checkpoint,
-                            settings=OptimizeSettings(steps=steps),
-                            actuation_ramp=actuation_ramp, swap_rounds=swap_rounds)
-    result = study.to_dict()
-    result["out"] = str(write_layout(f"{files}_layout.toml", study.optimized.patched.layout))
-    gain_norm = np.asarray(study.gain_norm.patched.layout.actuator_channel) >= 0
-    result["plot"] = str(plot_optimized_layout(
-        case.panel.mesh, study.descent.density, study.binary, gain_norm,
-        study.space.sensors.covered, f"{files}.png", f"{case.name}, {actuator}"))
-    return result
+    def compute():
+        start = time.perf_counter()
+        placed = placement_study(case, actuator, area)
+        try:
+            study = rest_growth_design(
+                case, placed.layout, actuator=actuator, plant_basis=TRUTH_PLANT,
+                weights=TRUTH_PLANT_WEIGHTS, gain_stages=DESIGN_GAIN_STAGES,
+                checkpoint=out / f"{tag}_checkpoint.json")
+        except ValueError as err:  # e.g. the gain-norm layout has no λ_max on the plant
+            return {"error": str(err), "inputs": case.inputs()}
+        write_layout(out / f"{tag}_layout.toml", study.designed_layout)
+        return {**study.to_dict(), "total_wall_s": time.perf_counter() - start}
+
+    return _cached(out, tag, json.loads(json.dumps(key)), compute)
 
 
 def _design_study(out: Path) -> tuple[dict, list[str]]:
-    """Gradient-designed layouts against the NFCG/NKFEG ones at equal area, sensors, channels
-    and V_max (`jaxflutter.studies.compare_layouts`), one cached `design_<tag>.json` per row."""
-
-    data = {}
-    rows = [(*row, *variant) for row in DESIGN_ROWS for variant in DESIGN_VARIANTS]
-    for name, actuator, yaw, ramp, swaps in tqdm(rows, desc="layout design", unit="run"):
-        case = load_case(name)
-        if yaw is not None:
-            case = case.replace(yaw=yaw)
-        if is_multi_yaw_basis(case.basis):
-            case = case.replace(basis=PATCHED_YAW_BASIS)
-        tag = _design_tag(name, actuator, yaw, ramp, swaps)
-        area = PAPER_CONTROL[(name, actuator)][0]
-        key = json.loads(json.dumps({"case": case.inputs(), "actuator": actuator, "area": area,
-                                     "steps": DESIGN_STEPS, "actuation_ramp": ramp,
-                                     "closed_loop_tolerances": _CLOSED_LOOP_TOLERANCES,
-                                     **({"swap_rounds": swaps} if swaps else {})}))
-        saved = out / f"{tag}.json"
-        cached = load_result(saved, key)
-        if cached is not None:
-            data[tag] = cached
-            continue
-        descent = out / f"{_design_tag(name, actuator, yaw, ramp)}_checkpoint.ckpt"
-        checkpoint = out / f"{tag}_checkpoint.ckpt"
-        if swaps and descent.exists() and not checkpoint.exists():
-            # The descent is the swap-free variant's: resume it from that row's checkpoint.
-            shutil.copyfile(descent, checkpoint)
-        try:
-            result = _design_run(case, actuator, area, DESIGN_STEPS, files=out / tag,
-                                 checkpoint=str(checkpoint), actuation_ramp=ramp,
-                                 swap_rounds=swaps)
-        except ValueError as err:  # e.g. the initial design's closed loop fails
-            result = {"error": str(err), "inputs": case.inputs()}
-        save_result(saved, key, result)
-        data[tag] = result
-    lines = ["", "## Beyond the paper: gradient-designed actuator layouts", "",
-             f"Per row: the NFCG/NKFEG layout at the paper's area, its λ_max; then {DESIGN_STEPS} "
-             "Adam steps on the actuator densities (same actuator budget, the gain-norm sensors "
-             "and channel count, same V_max; mirror-symmetric for the isotropic panel) at 0.9 × "
-             "that λ_max, from the stored switch-on LCO, objective the LQR-type cost over "
-             "τ = 2 plus the residual RMS w/h (smooth saturation, fixed-step Dopri8, reverse "
-             "mode); rounded to 0/1 and evaluated with the hard clip exactly as the gain-norm "
-             "layout (λ_max redesigned at each λ). At the design λ: W/h after control, the "
-             "peak applied (demanded) voltage and the control energy of both (over 10 τ after "
-             "switch-on). Swap rounds N > 0: the 0/1 layout then refined by up to N rounds "
-             "of swap moves ranked by the log-energy gradient and judged by the phase-robust "
-             "λ_max test just above the gain-norm layout's "
-             "(`jaxflutter.refine`), from the better of the rounded and the gain-norm layout.",
-             "",
-             "| case | actuator | yaw | RAMP q | swap rounds | area | λ_max gain-norm | "
-             f"λ_max optimised | change | phase-robust ({ROBUST_PHASES} switch-on phases) "
-             "gain-norm → optimised (change) | λ_cr gain-norm / optimised | at design λ: W/h, "
-             "V peak (demanded), control energy ∫ΣV² dt: gain-norm | optimised |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for name, actuator, yaw, ramp, swaps in rows:
-        r = data[_design_tag(name, actuator, yaw, ramp, swaps)]
+    """The design table: per `DESIGN_ROWS` row, the truth plant's robust λ_max of the
+    gain-norm layout against the designed layout, the tuned gains and both."""
+    data = {_control_tag(n, a, y, b): _design_case(out, n, a, y, b)
+            for n, a, y, b in tqdm(DESIGN_ROWS, desc="layout and gain design", unit="case")}
+    designs = (("designed", "layout"), ("gain_norm_tuned", "gains"),
+               ("designed_tuned", "layout and gains"))
+    lines = ["", "## Beyond the paper: layouts and gains designed against the truth plant", "",
+             "Per case: the gain-norm (NFCG/NKFEG) layout at the paper's area; the layout "
+             "refined by swap moves that lower the rest growth of the loop on the truth plant "
+             f"{TRUTH_PLANT} just past the gain-norm layout's rest-stable limit (each swap on "
+             "its own patched panel; `jaxflutter.studies.rest_growth_design`); the controller "
+             "weights (c_R, per-mode weights, c_e) tuned on each layout by the same rest growth, "
+             f"by continuation in λ (at most {DESIGN_GAIN_STAGES} stages, "
+             "`rest_growth_gains`); all at the gain-norm layout's area, channels, sensors and "
+             f"V_max, from the truth-plant weights. Each judged by the robust λ_max "
+             f"({SWEEP_PHASES} switch-on states) on its own patched panel's {TRUTH_PLANT}. "
+             "Demanded peak voltage and control energy at each λ_max; the wall time of the "
+             "whole row on one core.", "",
+             "| case | yaw | controller | λ_cr | rest-stable limit (λ/λ_cr) | λ_max gain-norm | "
+             + " | ".join(f"λ_max {label} (change)" for _, label in designs)
+             + " | V peak demanded / control energy at λ_max: gain-norm → best | wall min |",
+             "| --- |" + " --- |" * 10]
+    for (name, actuator, yaw, basis), r in zip(DESIGN_ROWS, data.values()):
         if "error" in r:
-            lines.append(f"| {name} | {actuator} | {r['inputs']['yaw']:g} | {ramp:g} | {swaps} "
-                         f"| — | failed: {r['error']} | | | | | | |")
+            lines.append(f"| {name} | {r['inputs']['yaw']:g} | {r['inputs']['basis']} | "
+                         f"failed: {r['error']} |" + " |" * 7)
             continue
-        at = r["at_design_lambda"]
-        robust, robust_gain_norm = (r["lambda_max_optimized_robust"],
-                                    r["lambda_max_gain_norm_robust"])
+        judged = r["judged"]
+        base = judged["gain_norm"]
+        if "error" in base:
+            lines.append(f"| {name} | {r['inputs']['case']['yaw']:g} | "
+                         f"{r['inputs']['case']['basis']} | {r['lambda_cr']:.1f} | "
+                         f"{_fmt(r['rest_stable_limit'], 'g')} | failed: {base['error']} |"
+                         + " |" * 5)
+            continue
 
-        def cell(d):
-            return (f"{_fmt(d['w_max_over_h_controlled'], '.1e')}, "
-                    f"{_fmt(d['v_peak'], '.0f')} ({_fmt(d['v_peak_demanded'], '.0f')}) V, "
-                    f"{_fmt(d.get('control_energy'), '.3g')} V² s")
+        def cell(j):
+            if j is None:
+                return "—"
+            if "error" in j:
+                return f"failed: {j['error']}"
+            return f"{j['lambda_max']:.1f} ({j['lambda_max'] / base['lambda_max'] - 1:+.1%})"
 
-        lines.append(f"| {name} | {actuator} | {r['inputs']['yaw']:g} | {ramp:g} | {swaps} | "
-                     f"{r['area']:.3f} | "
-                     f"{r['lambda_max_gain_norm']:.1f} | {r['lambda_max_optimized']:.1f} | "
-                     f"{r['lambda_max_optimized'] / r['lambda_max_gain_norm'] - 1:+.1%} | "
-                     f"{robust_gain_norm:.1f} → {robust:.1f} ({robust / robust_gain_norm - 1:+.1%})"
-                     f" | {r['lambda_cr_gain_norm']:.1f} / {r['lambda_cr_optimized']:.1f} | "
-                     f"{cell(at['gain_norm'])} | {cell(at['optimized'])} |")
-    lines += ["", "RAMP q: the actuation follows ρ / (1 + q (1 − ρ)) of the density ρ, mass and "
-              "stiffness follow ρ (q = 0: all linear); a part-density patch then weighs more "
-              "than it actuates, which steers the descent toward 0/1. Figures: "
-              "`design_<tag>.png` (optimised densities, the 0/1 layout, the gain-norm layout)."]
+        found = [judged[k] for k, _ in designs if k in judged and "error" not in judged[k]]
+        best = max(found, key=lambda j: j["lambda_max"], default=base)
+        lines.append(
+            f"| {name} | {r['inputs']['case']['yaw']:g} | {r['inputs']['case']['basis']} | "
+            f"{r['lambda_cr']:.1f} | {_fmt(r['rest_stable_limit'], 'g')} | "
+            f"{base['lambda_max']:.1f} | "
+            + " | ".join(cell(judged.get(k)) for k, _ in designs)
+            + f" | {base['v_peak_demanded_at_lambda_max']:.0f} V / "
+            f"{_fmt(base['control_energy_at_lambda_max'], '.3g')} → "
+            f"{best['v_peak_demanded_at_lambda_max']:.0f} V / "
+            f"{_fmt(best['control_energy_at_lambda_max'], '.3g')} | "
+            f"{r['total_wall_s'] / 60:.1f} |")
     return data, lines
 
 
-#: The rows of the objective correlation (`--correlation`, issue 21 item 1): the design rows,
-#: each with the basis its controller is designed on. The isotropic rows use 6 AEMs: every
-#: 2-AEM controller measured is unstable about rest on the truth plant (the control study's
-#: aem:2 row), so it would leave no λ_max to rank.
-CORRELATION_ROWS = tuple((name, actuator, yaw, "aem:6" if name == "isotropic-ss" else None)
-                         for name, actuator, yaw in DESIGN_ROWS)
 #: Random and perturbed (1–3 swaps) layouts per row, besides the gain-norm one.
 CORRELATION_LAYOUTS = (15, 15)
 
@@ -1243,13 +1231,7 @@ def _correlation_case(out: Path, name: str, actuator: str, yaw: float | None,
     the paper's area, judged on `TRUTH_PLANT` with `TRUTH_PLANT_WEIGHTS`: cached in
     `correlation_<tag>.json`, each layout checkpointed as it ends (`correlation_<tag>_layouts
     .json`), so an interrupted run resumes at its next layout."""
-    case = load_case(name)
-    if yaw is not None:
-        case = case.replace(yaw=yaw)
-    if basis is not None:
-        case = case.replace(basis=basis)
-    elif is_multi_yaw_basis(case.basis):
-        case = case.replace(basis=PATCHED_YAW_BASIS)
+    case = _beyond_case(name, yaw, basis)
     tag = f"correlation_{_control_tag(name, actuator, yaw, basis)}"
     area = PAPER_CONTROL[(name, actuator)][0]
     random, perturbed = CORRELATION_LAYOUTS
@@ -1351,9 +1333,9 @@ def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False,
 
     `quick` uses 8 × 8 meshes and fewer λ; otherwise each case's own (12 × 12). The linear study
     runs for all three cases in either mode; `all_cases` adds the convergence and composite
-    LCO studies, every control row and Fig. 13. `design` adds the gradient-design comparison
-    (`DESIGN_ROWS` × `DESIGN_VARIANTS`, beyond the paper; hours on 2 cores, each run cached
-    and checkpointed); `correlation` the objective correlation (`CORRELATION_ROWS`, about
+    LCO studies, every control row and Fig. 13. `design` adds the layout and gain design
+    against the truth plant (`DESIGN_ROWS`, beyond the paper; each row cached and
+    checkpointed); `correlation` the objective correlation (`CORRELATION_ROWS`, about
     20 min a row on one core, cached per layout); neither with `quick`.
 
     `jobs` > 1 starts `jobs` − 1 helper processes that compute the control rows (the longest

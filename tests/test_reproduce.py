@@ -35,43 +35,50 @@ def test_reproduce_quick_writes_summary(tmp_path):
 
 
 def test_design_table_from_stubbed_runs(tmp_path, monkeypatch):
-    """The `reproduce --all` design table (never run whole in the suite: hours) from stubbed
-    design runs: every row × variant (RAMP q, swap rounds), the phase-robust column, a failed
-    row, and the cache."""
+    """The `reproduce --design` table (never run whole in the suite) from stubbed truth-plant
+    designs: one row per `DESIGN_ROWS` entry with its controller basis, every design's
+    change against the gain-norm layout, a failed design, a failed row, and the cache."""
     from jaxflutter import reproduce
 
-    calls = []
+    calls, written = [], []
 
-    def fake(case, actuator, area, steps, **kwargs):
-        calls.append((case.name, float(case.yaw), kwargs["actuation_ramp"],
-                      kwargs["swap_rounds"]))
-        checkpoint = Path(kwargs["checkpoint"])
-        # A swap variant resumes the descent of its swap-free variant (same RAMP q).
-        descent = (case.name, float(case.yaw), kwargs["actuation_ramp"])
-        if kwargs["swap_rounds"]:
-            assert checkpoint.read_text() == repr(descent)
-        else:
-            assert not checkpoint.exists()
-            checkpoint.write_text(repr(descent))
-        if case.name == "composite-clamped-yaw" and kwargs["actuation_ramp"]:
-            raise ValueError("the initial design's closed loop fails")
-        side = {"w_max_over_h_controlled": 1e-5, "v_peak": 800.0, "v_peak_demanded": 900.0,
-                "control_energy": 123.0}
-        return {"area": area, "lambda_max_gain_norm": 1000.0, "lambda_max_optimized": 1100.0,
-                "lambda_max_gain_norm_robust": 900.0, "lambda_max_optimized_robust": 1035.0,
-                "lambda_cr_gain_norm": 400.0, "lambda_cr_optimized": 410.0,
-                "at_design_lambda": {"gain_norm": side, "optimized": side},
-                "inputs": case.inputs()}
+    class Placed:
+        layout = "the gain-norm layout"
 
-    monkeypatch.setattr(reproduce, "_design_run", fake)
+    def judged(lam, v, energy):
+        return {"lambda_cr": 400.0, "lambda_max": lam, "ratio": lam / 400.0,
+                "lambda_fail": lam + 1, "v_peak_demanded_at_lambda_max": v,
+                "control_energy_at_lambda_max": energy}
+
+    def design(case, layout, **kwargs):
+        calls.append((case.name, float(case.yaw), case.basis, layout, kwargs["plant_basis"],
+                      kwargs["gain_stages"]))
+        assert kwargs["weights"] == reproduce.TRUTH_PLANT_WEIGHTS
+        assert kwargs["checkpoint"].parent == tmp_path
+        if case.name == "composite-clamped-yaw":
+            raise ValueError("the gain-norm layout has no λ_max on the plant")
+        result = {"lambda_cr": 400.0, "rest_stable_limit": 1.5, "inputs": {
+            "case": case.inputs()}, "judged": {
+                "gain_norm": judged(600.0, 40.0, 2.0), "designed": judged(660.0, 50.0, 3.0),
+                "gain_norm_tuned": {"error": "not suppressed at the first λ"},
+                "designed_tuned": judged(690.0, 60.0, 4.0)}}
+        return type("D", (), {"designed_layout": "designed", "to_dict": lambda self: result})()
+
+    monkeypatch.setattr(reproduce, "placement_study", lambda case, actuator, area: Placed())
+    monkeypatch.setattr(reproduce, "rest_growth_design", design)
+    monkeypatch.setattr(reproduce, "write_layout", lambda path, layout: written.append(path))
     data, lines = reproduce._design_study(tmp_path)
     rows = [line for line in lines if line.startswith("| ") and "---" not in line][1:]
-    assert len(rows) == len(reproduce.DESIGN_ROWS) * len(reproduce.DESIGN_VARIANTS) == len(calls)
-    assert len(set(calls)) == len(calls)  # every variant its own run
-    assert sum("failed: the initial design's closed loop fails" in r for r in rows) == 1
-    assert sum("+10.0% | 900.0 → 1035.0 (+15.0%)" in r for r in rows) == len(rows) - 1
-    assert sum(r.count("800 (900) V, 123 V² s") == 2 for r in rows) == len(rows) - 1
-    assert all(r.count("|") == rows[0].count("|") for r in rows)
+    assert len(rows) == len(reproduce.DESIGN_ROWS) == len(calls) == len(data)
+    assert [c[2] for c in calls] == ["aem:6", "aem:6", "aem:6", reproduce.PATCHED_YAW_BASIS]
+    assert all(c[3:] == ("the gain-norm layout", reproduce.TRUTH_PLANT,
+                         reproduce.DESIGN_GAIN_STAGES) for c in calls)
+    assert len(written) == 3
+    assert sum("failed: the gain-norm layout has no λ_max on the plant" in r for r in rows) == 1
+    assert sum("| 400.0 | 1.5 | 600.0 | 660.0 (+10.0%) | failed: not suppressed at the first λ "
+               "| 690.0 (+15.0%) | 40 V / 2 → 60 V / 4 |" in r for r in rows) == 3
+    header = next(line for line in lines if line.startswith("| case"))
+    assert all(r.count("|") == header.count("|") for r in rows)
     again, _ = reproduce._design_study(tmp_path)  # cached: no new runs
     assert len(calls) == len(rows) and again == data
 
