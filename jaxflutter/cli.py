@@ -515,8 +515,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "lambda_max (beyond the paper; about 20 min a case on one core)")
     p.add_argument("--docs", metavar="RESULTS.md", help="also write the summary there")
     p.add_argument("--jobs", type=int, default=1,
-                   help="processes, each on one CPU: the others compute the control rows "
-                        "while the first runs the rest (default 1)")
+                   help="processes, each on one CPU: the others compute the control (and "
+                        "design, correlation) rows while the first runs the rest (default 1)")
     p.set_defaults(func=_cmd_reproduce)
     return parser
 

@@ -402,16 +402,18 @@ def _item_tag(item) -> str:
     return _control_row_tag(value) if kind == "row" else _yaw_check_key(*value)
 
 
-def _control_worker(out: Path, all_cases: bool, cpu: int | None) -> None:
+def _control_worker(out: Path, all_cases: bool, cpu: int | None, design: bool = False,
+                    correlation: bool = False) -> None:
     """A helper process of `reproduce(jobs=…)`: pinned to `cpu` before JAX starts (the XLA:CPU
     hang, docs/xla-cpu-lapack-deadlock.md), it computes the control rows no other process has
-    claimed, into `out`'s cache."""
+    claimed, into `out`'s cache; then so the design and correlation rows (`_beyond_rows`)."""
     import os
 
     if cpu is not None:
         os.sched_setaffinity(0, {cpu})
     _control_rows(out, _selected_rows(all_cases), YAW_CHECKS if all_cases else (),
                   progress=False)
+    _beyond_rows(out, _beyond_items(design, correlation), progress=False)
 
 
 def _selected_rows(all_cases: bool) -> list:
@@ -1162,11 +1164,34 @@ def _design_case(out: Path, name: str, actuator: str, yaw: float | None,
     return _cached(out, tag, json.loads(json.dumps(key)), compute)
 
 
+def _beyond_items(design: bool, correlation: bool) -> list:
+    """The design and correlation rows a run computes, as `_beyond_rows` items."""
+    return ([("design", row) for row in DESIGN_ROWS] if design else []) + (
+        [("correlation", row) for row in CORRELATION_ROWS] if correlation else [])
+
+
+def _beyond_tag(item) -> str:
+    """The cache and lock name of a `_beyond_rows` item (`design_<tag>`, `correlation_<tag>`)."""
+    kind, row = item
+    return f"{kind}_{_control_tag(*row)}"
+
+
+def _beyond_rows(out: Path, items, progress: bool = True) -> dict:
+    """`_design_case` or `_correlation_case` of each of `items` (`_beyond_items`' form), shared
+    with any other process computing them into `out` (`_each_claimed`), in their order."""
+    data = {}
+    for item in tqdm(_each_claimed(out, items, _beyond_tag), total=len(items),
+                     desc="beyond the paper", unit="case", disable=not progress or not items):
+        kind, row = item
+        data[_beyond_tag(item)] = (_design_case if kind == "design" else _correlation_case)(
+            out, *row)
+    return {_beyond_tag(item): data[_beyond_tag(item)] for item in items}
+
+
 def _design_study(out: Path) -> tuple[dict, list[str]]:
     """The design table: per `DESIGN_ROWS` row, the truth plant's robust λ_max of the
     gain-norm layout against the designed layout, the tuned gains and both."""
-    data = {_control_tag(n, a, y, b): _design_case(out, n, a, y, b)
-            for n, a, y, b in tqdm(DESIGN_ROWS, desc="layout and gain design", unit="case")}
+    data = _beyond_rows(out, _beyond_items(design=True, correlation=False))
     designs = (("designed", "layout"), ("gain_norm_tuned", "gains"),
                ("designed_tuned", "layout and gains"))
     lines = ["", "## Beyond the paper: layouts and gains designed against the truth plant", "",
@@ -1257,11 +1282,7 @@ def _correlation_case(out: Path, name: str, actuator: str, yaw: float | None,
 def _correlation_study(out: Path) -> tuple[dict, list[str]]:
     """Issue 21 item 1's table: per `CORRELATION_ROWS` row, Spearman's ρ of each candidate
     design objective against the truth plant's robust λ_max over the layouts."""
-    data = {}
-    for name, actuator, yaw, basis in tqdm(CORRELATION_ROWS, desc="objective correlation",
-                                           unit="case"):
-        data[_control_tag(name, actuator, yaw, basis)] = _correlation_case(
-            out, name, actuator, yaw, basis)
+    data = _beyond_rows(out, _beyond_items(design=False, correlation=True))
     random, perturbed = CORRELATION_LAYOUTS
     names = ("soft_pass_rate", "rest_margin", "suppression_margin")
     lines = ["", "## Beyond the paper: which design objective ranks layouts by λ_max", "",
@@ -1302,7 +1323,8 @@ def _correlation_study(out: Path) -> tuple[dict, list[str]]:
     return data, lines
 
 
-def _start_helpers(out: Path, all_cases: bool, jobs: int) -> list:
+def _start_helpers(out: Path, all_cases: bool, jobs: int, design: bool = False,
+                   correlation: bool = False) -> list:
     """`jobs` − 1 helper processes (`_control_worker`), each pinned to a CPU of this process's
     set after the first (cycling if there are fewer CPUs than jobs); then this process pinned
     to the first (the XLA:CPU hang: one CPU a process; it takes hold of JAX's threads only if
@@ -1315,8 +1337,8 @@ def _start_helpers(out: Path, all_cases: bool, jobs: int) -> list:
     helpers = []
     for k in range(1, jobs):
         cpu = cpus[k % len(cpus)] if len(cpus) > 1 else None
-        helper = context.Process(target=_control_worker, args=(out, all_cases, cpu),
-                                 daemon=True)
+        helper = context.Process(target=_control_worker,
+                                 args=(out, all_cases, cpu, design, correlation), daemon=True)
         helper.start()
         helpers.append(helper)
     if len(cpus) > 1:
@@ -1339,9 +1361,9 @@ def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False,
     20 min a row on one core, cached per layout); neither with `quick`.
 
     `jobs` > 1 starts `jobs` − 1 helper processes that compute the control rows (the longest
-    part) while this process runs the rest, each process pinned to one CPU (`_start_helpers`);
-    the rows are shared by file locks in `out`, so this process then takes those still
-    unclaimed and waits for the others.
+    part), then the design and correlation rows, while this process runs the rest, each
+    process pinned to one CPU (`_start_helpers`); the rows are shared by file locks in `out`,
+    so this process then takes those still unclaimed and waits for the others.
     """
     if quick and design:
         raise ValueError("design: the design comparison runs on the cases' own meshes, not "
@@ -1352,7 +1374,7 @@ def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False,
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ValueError(f"jobs must be a positive integer, got {jobs!r}")
     out.mkdir(parents=True, exist_ok=True)
-    helpers = _start_helpers(out, all_cases, jobs) if not quick else []
+    helpers = _start_helpers(out, all_cases, jobs, design, correlation) if not quick else []
     rows = []
     runs = [(name, None) for name in CASES]
     if not quick:  # the other sign of the yawed case (DESIGN.md: show both signs once)
@@ -1422,14 +1444,14 @@ def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False,
     if not quick:
         summary["control"], more = _control_study(out, all_cases)
         lines += more
-    for helper in helpers:  # done: every row is cached (a helper that failed left its rows)
-        helper.join()
     if design:
         summary["design"], more = _design_study(out)
         lines += more
     if correlation:
         summary["correlation"], more = _correlation_study(out)
         lines += more
+    for helper in helpers:  # done: every row is cached (a helper that failed left its rows)
+        helper.join()
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     text = "\n".join(lines) + "\n"
     atomic_write_text(out / "summary.md", text)

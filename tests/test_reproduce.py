@@ -439,6 +439,48 @@ def test_control_rows_are_shared_with_another_process_by_locks(tmp_path, monkeyp
         reproduce.reproduce(tmp_path, jobs=0)
 
 
+def test_design_and_correlation_rows_are_shared_by_locks(tmp_path, monkeypatch):
+    """The `--design` and `--correlation` rows are shared as the control rows are: one another
+    process holds is taken last, after its lock is released; the helper's worker takes them
+    after its control rows; they come back in their order."""
+    import threading
+
+    from jaxflutter import reproduce
+
+    items = reproduce._beyond_items(design=True, correlation=True)
+    assert [k for k, _ in items] == ["design"] * 4 + ["correlation"] * 4
+    held = items[0]
+    other = reproduce._lock(tmp_path / f"{reproduce._beyond_tag(held)}.lock", True)
+    timer = threading.Timer(10.0, other.close)  # the order check fails rather than hangs
+    timer.daemon = True
+    timer.start()
+    order = []
+
+    def stub(kind):
+        def compute(out, *row):
+            order.append((kind, row))
+            if len(order) == len(items) - 1:
+                other.close()  # the other process has finished its row
+            return {kind: row}
+        return compute
+
+    monkeypatch.setattr(reproduce, "_design_case", stub("design"))
+    monkeypatch.setattr(reproduce, "_correlation_case", stub("correlation"))
+    data = reproduce._beyond_rows(tmp_path, items, progress=False)
+    timer.cancel()
+    assert order == items[1:] + items[:1]
+    assert list(data) == [reproduce._beyond_tag(i) for i in items]
+    assert data[reproduce._beyond_tag(held)] == {"design": held[1]}
+    assert reproduce._beyond_tag(held) == "design_isotropic-ss_pzt5a_aem6"
+    # A helper runs its control rows, then these.
+    calls = []
+    monkeypatch.setattr(reproduce, "_control_rows", lambda *a, **k: calls.append("control"))
+    monkeypatch.setattr(reproduce, "_beyond_rows",
+                        lambda out, its, progress: calls.append([k for k, _ in its]))
+    reproduce._control_worker(tmp_path, True, None, design=False, correlation=True)
+    assert calls == ["control", ["correlation"] * 4]
+
+
 def test_a_process_with_no_row_left_takes_a_yaw_check_instead_of_waiting(tmp_path,
                                                                          monkeypatch):
     """`_control_rows` with the Fig. 13 checks: while another process holds a row, the checks
