@@ -1218,8 +1218,8 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
         judged = r["judged"]
         base = judged["gain_norm"]
         if "error" in base:
-            lines.append(f"| {name} | {r['inputs']['case']['yaw']:g} | "
-                         f"{r['inputs']['case']['basis']} | {r['lambda_cr']:.1f} | "
+            lines.append(f"| {name} | {r['inputs']['yaw']:g} | "
+                         f"{r['inputs']['basis']} | {r['lambda_cr']:.1f} | "
                          f"{_fmt(r['rest_stable_limit'], 'g')} | failed: {base['error']} |"
                          + " |" * 5)
             continue
@@ -1234,7 +1234,7 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
         found = [judged[k] for k, _ in designs if k in judged and "error" not in judged[k]]
         best = max(found, key=lambda j: j["lambda_max"], default=base)
         lines.append(
-            f"| {name} | {r['inputs']['case']['yaw']:g} | {r['inputs']['case']['basis']} | "
+            f"| {name} | {r['inputs']['yaw']:g} | {r['inputs']['basis']} | "
             f"{r['lambda_cr']:.1f} | {_fmt(r['rest_stable_limit'], 'g')} | "
             f"{base['lambda_max']:.1f} | "
             + " | ".join(cell(judged.get(k)) for k, _ in designs)

@@ -56,11 +56,12 @@ def test_design_table_from_stubbed_runs(tmp_path, monkeypatch):
         assert kwargs["checkpoint"].parent == tmp_path
         if case.name == "composite-clamped-yaw":
             raise ValueError("the gain-norm layout has no λ_max on the plant")
-        result = {"lambda_cr": 400.0, "rest_stable_limit": 1.5, "inputs": {
-            "case": case.inputs()}, "judged": {
-                "gain_norm": judged(600.0, 40.0, 2.0), "designed": judged(660.0, 50.0, 3.0),
-                "gain_norm_tuned": {"error": "not suppressed at the first λ"},
-                "designed_tuned": judged(690.0, 60.0, 4.0)}}
+        judgements = {"gain_norm": judged(600.0, 40.0, 2.0),
+                      "designed": judged(660.0, 50.0, 3.0),
+                      "gain_norm_tuned": {"error": "not suppressed at the first λ"},
+                      "designed_tuned": judged(690.0, 60.0, 4.0)}
+        result = {"lambda_cr": 400.0, "rest_stable_limit": 1.5, "inputs": case.inputs(),
+                  "judged": judgements}  # `RestGrowthDesign.to_dict`'s: the case's inputs
         return type("D", (), {"designed_layout": "designed", "to_dict": lambda self: result})()
 
     monkeypatch.setattr(reproduce, "placement_study", lambda case, actuator, area: Placed())
