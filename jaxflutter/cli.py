@@ -509,7 +509,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="all three cases, all the paper's studies (hours on 2 cores)")
     p.add_argument("--design", action="store_true",
                    help="also layouts and gains designed against the truth plant, beyond the "
-                        "paper (minutes to an hour a case on one core)")
+                        "paper (about 5 min a case on one core)")
     p.add_argument("--correlation", action="store_true",
                    help="also which design objective ranks layouts by the truth-plant "
                         "lambda_max (beyond the paper; about 20 min a case on one core)")

@@ -1356,9 +1356,10 @@ def reproduce(out: Path, *, quick: bool = False, all_cases: bool = False,
     `quick` uses 8 × 8 meshes and fewer λ; otherwise each case's own (12 × 12). The linear study
     runs for all three cases in either mode; `all_cases` adds the convergence and composite
     LCO studies, every control row and Fig. 13. `design` adds the layout and gain design
-    against the truth plant (`DESIGN_ROWS`, beyond the paper; each row cached and
-    checkpointed); `correlation` the objective correlation (`CORRELATION_ROWS`, about
-    20 min a row on one core, cached per layout); neither with `quick`.
+    against the truth plant (`DESIGN_ROWS`, beyond the paper; about 5 min a row on one core,
+    each row cached and checkpointed); `correlation` the objective correlation
+    (`CORRELATION_ROWS`, about 20 min a row on one core, cached per layout); neither with
+    `quick`.
 
     `jobs` > 1 starts `jobs` − 1 helper processes that compute the control rows (the longest
     part), then the design and correlation rows, while this process runs the rest, each
