@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import time
 from pathlib import Path
 
@@ -1119,6 +1120,12 @@ CORRELATION_ROWS = DESIGN_ROWS
 #: Continuation stages of the gains' tuning in each design row (`rest_growth_gains`' own
 #: default; the tuning stops at the first stage that does not raise the rest-stable limit).
 DESIGN_GAIN_STAGES = 4
+#: What each design row tunes its gains by (`rest_growth_design(gain_objective=…)`): the
+#: candidate that ranks that case's layouts best in the correlation table (`--correlation`,
+#: docs/results.md) — the rest growth, but the soft pass rate for the composite at Λ = 0
+#: (ρ 0.82 against the rest margin's 0.77), whose gain-norm λ_max (1.57 λ_cr) is also below
+#: its rest-stable limit (1.7), so the rest state is not what limits it.
+DESIGN_GAIN_OBJECTIVES = {("composite-clamped", "mfc", None, None): "pass-rate"}
 
 
 def _beyond_case(name: str, yaw: float | None, basis: str | None):
@@ -1138,15 +1145,19 @@ def _design_case(out: Path, name: str, actuator: str, yaw: float | None,
                  basis: str | None) -> dict:
     """One row of the design table: `rest_growth_design` of the NFCG/NKFEG layout at the
     paper's area on the truth plant `TRUTH_PLANT` with `TRUTH_PLANT_WEIGHTS` — the layout by
-    swaps, the gains (`DESIGN_GAIN_STAGES`), both — each judged by the robust λ_max there;
+    swaps, the gains (`DESIGN_GAIN_STAGES`, by `DESIGN_GAIN_OBJECTIVES`), both — each judged
+    by the robust λ_max there;
     cached in `design_<tag>.json`, checkpointed in `design_<tag>_checkpoint.json`."""
     case = _beyond_case(name, yaw, basis)
     tag = f"design_{_control_tag(name, actuator, yaw, basis)}"
     area = PAPER_CONTROL[(name, actuator)][0]
+    objective = DESIGN_GAIN_OBJECTIVES.get((name, actuator, yaw, basis), "rest-growth")
     key = {"case": case.inputs(), "actuator": actuator, "area": area, "plant": TRUTH_PLANT,
            "weights": dataclasses.asdict(TRUTH_PLANT_WEIGHTS),
            "gain_stages": DESIGN_GAIN_STAGES, "sweep_phases": SWEEP_PHASES,
            "closed_loop_tolerances": _CLOSED_LOOP_TOLERANCES}
+    if objective != "rest-growth":  # a row by the rest growth keeps the key it had
+        key["gain_objective"] = objective
 
     def compute():
         start = time.perf_counter()
@@ -1155,7 +1166,7 @@ def _design_case(out: Path, name: str, actuator: str, yaw: float | None,
             study = rest_growth_design(
                 case, placed.layout, actuator=actuator, plant_basis=TRUTH_PLANT,
                 weights=TRUTH_PLANT_WEIGHTS, gain_stages=DESIGN_GAIN_STAGES,
-                checkpoint=out / f"{tag}_checkpoint.json")
+                gain_objective=objective, checkpoint=out / f"{tag}_checkpoint.json")
         except ValueError as err:  # e.g. the gain-norm layout has no λ_max on the plant
             return {"error": str(err), "inputs": case.inputs()}
         write_layout(out / f"{tag}_layout.toml", study.designed_layout)
@@ -1199,21 +1210,26 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
              "refined by swap moves that lower the rest growth of the loop on the truth plant "
              f"{TRUTH_PLANT} just past the gain-norm layout's rest-stable limit (each swap on "
              "its own patched panel; `jaxflutter.studies.rest_growth_design`); the controller "
-             "weights (c_R, per-mode weights, c_e) tuned on each layout by the same rest growth, "
-             f"by continuation in λ (at most {DESIGN_GAIN_STAGES} stages, "
-             "`rest_growth_gains`); all at the gain-norm layout's area, channels, sensors and "
+             "weights (c_R, per-mode weights, c_e) tuned on each layout by continuation in λ "
+             f"(at most {DESIGN_GAIN_STAGES} stages), by the same rest growth "
+             "(`rest_growth_gains`) or by the truth plant's soft pass rate just past each "
+             "stage's judged λ_max (`pass_rate_gains`; the best stage's λ_max), whichever "
+             "ranks the case's layouts better in the correlation table below "
+             "(`DESIGN_GAIN_OBJECTIVES`); all at the gain-norm layout's area, channels, "
+             "sensors and "
              f"V_max, from the truth-plant weights. Each judged by the robust λ_max "
              f"({SWEEP_PHASES} switch-on states) on its own patched panel's {TRUTH_PLANT}. "
              "Demanded peak voltage and control energy at each λ_max; the wall time of the "
              "whole row on one core.", "",
              "| case | yaw | controller | λ_cr | rest-stable limit (λ/λ_cr) | λ_max gain-norm | "
+             "gains tuned by | "
              + " | ".join(f"λ_max {label} (change)" for _, label in designs)
              + " | V peak demanded / control energy at λ_max: gain-norm → best | wall min |",
-             "| --- |" + " --- |" * 10]
+             "| --- |" + " --- |" * 11]
     for (name, actuator, yaw, basis), r in zip(DESIGN_ROWS, data.values()):
         if "error" in r:
             lines.append(f"| {name} | {r['inputs']['yaw']:g} | {r['inputs']['basis']} | "
-                         f"failed: {r['error']} |" + " |" * 7)
+                         f"failed: {r['error']} |" + " |" * 8)
             continue
         judged = r["judged"]
         base = judged["gain_norm"]
@@ -1221,7 +1237,7 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
             lines.append(f"| {name} | {r['inputs']['yaw']:g} | "
                          f"{r['inputs']['basis']} | {r['lambda_cr']:.1f} | "
                          f"{_fmt(r['rest_stable_limit'], 'g')} | failed: {base['error']} |"
-                         + " |" * 5)
+                         + " |" * 6)
             continue
 
         def cell(j):
@@ -1231,13 +1247,20 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
                 return f"failed: {j['error']}"
             return f"{j['lambda_max']:.1f} ({j['lambda_max'] / base['lambda_max'] - 1:+.1%})"
 
-        found = [judged[k] for k, _ in designs if k in judged and "error" not in judged[k]]
+        # By the pass rate each gains stage is judged ("<layout>_tuned", "…_tuned_2", …, on
+        # while λ_max rises): the design's is the best of them.
+        stages = {k: [v for n, v in judged.items() if n == k or re.fullmatch(rf"{k}_\d+", n)]
+                  for k, _ in designs}
+        chosen = {k: max((v for v in vs if "error" not in v), key=lambda v: v["lambda_max"],
+                         default=vs[0] if vs else None) for k, vs in stages.items()}
+        found = [j for j in chosen.values() if j is not None and "error" not in j]
         best = max(found, key=lambda j: j["lambda_max"], default=base)
+        objective = DESIGN_GAIN_OBJECTIVES.get((name, actuator, yaw, basis), "rest-growth")
         lines.append(
             f"| {name} | {r['inputs']['yaw']:g} | {r['inputs']['basis']} | "
             f"{r['lambda_cr']:.1f} | {_fmt(r['rest_stable_limit'], 'g')} | "
-            f"{base['lambda_max']:.1f} | "
-            + " | ".join(cell(judged.get(k)) for k, _ in designs)
+            f"{base['lambda_max']:.1f} | {objective} | "
+            + " | ".join(cell(chosen[k]) for k, _ in designs)
             + f" | {base['v_peak_demanded_at_lambda_max']:.0f} V / "
             f"{_fmt(base['control_energy_at_lambda_max'], '.3g')} → "
             f"{best['v_peak_demanded_at_lambda_max']:.0f} V / "

@@ -51,7 +51,7 @@ def test_design_table_from_stubbed_runs(tmp_path, monkeypatch):
 
     def design(case, layout, **kwargs):
         calls.append((case.name, float(case.yaw), case.basis, layout, kwargs["plant_basis"],
-                      kwargs["gain_stages"]))
+                      kwargs["gain_stages"], kwargs["gain_objective"]))
         assert kwargs["weights"] == reproduce.TRUTH_PLANT_WEIGHTS
         assert kwargs["checkpoint"].parent == tmp_path
         if case.name == "composite-clamped-yaw":
@@ -60,6 +60,11 @@ def test_design_table_from_stubbed_runs(tmp_path, monkeypatch):
                       "designed": judged(660.0, 50.0, 3.0),
                       "gain_norm_tuned": {"error": "not suppressed at the first λ"},
                       "designed_tuned": judged(690.0, 60.0, 4.0)}
+        if kwargs["gain_objective"] == "pass-rate":  # every stage judged: the best is the row's
+            judgements |= {"gain_norm_tuned": judged(610.0, 41.0, 2.1),
+                           "gain_norm_tuned_2": judged(630.0, 42.0, 2.2),
+                           "gain_norm_tuned_3": judged(620.0, 43.0, 2.3),
+                           "designed_tuned_2": judged(700.0, 70.0, 5.0)}
         result = {"lambda_cr": 400.0, "rest_stable_limit": 1.5, "inputs": case.inputs(),
                   "judged": judgements}  # `RestGrowthDesign.to_dict`'s: the case's inputs
         return type("D", (), {"designed_layout": "designed", "to_dict": lambda self: result})()
@@ -71,12 +76,15 @@ def test_design_table_from_stubbed_runs(tmp_path, monkeypatch):
     rows = [line for line in lines if line.startswith("| ") and "---" not in line][1:]
     assert len(rows) == len(reproduce.DESIGN_ROWS) == len(calls) == len(data)
     assert [c[2] for c in calls] == ["aem:6", "aem:6", "aem:6", reproduce.PATCHED_YAW_BASIS]
-    assert all(c[3:] == ("the gain-norm layout", reproduce.TRUTH_PLANT,
-                         reproduce.DESIGN_GAIN_STAGES) for c in calls)
+    assert all(c[3:6] == ("the gain-norm layout", reproduce.TRUTH_PLANT,
+                          reproduce.DESIGN_GAIN_STAGES) for c in calls)
+    assert [c[6] for c in calls] == ["rest-growth", "rest-growth", "pass-rate", "rest-growth"]
     assert len(written) == 3
     assert sum("failed: the gain-norm layout has no λ_max on the plant" in r for r in rows) == 1
-    assert sum("| 400.0 | 1.5 | 600.0 | 660.0 (+10.0%) | failed: not suppressed at the first λ "
-               "| 690.0 (+15.0%) | 40 V / 2 → 60 V / 4 |" in r for r in rows) == 3
+    assert sum("| 400.0 | 1.5 | 600.0 | rest-growth | 660.0 (+10.0%) | failed: not suppressed "
+               "at the first λ | 690.0 (+15.0%) | 40 V / 2 → 60 V / 4 |" in r for r in rows) == 2
+    assert sum("| 400.0 | 1.5 | 600.0 | pass-rate | 660.0 (+10.0%) | 630.0 (+5.0%) | "
+               "700.0 (+16.7%) | 40 V / 2 → 70 V / 5 |" in r for r in rows) == 1
     header = next(line for line in lines if line.startswith("| case"))
     assert all(r.count("|") == header.count("|") for r in rows)
     again, _ = reproduce._design_study(tmp_path)  # cached: no new runs
