@@ -1220,7 +1220,7 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
              f"V_max, from the truth-plant weights. Each judged by the robust λ_max "
              f"({SWEEP_PHASES} switch-on states) on its own patched panel's {TRUTH_PLANT}. "
              "Demanded peak voltage and control energy at each λ_max; the wall time of the "
-             "whole row on one core.", "",
+             "search, the gains and the judges on one core (as first run, if resumed).", "",
              "| case | yaw | controller | λ_cr | rest-stable limit (λ/λ_cr) | λ_max gain-norm | "
              "gains tuned by | "
              + " | ".join(f"λ_max {label} (change)" for _, label in designs)
@@ -1265,7 +1265,7 @@ def _design_study(out: Path) -> tuple[dict, list[str]]:
             f"{_fmt(base['control_energy_at_lambda_max'], '.3g')} → "
             f"{best['v_peak_demanded_at_lambda_max']:.0f} V / "
             f"{_fmt(best['control_energy_at_lambda_max'], '.3g')} | "
-            f"{r['total_wall_s'] / 60:.1f} |")
+            f"{sum(r['wall_s'].values()) / 60:.1f} |")
     return data, lines
 
 

@@ -66,7 +66,8 @@ def test_design_table_from_stubbed_runs(tmp_path, monkeypatch):
                            "gain_norm_tuned_3": judged(620.0, 43.0, 2.3),
                            "designed_tuned_2": judged(700.0, 70.0, 5.0)}
         result = {"lambda_cr": 400.0, "rest_stable_limit": 1.5, "inputs": case.inputs(),
-                  "judged": judgements}  # `RestGrowthDesign.to_dict`'s: the case's inputs
+                  "judged": judgements,  # `RestGrowthDesign.to_dict`'s: the case's inputs
+                  "wall_s": {"search": 60.0, "gain_norm": 30.0, "designed_gains": 90.0}}
         return type("D", (), {"designed_layout": "designed", "to_dict": lambda self: result})()
 
     monkeypatch.setattr(reproduce, "placement_study", lambda case, actuator, area: Placed())
@@ -82,7 +83,8 @@ def test_design_table_from_stubbed_runs(tmp_path, monkeypatch):
     assert len(written) == 3
     assert sum("failed: the gain-norm layout has no λ_max on the plant" in r for r in rows) == 1
     assert sum("| 400.0 | 1.5 | 600.0 | rest-growth | 660.0 (+10.0%) | failed: not suppressed "
-               "at the first λ | 690.0 (+15.0%) | 40 V / 2 → 60 V / 4 |" in r for r in rows) == 2
+               "at the first λ | 690.0 (+15.0%) | 40 V / 2 → 60 V / 4 | 3.0 |" in r
+               for r in rows) == 2
     assert sum("| 400.0 | 1.5 | 600.0 | pass-rate | 660.0 (+10.0%) | 630.0 (+5.0%) | "
                "700.0 (+16.7%) | 40 V / 2 → 70 V / 5 |" in r for r in rows) == 1
     header = next(line for line in lines if line.startswith("| case"))
