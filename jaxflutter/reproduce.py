@@ -1146,8 +1146,8 @@ def _design_case(out: Path, name: str, actuator: str, yaw: float | None,
     """One row of the design table: `rest_growth_design` of the NFCG/NKFEG layout at the
     paper's area on the truth plant `TRUTH_PLANT` with `TRUTH_PLANT_WEIGHTS` — the layout by
     swaps, the gains (`DESIGN_GAIN_STAGES`, by `DESIGN_GAIN_OBJECTIVES`), both — each judged
-    by the robust λ_max there;
-    cached in `design_<tag>.json`, checkpointed in `design_<tag>_checkpoint.json`."""
+    by the robust λ_max there; cached in `design_<tag>.json`, checkpointed in
+    `design_<tag>_checkpoint.json`."""
     case = _beyond_case(name, yaw, basis)
     tag = f"design_{_control_tag(name, actuator, yaw, basis)}"
     area = PAPER_CONTROL[(name, actuator)][0]
@@ -1277,8 +1277,8 @@ def _correlation_case(out: Path, name: str, actuator: str, yaw: float | None,
                       basis: str | None) -> dict:
     """`layout_correlation_study` of one `CORRELATION_ROWS` row around its NFCG/NKFEG layout at
     the paper's area, judged on `TRUTH_PLANT` with `TRUTH_PLANT_WEIGHTS`: cached in
-    `correlation_<tag>.json`, each layout checkpointed as it ends (`correlation_<tag>_layouts
-    .json`), so an interrupted run resumes at its next layout."""
+    `correlation_<tag>.json`, each layout checkpointed as it ends
+    (`correlation_<tag>_layouts.json`), so an interrupted run resumes at its next layout."""
     case = _beyond_case(name, yaw, basis)
     tag = f"correlation_{_control_tag(name, actuator, yaw, basis)}"
     area = PAPER_CONTROL[(name, actuator)][0]
