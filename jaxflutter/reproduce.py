@@ -1303,7 +1303,7 @@ def _correlation_case(out: Path, name: str, actuator: str, yaw: float | None,
 
 
 def _correlation_study(out: Path) -> tuple[dict, list[str]]:
-    """Issue 21 item 1's table: per `CORRELATION_ROWS` row, Spearman's ρ of each candidate
+    """The correlation table: per `CORRELATION_ROWS` row, Spearman's ρ of each candidate
     design objective against the truth plant's robust λ_max over the layouts."""
     data = _beyond_rows(out, _beyond_items(design=False, correlation=True))
     random, perturbed = CORRELATION_LAYOUTS

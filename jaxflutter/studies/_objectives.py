@@ -192,9 +192,8 @@ def correlation_layouts(space: DesignSpace, reference, *, random: int = 15,
 def candidate_objectives(lam: float, *, v_max: float, yaw_deg: float = 0.0, ca: float = 0.0,
                          weights: ControlWeights = TRUTH_PLANT_WEIGHTS,
                          phases: int = PASS_RATE_PHASES) -> dict:
-    """The candidate design objectives of issue 21 at the design λ `lam`, as
-    `objective_correlation` takes them (larger should mean a larger λ_max), for a space with a
-    truth plant:
+    """The candidate design objectives at the design λ `lam`, as `objective_correlation`
+    takes them (larger should mean a larger λ_max), for a space with a truth plant:
 
     - `soft_pass_rate`: `jaxflutter.design.soft_pass_rate` of `phases` switch-on states on the
       plant (the pass-rate descents' objective);
@@ -250,9 +249,10 @@ def layout_correlation_study(case: Case, layout: PatchLayout, *,
                              above: float = PASS_RATE_ABOVE, phases: int = SWEEP_PHASES,
                              seed: int = 0, checkpoint: str | Path | None = None,
                              progress: bool = True) -> LayoutCorrelation:
-    """Issue 21's correlation table for one case: the layouts of `correlation_layouts`
-    (`layout`'s own first) over the design space around `layout` (`layout_design_space`: its
-    candidates, channels, sensors and V_max), each on its own patched panel — the case's
+    """How well each candidate objective ranks one case's layouts: the layouts of
+    `correlation_layouts` (`layout`'s own first) over the design space around `layout`
+    (`layout_design_space`: its candidates, channels, sensors and V_max), each on its own
+    patched panel — the case's
     basis for the controller, `plant_basis` for the truth plant, its FE λ_cr — judged by the
     robust λ_max on that plant with `weights` and `phases` switch-on states, and the
     `candidate_objectives` at `above` × the reference layout's λ_max.
