@@ -24,10 +24,10 @@ import os
 import platform
 import time
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _gradient_check import derivative_at_zero, print_central_differences
 
 from jaxflutter import design, studies
 from jaxflutter.cases import load_case
@@ -75,21 +75,7 @@ def main() -> None:
         o = design.closed_loop_objectives(space, rho0 + t * d_rho, weights, **horizon)
         return jnp.mean(o.pass_score)
 
-    value_and_grad = eqx.filter_jit(jax.value_and_grad(rate))
-    forward = eqx.filter_jit(rate)
-    t0 = jnp.asarray(0.0)
-    start = time.perf_counter()
-    value, derivative = value_and_grad(t0)
-    first_grad = time.perf_counter() - start
-    start = time.perf_counter()
-    value, derivative = jax.block_until_ready(value_and_grad(t0))
-    grad_s = time.perf_counter() - start
-    start = time.perf_counter()
-    jax.block_until_ready(forward(t0))
-    first_forward = time.perf_counter() - start
-    start = time.perf_counter()
-    again = float(jax.block_until_ready(forward(t0)))
-    forward_s = time.perf_counter() - start
+    r = derivative_at_zero(rate)
 
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} on "
           f"{jax.default_backend()}; affinity {sorted(os.sched_getaffinity(0))}")
@@ -100,15 +86,10 @@ def main() -> None:
           f"{horizon['final_window']:.4f}; {int(candidates.sum())} candidate densities + "
           f"{sum(np.size(x) for x in jax.tree_util.tree_leaves(w0))} log weights; design "
           f"space built in {build:.0f} s")
-    print(f"soft pass rate {float(value):.6f} (forward alone {again:.6f}); gradient "
-          f"{grad_s:.1f} s (first call {first_grad:.1f} s), forward {forward_s:.1f} s (first "
-          f"{first_forward:.1f} s)")
-    print("| h | central difference | reverse mode | relative difference |")
-    print("| --- | --- | --- | --- |")
-    for h in steps:
-        central = (float(forward(jnp.asarray(h))) - float(forward(jnp.asarray(-h)))) / (2 * h)
-        print(f"| {h:.0e} | {central:.10e} | {float(derivative):.10e} | "
-              f"{abs(central - float(derivative)) / abs(float(derivative)):.2e} |", flush=True)
+    print(f"soft pass rate {r['value']:.6f} (forward alone {r['again']:.6f}); "
+          f"gradient {r['grad_s']:.1f} s (first call {r['first_grad_s']:.1f} s), "
+          f"forward {r['forward_s']:.1f} s (first {r['first_forward_s']:.1f} s)")
+    print_central_differences(r["forward"], r["derivative"], steps)
 
 
 if __name__ == "__main__":
