@@ -52,6 +52,7 @@ from .design import (  # noqa: E402
     OptimizeSettings as OptimizeSettings,
     SoftPassRate as SoftPassRate,
     closed_loop_objectives as closed_loop_objectives,
+    descent_loss as descent_loss,
     design_plant_model as design_plant_model,
     design_space as design_space,
     linear_continuation as linear_continuation,

@@ -64,6 +64,7 @@ are `optax` schedules of the step (`OptimizeSettings.schedules`).
 from __future__ import annotations
 
 import dataclasses
+import functools
 from pathlib import Path
 from typing import NamedTuple
 
@@ -99,6 +100,7 @@ from .piezo import (
     PatchLayout,
     actuator_coupling,
     assemble_with_patches,
+    channel_array,
     patch_layout,
     sensor_coupling,
 )
@@ -166,8 +168,9 @@ class DesignSpace(eqx.Module):
 
     @property
     def candidates(self) -> np.ndarray:
-        """Boolean (nelem,): elements that may carry an actuator."""
-        return np.asarray(self.actuator_channel) >= 0
+        """Boolean (nelem,): elements that may carry an actuator (a JAX array where the
+        channels are traced: `_value_and_grad`)."""
+        return channel_array(self.actuator_channel) >= 0
 
     def layout(self, binary) -> PatchLayout:
         """The 0/1 actuator layout `binary` (nelem,) as a `PatchLayout`: the chosen candidates
@@ -424,7 +427,8 @@ def soft_pass_rate(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0, *, v_max,
     check_positive("temperature", temperature)
     samples = int(round(samples_per_period * (settle_periods + window_periods)))
     scores, outcome, duration = _soft_pass_rate(
-        rom, *(jnp.asarray(float(v)) for v in (lam, yaw_deg, ca, v_max)), weights, phases,
+        rom, *(jnp.asarray(float(v)) for v in (lam, yaw_deg, ca, v_max)),
+        _weights_fields(weights, rom.size), phases,
         float(settle_periods), float(window_periods), samples, open_loop, float(temperature),
         plant)
     return SoftPassRate(float(jnp.mean(scores)), np.asarray(scores),
@@ -434,6 +438,7 @@ def soft_pass_rate(rom: ReducedModel, lam, yaw_deg=0.0, ca=0.0, *, v_max,
 @eqx.filter_jit
 def _soft_pass_rate(rom, lam, yaw_deg, ca, v_max, weights, phases, settle_periods,
                     window_periods, samples, open_loop, temperature, plant):
+    weights = ControlWeights(*weights)  # traced: other weights reuse the compiled program
     truth = rom if plant is None else plant
     _, period, x_on = switch_on_points(truth, lam, yaw_deg, ca, open_loop, phases)
     gain = _gain_or_none(rom, lam, yaw_deg, ca, weights)[0]
@@ -655,50 +660,132 @@ class OptimizationResult:
     budget: int
 
 
-def _loss_function(space: DesignSpace, settings: OptimizeSettings, density0, weights0):
-    """loss(density, weights, penalty_weight, actuation_ramp) → (scalar, (mean cost ratio,
-    mean residual, mean log energy)), the cost normalised by that of the initial design
-    (`density0`, `weights0`, the space's own ramp), whose closed loop must succeed unless the
-    soft pass rate is the only objective of a run; with the rest growth alone no run is made
-    (and the three measures are NaN)."""
-    finished_only = any(getattr(settings, name) > 0 for name in FINISHED_RUN_WEIGHTS)
-    runs = finished_only or settings.pass_rate_weight > 0
-    if runs:
-        reference = closed_loop_objectives(space, density0, weights0,
-                                           duration=settings.duration,
-                                           final_window=settings.final_window,
-                                           samples=settings.samples, settings=settings.settings)
-        if finished_only and not bool(jnp.all(reference.success)):
-            raise ValueError("the initial design's closed loop fails; change the conditions "
-                             "or the settings")
-        reference_cost = reference.cost
+class _Loss(eqx.Module):
+    """The descent's loss (`_loss_function`) as a pytree: the space, the initial design's costs
+    and the runs' horizon are its arrays, the objectives' weights its static fields, so that
+    one compiled gradient (`_value_and_grad`) serves every space of the same shapes and every
+    horizon — the stages of a continuation, the layouts of a study. Called as
+    loss(density, weights, penalty_weight, actuation_ramp) → (scalar, (mean cost ratio, mean
+    residual, mean log energy))."""
 
-    def loss(density, weights, beta, ramp):
+    space: DesignSpace
+    reference_cost: Float[Array, " m"] | None
+    duration: Float[Array, ""]
+    final_window: Float[Array, ""]
+    samples: int = eqx.field(static=True)
+    open_loop: LCOSettings = eqx.field(static=True)
+    cost_weight: float = eqx.field(static=True)
+    residual_weight: float = eqx.field(static=True)
+    voltage_weight: float = eqx.field(static=True)
+    log_energy_weight: float = eqx.field(static=True)
+    pass_rate_weight: float = eqx.field(static=True)
+    rest_growth_weight: float = eqx.field(static=True)
+
+    @property
+    def finished_only(self) -> bool:
+        """Whether a term measures a finished run (the loss is NaN where a run fails)."""
+        return any(getattr(self, name) > 0 for name in FINISHED_RUN_WEIGHTS)
+
+    def __call__(self, density, weights, beta, ramp):
+        space = self.space
         value, measures = 0.0, (jnp.nan, jnp.nan, jnp.nan)
-        if runs:
-            o = closed_loop_objectives(space, density, weights, duration=settings.duration,
-                                       final_window=settings.final_window,
-                                       samples=settings.samples, settings=settings.settings,
-                                       actuation_ramp=ramp)
-            measures = cost, residual, log_energy = (
-                jnp.mean(o.cost / reference_cost), jnp.mean(o.residual),
-                jnp.mean(o.log_energy))
-            terms = ((settings.cost_weight, cost), (settings.residual_weight, residual),
-                     (settings.voltage_weight, jnp.mean(o.v_peak) / space.v_max),
-                     (settings.log_energy_weight, log_energy))
+        if self.finished_only or self.pass_rate_weight > 0:
+            o = closed_loop_objectives(space, density, weights, duration=self.duration,
+                                       final_window=self.final_window, samples=self.samples,
+                                       settings=self.open_loop, actuation_ramp=ramp)
+            cost = (jnp.nan if self.reference_cost is None
+                    else jnp.mean(o.cost / self.reference_cost))
+            measures = cost, jnp.mean(o.residual), jnp.mean(o.log_energy)
+            terms = ((self.cost_weight, cost), (self.residual_weight, measures[1]),
+                     (self.voltage_weight, jnp.mean(o.v_peak) / space.v_max),
+                     (self.log_energy_weight, measures[2]))
             value = sum(weight * term for weight, term in terms if weight > 0)
-            if finished_only:  # measures of a finished run
+            if self.finished_only:  # measures of a finished run
                 value = jnp.where(jnp.all(o.success), value, jnp.nan)
-            value = value - settings.pass_rate_weight * jnp.mean(o.pass_score)
-        if settings.rest_growth_weight > 0:
-            value = value + settings.rest_growth_weight * jnp.mean(
+            value = value - self.pass_rate_weight * jnp.mean(o.pass_score)
+        if self.rest_growth_weight > 0:
+            value = value + self.rest_growth_weight * jnp.mean(
                 rest_growth(space, density, weights, actuation_ramp=ramp))
         cand = jnp.asarray(space.candidates)
         binary = jnp.sum(jnp.where(cand, density * (1 - density), 0.0))
         value = value + beta * binary / jnp.maximum(jnp.sum(jnp.where(cand, density, 0.0)), 1.0)
         return value, measures
 
+
+def _loss_function(space: DesignSpace, settings: OptimizeSettings, density0, weights0) -> _Loss:
+    """The loss of `settings` on `space` (`_Loss`), the cost normalised by that of the initial
+    design (`density0`, `weights0`, the space's own ramp), whose closed loop must succeed; the
+    initial design is run only where a term measures a finished run (the cost ratio is
+    otherwise NaN); with the rest growth alone no run is made (and the three measures are
+    NaN)."""
+    loss = _Loss(space, None, jnp.asarray(float(settings.duration)),
+                 jnp.asarray(float(settings.final_window)), settings.samples, settings.settings,
+                 *(float(getattr(settings, name)) for name in
+                   (*FINISHED_RUN_WEIGHTS, "pass_rate_weight", "rest_growth_weight")))
+    if loss.finished_only:
+        reference = closed_loop_objectives(space, density0, weights0,
+                                           duration=settings.duration,
+                                           final_window=settings.final_window,
+                                           samples=settings.samples, settings=settings.settings)
+        if not bool(jnp.all(reference.success)):
+            raise ValueError("the initial design's closed loop fails; change the conditions "
+                             "or the settings")
+        loss = eqx.tree_at(lambda f: f.reference_cost, loss, reference.cost,
+                           is_leaf=lambda x: x is None)
     return loss
+
+
+class _ByValue:
+    """A pytree's non-float part as a hashable static argument: equal (and of equal hash) to
+    another of the same structure and values, the integer arrays compared by content (the
+    channels the projections index by must stay concrete under the trace)."""
+
+    def __init__(self, tree):
+        self.tree = tree
+        self._leaves, self._treedef = jax.tree_util.tree_flatten(tree)
+        self._hash = hash((self._treedef, tuple(
+            (np.shape(v), str(np.asarray(v).dtype), np.asarray(v).tobytes())
+            if eqx.is_array(v) else v for v in self._leaves)))
+
+    def __hash__(self):
+        return self._hash
+
+    def __eq__(self, other):
+        return (isinstance(other, _ByValue) and self._treedef == other._treedef
+                and all(np.array_equal(a, b) if eqx.is_array(a) else a == b
+                        for a, b in zip(self._leaves, other._leaves, strict=True)))
+
+
+def _value_and_grad(loss, kind: str, params, fixed, beta, ramp):
+    """`jax.value_and_grad` (with the loss's measures as aux) of `loss` in `params`: `kind`
+    "layout" the densities (`fixed` the weights), "gains" the weights (`fixed` the densities),
+    "design" both, as (densities, weights). The loss's float arrays, its horizon, its bases
+    and the space's actuator channels are traced arguments, the rest static by value (the
+    panel's dimensions and index sets, the sensors, which the projections read as numbers), so
+    one compiled program serves every space of the same shapes, panel and sensors — the
+    layouts of a design, the stages of a continuation (`_Loss`)."""
+    spec = jax.tree_util.tree_map(lambda v: eqx.is_inexact_array(v) and np.ndim(v) > 0, loss)
+    if isinstance(loss, _Loss):
+        def traced(f):
+            s = f.space
+            return (f.duration, f.final_window, s.actuator_channel, s.basis,
+                    *(() if s.plant_basis is None else (s.plant_basis,)))
+
+        spec = eqx.tree_at(traced, spec,
+                           replace_fn=lambda node: jax.tree_util.tree_map(lambda _: True, node))
+    floats, rest = eqx.partition(loss, spec)
+    return _compiled_value_and_grad(floats, _ByValue(rest), kind, params, fixed, beta, ramp)
+
+
+@functools.partial(jax.jit, static_argnums=(1, 2))
+def _compiled_value_and_grad(floats, rest: _ByValue, kind: str, params, fixed, beta, ramp):
+    loss = eqx.combine(floats, rest.tree)
+
+    def value(p):
+        density, weights = {"layout": (p, fixed), "gains": (fixed, p), "design": p}[kind]
+        return loss(density, weights, beta, ramp)
+
+    return jax.value_and_grad(value, has_aux=True)(params)
 
 
 def _mirror(space: DesignSpace) -> np.ndarray:
@@ -753,6 +840,9 @@ def _descend(value_and_grad, params, project, settings: OptimizeSettings, checkp
     optimizer = optax.with_extra_args_support(
         _default_optimizer(settings) if optimizer is None else optimizer)
     continuation = settings.continuation(ramp_final)
+    # Strongly typed, as the optimiser's updates are: a weak-typed start (a Python float
+    # through jnp.log) would compile the gradient a second time at the second step.
+    params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=jnp.result_type(x)), params)
     state = optimizer.init(params)
     history, start, stopped = [], 0, None
     path = None if checkpoint is None else Path(checkpoint)
@@ -765,7 +855,8 @@ def _descend(value_and_grad, params, project, settings: OptimizeSettings, checkp
               disable=not progress) as bar:
         for step in range(start, settings.steps):
             beta, ramp = continuation[step]
-            (value, (cost, residual, log_energy)), grads = value_and_grad(params, beta, ramp)
+            (value, (cost, residual, log_energy)), grads = value_and_grad(
+                params, jnp.asarray(beta), jnp.asarray(ramp))  # traced: one compile
             finite = bool(jnp.isfinite(value)) and all(
                 bool(jnp.all(jnp.isfinite(g))) for g in jax.tree_util.tree_leaves(grads))
             if not finite:
@@ -880,15 +971,17 @@ def _optimize_layout(space, area_fraction, settings, weights, initial, symmetric
     loss = _loss_function(space, settings, rho0, weights)
     if tune_gains:
         params = (rho0, weights)
-        grad = jax.jit(jax.value_and_grad(lambda p, beta, q: loss(p[0], p[1], beta, q),
-                                          has_aux=True))
+
+        def grad(p, beta, q):
+            return _value_and_grad(loss, "design", p, None, beta, q)
 
         def project(p):
             return project_density(p[0]), p[1]
     else:
         params, project = rho0, project_density
-        grad = jax.jit(jax.value_and_grad(lambda rho, beta, q: loss(rho, weights, beta, q),
-                                          has_aux=True))
+
+        def grad(rho, beta, q):
+            return _value_and_grad(loss, "layout", rho, weights, beta, q)
     key = _checkpoint_key(space, settings, {
         "area": float(area_fraction), "symmetric": symmetric,
         "kind": "design" if tune_gains else "layout", "initial": np.asarray(rho0).tolist(),
@@ -901,6 +994,20 @@ def _optimize_layout(space, area_fraction, settings, weights, initial, symmetric
     rho, weights = params if tune_gains else (params, weights)
     return OptimizationResult(np.asarray(rho), binary_layout(space, rho, budget, symmetric),
                               weights, history, stopped, budget)
+
+
+def descent_loss(space: DesignSpace, density, weights: DesignWeights,
+                 settings: OptimizeSettings, initial: tuple | None = None) -> float:
+    """The loss the descents of `settings` minimise (`OptimizeSettings`), at the layout
+    `density` (nelem,) and the controller `weights`, with no penalty and the space's RAMP q —
+    e.g. the design a descent ended on, which its history (the loss before each step) does not
+    hold. `initial` (densities, weights): the design the cost is normalised by (default this
+    one). By the descents' own compiled program."""
+    rho = jnp.asarray(density, dtype=float)
+    loss = _loss_function(space, settings, *((rho, weights) if initial is None else initial))
+    (value, _), _ = _value_and_grad(loss, "gains", weights, rho, jnp.zeros(()),
+                                    jnp.asarray(float(space.actuation_ramp)))
+    return float(value)
 
 
 def optimize_gains(space: DesignSpace, density, settings: OptimizeSettings = OptimizeSettings(),
@@ -916,8 +1023,10 @@ def optimize_gains(space: DesignSpace, density, settings: OptimizeSettings = Opt
                else weights)
     rho = jnp.asarray(density, dtype=float)
     loss = _loss_function(space, settings, rho, weights)
-    grad = jax.jit(jax.value_and_grad(  # the layout is fixed: no penalty, the space's ramp
-        lambda w, beta, q: loss(rho, w, 0.0, space.actuation_ramp), has_aux=True))
+    ramp = jnp.asarray(float(space.actuation_ramp))
+
+    def grad(w, beta, q):  # the layout is fixed: no penalty, the space's ramp
+        return _value_and_grad(loss, "gains", w, rho, jnp.zeros(()), ramp)
     key = _checkpoint_key(space, settings, {
         "kind": "gains", "density": np.asarray(rho).tolist(),
         "optimizer": _optimizer_key(optimizer, settings, weights)})

@@ -40,6 +40,12 @@ from .laminate import transformed_reduced_stiffness
 from .materials import Piezoelectric
 
 
+def channel_array(channel):
+    """`channel` as a NumPy array, or as it is where it is traced (a design that compiles one
+    program for layouts whose channels differ passes them as arguments)."""
+    return channel if isinstance(channel, jax.core.Tracer) else np.asarray(channel)
+
+
 class PatchLayout(eqx.Module):
     """Which elements carry a patch pair, with which role and channel.
 
@@ -64,8 +70,10 @@ class PatchLayout(eqx.Module):
 
     @property
     def covered(self) -> np.ndarray:
-        """Boolean (nelem,): elements with an actuator or a sensor."""
-        return (np.asarray(self.actuator_channel) >= 0) | (np.asarray(self.sensor_channel) >= 0)
+        """Boolean (nelem,): elements with an actuator or a sensor (a JAX array where the
+        channels are traced)."""
+        return ((channel_array(self.actuator_channel) >= 0)
+                | (channel_array(self.sensor_channel) >= 0))
 
     @property
     def area_fraction(self) -> float:
@@ -216,7 +224,7 @@ def _channel_matrix(model: FEModel, layout: PatchLayout, channel, n_channels
     """The element vectors, density-scaled, summed into channel columns."""
     per_element = element_coupling_vector(model, layout.material, layout.fibre_angle,
                                           layout.embedded_depth)
-    channel = np.asarray(channel)
+    channel = channel_array(channel)
     onehot = (channel[:, None] == np.arange(n_channels)[None, :]).astype(float)  # (nelem, c)
     weights = layout.density[:, None] * jnp.asarray(onehot)
     contrib = per_element[None, :, None] * weights[:, None, :]  # (nelem, 16, c)

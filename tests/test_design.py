@@ -132,7 +132,8 @@ def test_rest_growth_is_the_linearised_loop_on_the_plant(space, monkeypatch):
     settings = design.OptimizeSettings(cost_weight=0.0, residual_weight=0.0,
                                        rest_growth_weight=2.0)
     loss = design._loss_function(truth, settings, rho, w0)
-    total, measures = jax.jit(loss)(rho, w0, 0.0, truth.actuation_ramp)
+    (total, measures), _ = design._value_and_grad(loss, "gains", w0, rho, jnp.zeros(()),
+                                                  jnp.asarray(truth.actuation_ramp))
     np.testing.assert_allclose(float(total), 2.0 * float(value(x0)), rtol=1e-9)
     assert all(np.isnan(float(m)) for m in measures)
 
@@ -303,8 +304,8 @@ def test_pass_score_has_a_gradient_where_the_run_diverges(spillover):
 def test_pass_rate_gains_descend_on_the_test_horizon(spillover):
     """`studies.pass_rate_gains` where every run diverges: its runs are the λ_max test's (22
     periods of the plant's LCO), its first loss is minus `soft_pass_rate` of the start weights
-    on the plant, and one Adam step raises the rate (by `soft_pass_rate` of the tuned
-    weights)."""
+    on the plant, and one Adam step raises the rate (its `rate`, by `descent_loss`, is
+    `soft_pass_rate` of the tuned weights)."""
     from jaxflutter import studies
 
     case, layout, patched, plant, ekf = spillover
@@ -318,6 +319,10 @@ def test_pass_rate_gains_descend_on_the_test_horizon(spillover):
     np.testing.assert_allclose(found.start_rate, start.rate, rtol=1e-6)
     assert found.loss == [-found.start_rate]
     assert found.start_rate < found.rate < 1.0 and found.weights.c_r != ekf.c_r
+    tuned = design.soft_pass_rate(patched.rom, 1000.0, 0.0, float(case.ca),
+                                  v_max=float(layout.material.v_max), weights=found.weights,
+                                  phases=1, plant=plant)
+    np.testing.assert_allclose(found.rate, tuned.rate, rtol=1e-6)
     assert studies.PassRateGains.from_dict(found.to_dict()) == found
 
 

@@ -23,9 +23,9 @@ from ..design import (
     DesignSpace,
     DesignWeights,
     OptimizeSettings,
+    descent_loss,
     design_plant_model,
     optimize_gains,
-    soft_pass_rate,
 )
 from ..piezo import PatchLayout
 from ..rom import modal_basis
@@ -52,9 +52,9 @@ class PassRateGains:
     it started from, `design_lambda`, `phases` (K switch-on states), `duration` (τ) the
     horizon of each run (the λ_max test's: `SETTLE_PERIODS` + `WINDOW_PERIODS` periods of the
     plant's LCO at `design_lambda`), `start_rate` the soft pass rate of `start` (the descent's
-    first loss, negated), `rate` that of `weights` (`jaxflutter.design.soft_pass_rate` on the
-    plant: the check, by the public function, of what the descent reached), `loss` per Adam
-    step, `stopped` (None, or why the descent ended early), `wall_s`."""
+    first loss, negated), `rate` that of `weights` (`jaxflutter.design.descent_loss`,
+    negated: what the descent reached; `soft_pass_rate` on the plant gives the same), `loss`
+    per Adam step, `stopped` (None, or why the descent ended early), `wall_s`."""
 
     weights: ControlWeights
     start: ControlWeights
@@ -115,6 +115,7 @@ def lambda_max_horizon(period: float) -> dict:
 def pass_rate_gains(case: Case, layout: PatchLayout | None = None, *, design_lambda: float,
                     actuator: str = "pzt5a", plant_basis: str = "aem:24",
                     weights: ControlWeights = TRUTH_PLANT_WEIGHTS,
+                    reference: ControlWeights | None = None,
                     phases: int = PASS_RATE_PHASES, steps: int = 6,
                     learning_rate: float = 0.1, patched: PatchedModel | None = None,
                     checkpoint=None) -> PassRateGains:
@@ -125,7 +126,10 @@ def pass_rate_gains(case: Case, layout: PatchLayout | None = None, *, design_lam
     weights from `weights`, the controller designed on the case's basis and acting on the
     plant `plant_basis` of the patched panel, switched on at `phases` states of the plant's
     developed LCO, each run the λ_max test's horizon. `checkpoint`: the descent's file (it
-    resumes from it). The tuned weights are not judged here: `rest_growth_design`
+    resumes from it). `reference`: the design space's yardstick (`DesignSpace.reference`;
+    default `weights`), whose ε and p0 the tuned weights keep; the pass rate does not depend on
+    its c_R, c_e or mode weights, so the stages of one design give the same one and share one
+    compiled descent. The tuned weights are not judged here: `rest_growth_design`
     (`gain_objective="pass-rate"`) judges them by the robust λ_max."""
     check_positive("design_lambda", design_lambda)
     check_positive_integer("phases", phases)
@@ -134,8 +138,9 @@ def pass_rate_gains(case: Case, layout: PatchLayout | None = None, *, design_lam
     start_time = time.perf_counter()
     if patched is None:
         patched = patched_reduced_model(case, layout, actuator)
+    reference = weights if reference is None else reference
     space, binary, period = pass_rate_design_space(case, patched, design_lambda,
-                                                   plant_basis=plant_basis, weights=weights,
+                                                   plant_basis=plant_basis, weights=reference,
                                                    phases=phases)
     settings = OptimizeSettings(
         steps=steps, learning_rate=learning_rate, penalty=0.0, cost_weight=0.0,
@@ -143,14 +148,11 @@ def pass_rate_gains(case: Case, layout: PatchLayout | None = None, *, design_lam
     found = optimize_gains(space, binary.astype(float), settings,
                            weights=DesignWeights.from_control_weights(weights, patched.rom.size),
                            checkpoint=checkpoint, progress=False)
-    tuned = found.weights.to_control_weights(weights)
-    rate = soft_pass_rate(patched.rom, design_lambda, float(case.yaw), float(case.ca),
-                          v_max=space.v_max, weights=tuned, phases=phases,
-                          samples_per_period=SAMPLES_PER_PERIOD,
-                          plant=design_plant_model(space, jnp.asarray(binary, dtype=float)))
+    rate = -descent_loss(space, binary.astype(float), found.weights, settings)
     loss = [h["loss"] for h in found.history]
-    return PassRateGains(tuned, weights, float(design_lambda), phases, settings.duration,
-                         -loss[0] if loss else float("nan"), rate.rate, loss, found.stopped,
+    return PassRateGains(found.weights.to_control_weights(reference), weights,
+                         float(design_lambda), phases, settings.duration,
+                         -loss[0] if loss else float("nan"), rate, loss, found.stopped,
                          time.perf_counter() - start_time)
 
 

@@ -321,8 +321,8 @@ def rest_growth_design(case: Case, layout: PatchLayout | None = None, *,
                            else path.with_name(f"{path.name}.{name}_{k + 1}.descent"))
                 stages.append(pass_rate_gains(
                     case, design_lambda=PASS_RATE_ABOVE * best_max, actuator=actuator,
-                    plant_basis=plant_basis, weights=best, patched=models[name],
-                    checkpoint=descent).to_dict())
+                    plant_basis=plant_basis, weights=best, reference=weights,
+                    patched=models[name], checkpoint=descent).to_dict())
                 save()
             stage = PassRateGains.from_dict(stages[k])
             label = f"{name}_tuned" + ("" if k == 0 else f"_{k + 1}")
