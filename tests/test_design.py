@@ -830,9 +830,9 @@ def test_layout_correlation_study_judges_the_reference_first_and_resumes(spillov
                                                                           tmp_path,
                                                                           monkeypatch):
     """`layout_correlation_study` with a stand-in λ_max and stand-in candidates: the
-    reference layout is judged first, the candidates are evaluated at `above` × its λ_max,
-    the reference is the first of the 1 + random + perturbed layouts, and a rerun from the
-    checkpoints judges nothing."""
+    reference layout is judged first (and only then), the candidates are evaluated at
+    `above` × its λ_max, the reference is the first of the 1 + random + perturbed layouts,
+    and a rerun from the checkpoints judges nothing."""
     from jaxflutter.studies import _objectives
 
     case, layout, _, _, weights = spillover
@@ -845,7 +845,7 @@ def test_layout_correlation_study_judges_the_reference_first_and_resumes(spillov
     r = jf.studies.layout_correlation_study(case, layout, plant_basis="aem:6", weights=weights,
                                             random=2, perturbed=2, above=1.5,
                                             checkpoint=path, progress=False)
-    assert judged == [6] * 6 and r.plant_basis == "aem:6"
+    assert judged == [6] * 5 and r.plant_basis == "aem:6"
     assert r.correlation.settings["bases"] == "own"
     assert r.reference_lambda_max == r.correlation.lambda_max[0] == 2.0 * r.correlation.lambda_cr[0]
     np.testing.assert_allclose(lams, [1.5 * r.reference_lambda_max])
@@ -855,4 +855,4 @@ def test_layout_correlation_study_judges_the_reference_first_and_resumes(spillov
     again = jf.studies.layout_correlation_study(case, layout, plant_basis="aem:6",
                                                 weights=weights, random=2, perturbed=2,
                                                 above=1.5, checkpoint=path, progress=False)
-    assert len(judged) == 6 and again.to_dict() == r.to_dict()
+    assert len(judged) == 5 and again.to_dict() == r.to_dict()

@@ -73,6 +73,7 @@ def objective_correlation(space: DesignSpace, densities,
                           models: Callable[[np.ndarray], tuple[ReducedModel,
                                                                ReducedModel | None,
                                                                float]] | None = None,
+                          judged: Mapping[int, float] | None = None,
                           checkpoint: str | Path | None = None,
                           progress: bool = True) -> ObjectiveCorrelation:
     """Rank correlation of candidate objectives with the robust λ_max over layouts (0/1
@@ -87,6 +88,8 @@ def objective_correlation(space: DesignSpace, densities,
     returns its (rom, plant or None, λ_cr), e.g. on the layout's own patched bases (a
     projection of another panel's modes can be unstable at λ = 0). A layout whose models
     cannot be built (a ValueError) is kept with its error, no λ_max and NaN values.
+    `judged`: λ_max already judged, by layout index, with these settings and models (e.g. the
+    reference layout's, judged first to set the candidates' λ): not judged again.
     With `checkpoint`, each layout is written as it finishes and a rerun resumes."""
     rho = np.atleast_2d(np.asarray(densities, dtype=float))
     names = sorted(objectives)
@@ -110,8 +113,10 @@ def objective_correlation(space: DesignSpace, densities,
             plant = None if build_plant is None else build_plant(jnp.asarray(density))
             return rom, plant, float(critical_pressure(rom, yaw, ca))
 
-    for density in tqdm(rho[len(rows):], desc="objective correlation", unit="layout",
-                        disable=not progress, initial=len(rows), total=len(rho)):
+    judged = {} if judged is None else dict(judged)
+    for index, density in tqdm(enumerate(rho[len(rows):], start=len(rows)),
+                               desc="objective correlation", unit="layout",
+                               disable=not progress, initial=len(rows), total=len(rho)):
         try:
             rom, plant, lambda_cr = models(density)
         except ValueError as err:  # e.g. a projected model unstable at λ = 0
@@ -121,7 +126,7 @@ def objective_correlation(space: DesignSpace, densities,
             row = {"lambda_cr": float(lambda_cr), "error": None,
                    "values": {n: float(objectives[n](rom, lambda_cr, plant)) for n in names}}
             try:
-                row["lambda_max"] = robust_lambda_max(
+                row["lambda_max"] = judged[index] if index in judged else robust_lambda_max(
                     rom, lambda_cr, v_max=space.v_max, yaw_deg=yaw, ca=ca,
                     weights=space.reference, phases=phases, points=points, growth=growth,
                     rtol=rtol, plant=plant).lambda_max
@@ -286,5 +291,6 @@ def layout_correlation_study(case: Case, layout: PatchLayout, *,
     layouts = correlation_layouts(space, reference, random=random, perturbed=perturbed,
                                   max_swaps=max_swaps, seed=seed)
     correlation = objective_correlation(space, layouts, objectives, phases=phases,
-                                        models=own_bases, checkpoint=path, progress=progress)
+                                        models=own_bases, judged={0: judged.lambda_max[0]},
+                                        checkpoint=path, progress=progress)
     return LayoutCorrelation(judged.lambda_max[0], design_lambda, plant_basis, correlation)
