@@ -774,6 +774,10 @@ def _value_and_grad(loss, kind: str, params, fixed, beta, ramp):
         spec = eqx.tree_at(traced, spec,
                            replace_fn=lambda node: jax.tree_util.tree_map(lambda _: True, node))
     floats, rest = eqx.partition(loss, spec)
+    # Strongly typed, as an optimiser's updates are: a weak-typed start (a Python float through
+    # jnp.log) would compile the gradient a second time at a descent's second step.
+    params, fixed = jax.tree_util.tree_map(
+        lambda x: jnp.asarray(x, dtype=jnp.result_type(x)), (params, fixed))
     return _compiled_value_and_grad(floats, _ByValue(rest), kind, params, fixed, beta, ramp)
 
 
@@ -840,9 +844,6 @@ def _descend(value_and_grad, params, project, settings: OptimizeSettings, checkp
     optimizer = optax.with_extra_args_support(
         _default_optimizer(settings) if optimizer is None else optimizer)
     continuation = settings.continuation(ramp_final)
-    # Strongly typed, as the optimiser's updates are: a weak-typed start (a Python float
-    # through jnp.log) would compile the gradient a second time at the second step.
-    params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=jnp.result_type(x)), params)
     state = optimizer.init(params)
     history, start, stopped = [], 0, None
     path = None if checkpoint is None else Path(checkpoint)

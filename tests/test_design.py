@@ -190,6 +190,33 @@ def test_a_pass_rate_loss_is_minus_the_mean_pass_score(space):
     np.testing.assert_allclose(float(value), -2.0 * float(jnp.mean(o.pass_score)), rtol=1e-12)
 
 
+@pytest.mark.slow
+def test_one_compiled_gradient_serves_other_conditions_horizons_channels_and_bases(space):
+    """The descents' gradient (`_value_and_grad`) traces the loss's float arrays, its horizon,
+    its bases and the space's actuator channels: a loss at another λ and switch-on state,
+    horizon, channel assignment and basis — the next stage of a continuation, the other
+    layout of a design — reruns the compiled program with its own value, and so does a
+    weak-typed start (`DesignWeights.from_control_weights`) after a strongly typed one.
+    `descent_loss` is the loss itself."""
+    rho = jnp.where(jnp.asarray(space.candidates), 0.5, 0.0)
+    w0 = design.DesignWeights.from_control_weights(jf.ControlWeights(), 2)
+    settings = design.OptimizeSettings(cost_weight=0.0, residual_weight=0.0,
+                                       pass_rate_weight=1.0, duration=0.3, final_window=0.1,
+                                       samples=120)
+    strong = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=float), w0)
+    first = design.descent_loss(space, rho, strong, settings)
+    loss = design._loss_function(space, settings, rho, w0)
+    np.testing.assert_allclose(first, float(loss(rho, w0, 0.0, 0.0)[0]), rtol=1e-12)
+    compiled = design._compiled_value_and_grad._cache_size()
+    channel = np.asarray(space.actuator_channel)
+    other = eqx.tree_at(lambda s: (s.lams, s.x_on, s.actuator_channel, s.basis.right),
+                        space, (1.1 * space.lams, 0.5 * space.x_on,
+                                jnp.asarray(np.where(channel >= 0, 1 - channel, -1)),
+                                1.01 * space.basis.right))
+    second = design.descent_loss(other, rho, w0, dataclasses.replace(settings, duration=0.4))
+    assert design._compiled_value_and_grad._cache_size() == compiled and second != first
+
+
 def _run(ts, q, demanded):
     """A stand-in closed-loop run with one mode whose panel-wide deflection is q."""
     from types import SimpleNamespace
