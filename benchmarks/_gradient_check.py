@@ -1,12 +1,32 @@
-"""Shared part of the gradient checks (`check_*_gradient.py`): a scalar objective of the step t
-along one random direction in the design variables, its reverse-mode derivative at t = 0
-timed beside the forward objective, and central differences of it."""
+"""Shared part of the gradient checks (`check_*_gradient.py`): a line through the design along
+one random direction in the design variables, a scalar objective of the step t along it, its
+reverse-mode derivative at t = 0 timed beside the forward objective, and central differences
+of it."""
 
 import time
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
+
+from jaxflutter import design
+
+
+def path_through(space, binary, weights, n_modes: int, seed: int):
+    """design(t) → (densities, `DesignWeights`) on a line through the layout `binary` (nelem,)
+    of `space` with the controller `weights`, along a random direction (NumPy generator of
+    `seed`) in every candidate's density and every weight. The start lies inside the box: the
+    densities are clipped to [0, 1], where a central difference is one-sided, so the layout's
+    actuators are at 0.98 and the other candidates at 0.02."""
+    candidates = np.asarray(space.candidates)
+    rho0 = jnp.asarray(np.where(candidates, np.where(binary, 0.98, 0.02), 0.0))
+    w0 = design.DesignWeights.from_control_weights(weights, n_modes)
+    rng = np.random.default_rng(seed)
+    d_rho = jnp.asarray(np.where(candidates, rng.uniform(-1.0, 1.0, binary.shape), 0.0))
+    d_w = jax.tree_util.tree_map(lambda x: jnp.asarray(rng.normal(size=np.shape(x))), w0)
+    return lambda t: (rho0 + t * d_rho,
+                      jax.tree_util.tree_map(lambda a, b: a + t * b, w0, d_w))
 
 
 def derivative_at_zero(objective) -> dict:

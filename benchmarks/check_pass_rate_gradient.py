@@ -27,7 +27,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from _gradient_check import derivative_at_zero, print_central_differences
+from _gradient_check import derivative_at_zero, path_through, print_central_differences
 
 from jaxflutter import design, studies
 from jaxflutter.cases import load_case
@@ -61,19 +61,10 @@ def main() -> None:
     horizon = studies.lambda_max_horizon(period)
     build = time.perf_counter() - start
 
-    candidates = np.asarray(space.candidates)
-    # Inside the box (the density is clipped to [0, 1]: at 0 or 1 a central difference is
-    # one-sided): the layout's actuators at 0.98, the other candidates at 0.02.
-    rho0 = jnp.asarray(np.where(candidates, np.where(binary, 0.98, 0.02), 0.0))
-    w0 = design.DesignWeights.from_control_weights(TRUTH_PLANT_WEIGHTS, patched.rom.size)
-    rng = np.random.default_rng(args.seed)
-    d_rho = jnp.asarray(np.where(candidates, rng.uniform(-1.0, 1.0, binary.shape), 0.0))
-    d_w = jax.tree_util.tree_map(lambda x: jnp.asarray(rng.normal(size=np.shape(x))), w0)
+    line = path_through(space, binary, TRUTH_PLANT_WEIGHTS, patched.rom.size, args.seed)
 
     def rate(t):
-        weights = jax.tree_util.tree_map(lambda a, b: a + t * b, w0, d_w)
-        o = design.closed_loop_objectives(space, rho0 + t * d_rho, weights, **horizon)
-        return jnp.mean(o.pass_score)
+        return jnp.mean(design.closed_loop_objectives(space, *line(t), **horizon).pass_score)
 
     r = derivative_at_zero(rate)
 
@@ -83,8 +74,8 @@ def main() -> None:
           f"{args.layout or 'of the case'}, controller "
           f"{args.basis} on plant {args.plant}, K = {args.phases} at lambda {lam:.2f}; horizon "
           f"{horizon['duration']:.4f} tau ({horizon['samples']} samples), window "
-          f"{horizon['final_window']:.4f}; {int(candidates.sum())} candidate densities + "
-          f"{sum(np.size(x) for x in jax.tree_util.tree_leaves(w0))} log weights; design "
+          f"{horizon['final_window']:.4f}; {int(np.sum(space.candidates))} candidate densities + "
+          f"{sum(np.size(x) for x in jax.tree_util.tree_leaves(line(0.0)[1]))} log weights; design "
           f"space built in {build:.0f} s")
     print(f"soft pass rate {r['value']:.6f} (forward alone {r['again']:.6f}); "
           f"gradient {r['grad_s']:.1f} s (first call {r['first_grad_s']:.1f} s), "

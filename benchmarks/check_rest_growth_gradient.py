@@ -29,7 +29,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from _gradient_check import derivative_at_zero, print_central_differences
+from _gradient_check import derivative_at_zero, path_through, print_central_differences
 
 from jaxflutter import design, studies
 from jaxflutter.cases import load_case
@@ -70,16 +70,10 @@ def main() -> None:
         reference=TRUTH_PLANT_WEIGHTS)
     build = time.perf_counter() - start
 
-    candidates = np.asarray(space.candidates)
-    rho0 = jnp.asarray(np.where(candidates, np.where(binary, 0.98, 0.02), 0.0))
-    w0 = design.DesignWeights.from_control_weights(TRUTH_PLANT_WEIGHTS, patched.rom.size)
-    rng = np.random.default_rng(args.seed)
-    d_rho = jnp.asarray(np.where(candidates, rng.uniform(-1.0, 1.0, binary.shape), 0.0))
-    d_w = jax.tree_util.tree_map(lambda x: jnp.asarray(rng.normal(size=np.shape(x))), w0)
+    line = path_through(space, binary, TRUTH_PLANT_WEIGHTS, patched.rom.size, args.seed)
 
     def growth(t):
-        weights = jax.tree_util.tree_map(lambda a, b: a + t * b, w0, d_w)
-        return jnp.max(design.rest_growth(space, rho0 + t * d_rho, weights))
+        return jnp.max(design.rest_growth(space, *line(t)))
 
     r = derivative_at_zero(growth)
 
@@ -88,8 +82,8 @@ def main() -> None:
     print(f"{args.case} {case.panel.mesh[0]}x{case.panel.mesh[1]}, {args.actuator}, layout "
           f"{args.layout or 'gain-norm (placement_study)'}, controller {case.basis} on plant "
           f"{args.plant}, lambda {args.fraction:g} x {lambda_cr:.2f}; "
-          f"{int(candidates.sum())} candidate densities + "
-          f"{sum(np.size(x) for x in jax.tree_util.tree_leaves(w0))} log weights; design "
+          f"{int(np.sum(space.candidates))} candidate densities + "
+          f"{sum(np.size(x) for x in jax.tree_util.tree_leaves(line(0.0)[1]))} log weights; design "
           f"space built in {build:.0f} s")
     print(f"rest growth {r['value']:.8f} per tau (forward alone {r['again']:.8f}); "
           f"gradient {r['grad_s']:.2f} s (first call {r['first_grad_s']:.1f} s), "
