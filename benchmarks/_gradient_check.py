@@ -3,6 +3,8 @@ one random direction in the design variables, a scalar objective of the step t a
 reverse-mode derivative at t = 0 timed beside the forward objective, and central differences
 of it."""
 
+import os
+import platform
 import time
 
 import equinox as eqx
@@ -58,3 +60,20 @@ def print_central_differences(forward, derivative: float, steps) -> None:
         central = (float(forward(jnp.asarray(h))) - float(forward(jnp.asarray(-h)))) / (2 * h)
         print(f"| {h:.0e} | {central:.10e} | {derivative:.10e} | "
               f"{abs(central - derivative) / abs(derivative):.2e} |", flush=True)
+
+
+def print_check(r: dict, setting: str, space, line, build_s: float, name: str, digits: int,
+                steps) -> None:
+    """The check's report: the machine; `setting` (the case, layout, models, λ) with the count
+    of design variables along `line` and the design space's build time; `name`'s value (to
+    `digits`) and the timings of `derivative_at_zero`'s `r`; the central differences at
+    `steps`."""
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} on "
+          f"{jax.default_backend()}; affinity {sorted(os.sched_getaffinity(0))}")
+    weights = sum(np.size(x) for x in jax.tree_util.tree_leaves(line(0.0)[1]))
+    print(f"{setting}; {int(np.sum(space.candidates))} candidate densities + {weights} log "
+          f"weights; design space built in {build_s:.0f} s")
+    print(f"{name} {r['value']:.{digits}f} (forward alone {r['again']:.{digits}f}); "
+          f"gradient {r['grad_s']:.2f} s (first call {r['first_grad_s']:.1f} s), "
+          f"forward {r['forward_s']:.2f} s (first {r['first_forward_s']:.1f} s)")
+    print_central_differences(r["forward"], r["derivative"], steps)

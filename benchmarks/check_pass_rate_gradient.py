@@ -20,14 +20,10 @@ benchmarks/check_pass_rate_gradient.py [--case composite-clamped] [--actuator mf
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import time
 
-import jax
 import jax.numpy as jnp
-import numpy as np
-from _gradient_check import derivative_at_zero, path_through, print_central_differences
+from _gradient_check import derivative_at_zero, path_through, print_check
 
 from jaxflutter import design, studies
 from jaxflutter.cases import load_case
@@ -68,20 +64,11 @@ def main() -> None:
 
     r = derivative_at_zero(rate)
 
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} on "
-          f"{jax.default_backend()}; affinity {sorted(os.sched_getaffinity(0))}")
-    print(f"{args.case} {case.panel.mesh[0]}x{case.panel.mesh[1]}, {args.actuator}, layout "
-          f"{args.layout or 'of the case'}, controller "
-          f"{args.basis} on plant {args.plant}, K = {args.phases} at lambda {lam:.2f}; horizon "
-          f"{horizon['duration']:.4f} tau ({horizon['samples']} samples), window "
-          f"{horizon['final_window']:.4f}; {int(np.sum(space.candidates))} candidate densities + "
-          f"{sum(np.size(x) for x in jax.tree_util.tree_leaves(line(0.0)[1]))} log weights; design "
-          f"space built in {build:.0f} s")
-    print(f"soft pass rate {r['value']:.6f} (forward alone {r['again']:.6f}); "
-          f"gradient {r['grad_s']:.1f} s (first call {r['first_grad_s']:.1f} s), "
-          f"forward {r['forward_s']:.1f} s (first {r['first_forward_s']:.1f} s)")
-    print_central_differences(r["forward"], r["derivative"], steps)
-
+    print_check(r, f"{args.case} {case.panel.mesh[0]}x{case.panel.mesh[1]}, {args.actuator}, "
+                f"layout {args.layout or 'of the case'}, controller {args.basis} on plant "
+                f"{args.plant}, K = {args.phases} at lambda {lam:.2f}; horizon "
+                f"{horizon['duration']:.4f} tau ({horizon['samples']} samples), window "
+                f"{horizon['final_window']:.4f}", space, line, build, "soft pass rate", 6, steps)
 
 if __name__ == "__main__":
     main()

@@ -22,14 +22,10 @@ benchmarks/check_rest_growth_gradient.py [--case composite-clamped] [--actuator 
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import time
 
-import jax
 import jax.numpy as jnp
-import numpy as np
-from _gradient_check import derivative_at_zero, path_through, print_central_differences
+from _gradient_check import derivative_at_zero, path_through, print_check
 
 from jaxflutter import design, studies
 from jaxflutter.cases import load_case
@@ -77,19 +73,10 @@ def main() -> None:
 
     r = derivative_at_zero(growth)
 
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} on "
-          f"{jax.default_backend()}; affinity {sorted(os.sched_getaffinity(0))}")
-    print(f"{args.case} {case.panel.mesh[0]}x{case.panel.mesh[1]}, {args.actuator}, layout "
-          f"{args.layout or 'gain-norm (placement_study)'}, controller {case.basis} on plant "
-          f"{args.plant}, lambda {args.fraction:g} x {lambda_cr:.2f}; "
-          f"{int(np.sum(space.candidates))} candidate densities + "
-          f"{sum(np.size(x) for x in jax.tree_util.tree_leaves(line(0.0)[1]))} log weights; design "
-          f"space built in {build:.0f} s")
-    print(f"rest growth {r['value']:.8f} per tau (forward alone {r['again']:.8f}); "
-          f"gradient {r['grad_s']:.2f} s (first call {r['first_grad_s']:.1f} s), "
-          f"forward {r['forward_s']:.2f} s (first {r['first_forward_s']:.1f} s)")
-    print_central_differences(r["forward"], r["derivative"], steps)
-
+    print_check(r, f"{args.case} {case.panel.mesh[0]}x{case.panel.mesh[1]}, {args.actuator}, "
+                f"layout {args.layout or 'gain-norm (placement_study)'}, controller {case.basis} "
+                f"on plant {args.plant}, lambda {args.fraction:g} x {lambda_cr:.2f}", space, line,
+                build, "rest growth (per tau)", 8, steps)
 
 if __name__ == "__main__":
     main()
