@@ -5,8 +5,17 @@ the undamped boundary beside the Ritz code `panels` (optional: `pip install pane
    beside `panels` (16 × 16 Ritz terms, the undamped coalescence only, `_panels_reference.py`),
    and the ratio; jaxflutter's per-model caches are emptied before every timed call. Beside
    them, jaxflutter's Richardson estimate from its 16/24/32 meshes.
-2. 6 AEMs of `composite-clamped` at 24 × 24; λ_cr of `composite-clamped` at 32 × 32.
-3. How each cost grows with the free bending DOF, meshes 8 … 48: assembly, sparse matrices,
+2. At equal accuracy (λ_coal within 0.1 % of the converged value): the cheapest n × n mesh and
+   the cheapest nx × ny mesh by the error estimate below, and what `flutter_boundary` and
+   `lambda_coalescence` (panels' quantity) cost there, beside panels. The converged value is
+   the Richardson estimate from the 16, 32, 64 square meshes, whose ratio of differences also
+   gives the order p (4 for the BFS element). The error estimate is the sum of the two
+   directions' magnitudes, |C_x| nx^-p + |C_y| ny^-p, with C_x from two nx at ny = 64 and C_y
+   likewise: no cancellation between the two is credited, although on the composite they have
+   opposite signs.
+3. 6 AEMs of `composite-clamped` at 24 × 24; λ_cr of `composite-clamped` at 32 × 32 (compiled:
+   a first call at that mesh, then the timed one).
+4. How each cost grows with the free bending DOF, meshes 8 … 48: assembly, sparse matrices,
    12 natural modes, 6 AEMs, `flutter_boundary`; the sparse matrices' memory beside one dense
    nb × nb matrix.
 
@@ -16,8 +25,10 @@ Run: `.venv/bin/python benchmarks/bench_linear.py [--repeat 3] [--meshes 8,16,24
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import platform
+import statistics
 import sys
 import time
 
@@ -52,6 +63,42 @@ def _boundary(name, mesh):
     return jf.flutter_boundary(model, float(case.yaw), float(case.ca))
 
 
+def _panels(panels_coalescence, name, terms, repeat):
+    """(λ_coal, median seconds of `repeat` warm calls) of panels with `terms` x `terms`."""
+    runs = [panels_coalescence(name, terms) for _ in range(repeat)]
+    return runs[0][0], statistics.median(t for _, t in runs)
+
+
+def _coalescence(name, mesh):
+    """λ_coal of preset `name` on the nx × ny mesh `mesh`."""
+    case = load_case(name)
+    return jf.lambda_coalescence(jf.assemble(case.panel.with_mesh(mesh)), float(case.yaw))
+
+
+#: The accuracy of the comparison: relative to the converged λ_coal.
+EQUAL_ACCURACY = 1e-3
+
+
+def _equal_accuracy_meshes(name):
+    """(converged λ_coal, order p, C_x, C_y, square n, graded (nx, ny)): the cheapest meshes
+    whose error estimate |C_x| nx^-p + |C_y| ny^-p is within `EQUAL_ACCURACY`."""
+    f16, f32, f64 = (_coalescence(name, (m, m)) for m in (16, 32, 64))
+    p = math.log2((f16 - f32) / (f32 - f64))
+    converged = richardson_estimate([f16, f32, f64], [16, 32, 64])
+    cx = (_coalescence(name, (24, 64)) - _coalescence(name, (48, 64))) / (24**-p - 48**-p)
+    cy = (_coalescence(name, (64, 24)) - _coalescence(name, (64, 48))) / (24**-p - 48**-p)
+
+    def estimate(nx, ny):
+        return (abs(cx) * nx**-p + abs(cy) * ny**-p) / converged
+
+    sizes = range(4, 65)
+    square = next(n for n in sizes if estimate(n, n) <= EQUAL_ACCURACY)
+    graded = min(((nx, ny) for nx in sizes for ny in sizes
+                  if estimate(nx, ny) <= EQUAL_ACCURACY),
+                 key=lambda m: ((m[0] + 1) * (m[1] + 1), m))
+    return converged, p, cx, cy, square, graded
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3)
@@ -80,13 +127,41 @@ def main(argv=None):
         seq = [_boundary(name, m).lambda_coalescence for m in (16, 24, 32)]
         extrap = richardson_estimate(seq, [16, 24, 32])
         if panels_coalescence is not None:
-            lam_p, t_p = panels_coalescence(name, 16)
+            lam_p, t_p = _panels(panels_coalescence, name, 16, args.repeat)
             row_p = f"{t_p:.2f} | {t_ours / t_p:.2f} | {lam_p:.2f}"
         else:
             row_p = "– | – | –"
         print(f"| {name} | {t_ours:.2f} | {row_p.split(' | ')[0]} | {row_p.split(' | ')[1]} | "
               f"{fb.lambda_coalescence:.2f} | {row_p.split(' | ')[2]} | {fb.lambda_cr:.2f} | "
               f"{extrap:.2f} |")
+
+    print(f"\n## Equal accuracy: λ_coal within {EQUAL_ACCURACY:.1%} of the converged value "
+          "(compiled, caches emptied, median of --repeat)\n")
+    print("| case | converged λ_coal (order p) | C_x, C_y | mesh | λ_coal | error | "
+          "flutter_boundary s | lambda_coalescence s | panels s (16 terms, median; error vs 24) | "
+          "lambda_coalescence / panels |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for name in ("isotropic-ss", "composite-clamped"):
+        converged, p, cx, cy, square, graded = _equal_accuracy_meshes(name)
+        if panels_coalescence is not None:
+            lam_p, t_p = _panels(panels_coalescence, name, 16, args.repeat)
+            ref_p, _ = panels_coalescence(name, 24)
+            panels_col = f"{t_p:.2f} ({abs(lam_p / ref_p - 1):.1e})"
+        for mesh in dict.fromkeys([(square, square), graded]):
+            case = load_case(name)
+            model = jf.assemble(case.panel.with_mesh(mesh))
+            fb = jf.flutter_boundary(model, float(case.yaw), float(case.ca))  # compiles
+            t_fb = median_time(_cold(lambda: jf.flutter_boundary(
+                model, float(case.yaw), float(case.ca))), args.repeat)
+            t_c = median_time(_cold(lambda: jf.lambda_coalescence(model, float(case.yaw))),
+                              args.repeat)
+            lam = fb.lambda_coalescence
+            ratio = f"{t_c / t_p:.2f}" if panels_coalescence is not None else "–"
+            print(f"| {name} | {converged:.3f} ({p:.2f}) | {cx:.3g}, {cy:.3g} | "
+                  f"{mesh[0]} x {mesh[1]} | {lam:.3f} | {abs(lam / converged - 1):.1e} | "
+                  f"{t_fb:.2f} | {t_c:.2f} | "
+                  f"{panels_col if panels_coalescence is not None else '–'} | {ratio} |",
+                  flush=True)
 
     print("\n## Goals: 6 AEMs at 24 x 24; lambda_cr at 32 x 32 (composite-clamped)\n")
     case, model24 = _model("composite-clamped", 24)
@@ -98,10 +173,12 @@ def main(argv=None):
     sparse.clear_caches()
     t = time.perf_counter()
     fb32 = jf.flutter_boundary(model32, 0.0, float(case.ca))
-    t_cr = time.perf_counter() - t
+    t_first = time.perf_counter() - t
+    t_cr = median_time(_cold(lambda: jf.flutter_boundary(model32, 0.0, float(case.ca))),
+                       args.repeat)
     print(f"- 6 AEMs at 24 x 24 (given λ_coal): {t_aem:.2f} s (goal 3 s)")
-    print(f"- flutter_boundary at 32 x 32: {t_cr:.2f} s, λ_cr = {fb32.lambda_cr:.3f} "
-          f"(goal 60 s)\n")
+    print(f"- flutter_boundary at 32 x 32: {t_cr:.2f} s (first call at this mesh "
+          f"{t_first:.2f} s), λ_cr = {fb32.lambda_cr:.3f} (goal 60 s)\n")
 
     print("## Cost against the mesh (composite-clamped; seconds, median of --repeat)\n")
     print("| mesh | free bending DOF | assemble | sparse matrices | sparse MB | dense MB (one "

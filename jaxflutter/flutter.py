@@ -413,8 +413,16 @@ class _NearProblem(_Problem):
         self.shift = complex(0.0, abs(target.imag)) if problem.damped else float(target.real)
         self._vectors = None  # the last solve's: the next, at a nearby λ, starts from them
         self._pair = None  # the coalescing pair's subspace, likewise
+        # The refinement asks again for the bracket ends it has just checked: one LU each.
+        self._solved = {}
 
     def eig(self, lam):
+        lam = float(lam)
+        if lam not in self._solved:
+            self._solved[lam] = self._eig(lam)
+        return self._solved[lam]
+
+    def _eig(self, lam):
         p = self.problem
         if p.damped:
             vals, self._vectors = sparse.damped_eigenvalues(
