@@ -136,31 +136,37 @@ def main(argv=None):
               f"{extrap:.2f} |")
 
     print(f"\n## Equal accuracy: λ_coal within {EQUAL_ACCURACY:.1%} of the converged value "
-          "(compiled, caches emptied, median of --repeat)\n")
+          "(compiled, caches emptied; --repeat rounds, each timing the three in turn: medians, "
+          "and the median of each round's ratio)\n")
     print("| case | converged λ_coal (order p) | C_x, C_y | mesh | λ_coal | error | "
-          "flutter_boundary s | lambda_coalescence s | panels s (16 terms, median; error vs 24) | "
-          "lambda_coalescence / panels |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "flutter_boundary s | lambda_coalescence s | panels s (16 terms; error vs 24) | "
+          "lambda_coalescence / panels | flutter_boundary / panels |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name in ("isotropic-ss", "composite-clamped"):
         converged, p, cx, cy, square, graded = _equal_accuracy_meshes(name)
         if panels_coalescence is not None:
-            lam_p, t_p = _panels(panels_coalescence, name, 16, args.repeat)
+            lam_p, _ = panels_coalescence(name, 16)
             ref_p, _ = panels_coalescence(name, 24)
-            panels_col = f"{t_p:.2f} ({abs(lam_p / ref_p - 1):.1e})"
         for mesh in dict.fromkeys([(square, square), graded]):
             case = load_case(name)
             model = jf.assemble(case.panel.with_mesh(mesh))
             fb = jf.flutter_boundary(model, float(case.yaw), float(case.ca))  # compiles
-            t_fb = median_time(_cold(lambda: jf.flutter_boundary(
-                model, float(case.yaw), float(case.ca))), args.repeat)
-            t_c = median_time(_cold(lambda: jf.lambda_coalescence(model, float(case.yaw))),
-                              args.repeat)
+            rounds = []
+            for _ in range(args.repeat):  # in turn, so that the machine's drift hits all three
+                t_fb = median_time(_cold(lambda: jf.flutter_boundary(
+                    model, float(case.yaw), float(case.ca))), 1)
+                t_c = median_time(_cold(lambda: jf.lambda_coalescence(model, float(case.yaw))),
+                                  1)
+                t_p = (panels_coalescence(name, 16)[1] if panels_coalescence is not None
+                       else math.nan)
+                rounds.append((t_fb, t_c, t_p, t_c / t_p, t_fb / t_p))
+            t_fb, t_c, t_p, r_c, r_fb = (statistics.median(col) for col in zip(*rounds))
             lam = fb.lambda_coalescence
-            ratio = f"{t_c / t_p:.2f}" if panels_coalescence is not None else "–"
+            panels_col = (f"{t_p:.2f} ({abs(lam_p / ref_p - 1):.1e})"
+                          if panels_coalescence is not None else "–")
             print(f"| {name} | {converged:.3f} ({p:.2f}) | {cx:.3g}, {cy:.3g} | "
                   f"{mesh[0]} x {mesh[1]} | {lam:.3f} | {abs(lam / converged - 1):.1e} | "
-                  f"{t_fb:.2f} | {t_c:.2f} | "
-                  f"{panels_col if panels_coalescence is not None else '–'} | {ratio} |",
+                  f"{t_fb:.2f} | {t_c:.2f} | {panels_col} | {r_c:.2f} | {r_fb:.2f} |",
                   flush=True)
 
     print("\n## Goals: 6 AEMs at 24 x 24; lambda_cr at 32 x 32 (composite-clamped)\n")
