@@ -118,3 +118,22 @@ def test_bad_flutter_inputs(isotropic_8):
         jf.flutter_boundary(isotropic_8, 0.0, -1.0)
     with pytest.raises(ValueError, match="lam"):
         jf.aeroelastic_eigenvalues(isotropic_8, -5.0)
+
+
+def test_coalescence_refinement_solves_each_lambda_once(isotropic_8, monkeypatch):
+    """The sparse refinement's pair solves (one LU each) are not repeated at a λ it has
+    already solved (the bracket ends), and the value is the one the caches hold."""
+    from jaxflutter import sparse
+
+    solved = []
+    pair = sparse.coalescing_pair
+
+    def counted(sm, lam, *args, **kwargs):
+        solved.append(float(lam))
+        return pair(sm, lam, *args, **kwargs)
+
+    expected = jf.lambda_coalescence(isotropic_8)
+    sparse.clear_caches()
+    monkeypatch.setattr(sparse, "coalescing_pair", counted)
+    assert jf.lambda_coalescence(isotropic_8) == pytest.approx(expected, rel=1e-9)
+    assert len(solved) >= 3 and len(solved) == len(set(solved))
