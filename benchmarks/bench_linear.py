@@ -6,13 +6,10 @@ the undamped boundary beside the Ritz code `panels` (optional: `pip install pane
    and the ratio; jaxflutter's per-model caches are emptied before every timed call. Beside
    them, jaxflutter's Richardson estimate from its 16/24/32 meshes.
 2. At equal accuracy (λ_coal within 0.1 % of the converged value): the cheapest n × n mesh and
-   the cheapest nx × ny mesh by the error estimate below, and what `flutter_boundary` and
-   `lambda_coalescence` (panels' quantity) cost there, beside panels. The converged value is
-   the Richardson estimate from the 16, 32, 64 square meshes, whose ratio of differences also
-   gives the order p (4 for the BFS element). The error estimate is the sum of the two
-   directions' magnitudes, |C_x| nx^-p + |C_y| ny^-p, with C_x from two nx at ny = 64 and C_y
-   likewise: no cancellation between the two is credited, although on the composite they have
-   opposite signs.
+   the cheapest nx × ny mesh by the error estimate of `studies.directional_convergence` on the
+   16, 32, 64 meshes (|C_x| nx^-p + |C_y| ny^-p: no cancellation between the two directions is
+   credited, although on the composite they have opposite signs), and what `flutter_boundary`
+   and `lambda_coalescence` (panels' quantity) cost there, beside panels.
 3. 6 AEMs of `composite-clamped` at 24 × 24; λ_cr of `composite-clamped` at 32 × 32 (compiled:
    a first call at that mesh, then the timed one).
 4. How each cost grows with the free bending DOF, meshes 8 … 48: assembly, sparse matrices,
@@ -40,7 +37,7 @@ from _timing import median_time  # noqa: E402
 import jaxflutter as jf  # noqa: E402
 from jaxflutter import sparse  # noqa: E402
 from jaxflutter.cases import load_case  # noqa: E402
-from jaxflutter.studies import richardson_estimate  # noqa: E402
+from jaxflutter.studies import directional_convergence, richardson_estimate  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -69,34 +66,8 @@ def _panels(panels_coalescence, name, terms, repeat):
     return runs[0][0], statistics.median(t for _, t in runs)
 
 
-def _coalescence(name, mesh):
-    """λ_coal of preset `name` on the nx × ny mesh `mesh`."""
-    case = load_case(name)
-    return jf.lambda_coalescence(jf.assemble(case.panel.with_mesh(mesh)), float(case.yaw))
-
-
 #: The accuracy of the comparison: relative to the converged λ_coal.
 EQUAL_ACCURACY = 1e-3
-
-
-def _equal_accuracy_meshes(name):
-    """(converged λ_coal, order p, C_x, C_y, square n, graded (nx, ny)): the cheapest meshes
-    whose error estimate |C_x| nx^-p + |C_y| ny^-p is within `EQUAL_ACCURACY`."""
-    f16, f32, f64 = (_coalescence(name, (m, m)) for m in (16, 32, 64))
-    p = math.log2((f16 - f32) / (f32 - f64))
-    converged = richardson_estimate([f16, f32, f64], [16, 32, 64])
-    cx = (_coalescence(name, (24, 64)) - _coalescence(name, (48, 64))) / (24**-p - 48**-p)
-    cy = (_coalescence(name, (64, 24)) - _coalescence(name, (64, 48))) / (24**-p - 48**-p)
-
-    def estimate(nx, ny):
-        return (abs(cx) * nx**-p + abs(cy) * ny**-p) / converged
-
-    sizes = range(4, 65)
-    square = next(n for n in sizes if estimate(n, n) <= EQUAL_ACCURACY)
-    graded = min(((nx, ny) for nx in sizes for ny in sizes
-                  if estimate(nx, ny) <= EQUAL_ACCURACY),
-                 key=lambda m: ((m[0] + 1) * (m[1] + 1), m))
-    return converged, p, cx, cy, square, graded
 
 
 def main(argv=None):
@@ -143,11 +114,14 @@ def main(argv=None):
           "lambda_coalescence / panels | flutter_boundary / panels |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name in ("isotropic-ss", "composite-clamped"):
-        converged, p, cx, cy, square, graded = _equal_accuracy_meshes(name)
+        conv = directional_convergence(load_case(name), (16, 32, 64))
+        converged, p, cx, cy = conv.converged, conv.order, conv.c_x, conv.c_y
+        square, graded = (conv.mesh_for(EQUAL_ACCURACY, square=True),
+                          conv.mesh_for(EQUAL_ACCURACY))
         if panels_coalescence is not None:
             lam_p, _ = panels_coalescence(name, 16)
             ref_p, _ = panels_coalescence(name, 24)
-        for mesh in dict.fromkeys([(square, square), graded]):
+        for mesh in dict.fromkeys([square, graded]):
             case = load_case(name)
             model = jf.assemble(case.panel.with_mesh(mesh))
             fb = jf.flutter_boundary(model, float(case.yaw), float(case.ca))  # compiles

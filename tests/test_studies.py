@@ -154,6 +154,38 @@ def test_convergence_study_is_a_flutter_study_per_mesh(isotropic_case):
         jf.studies.convergence_study(isotropic_case, (8, 4, 16))
 
 
+def test_graded_mesh_for_an_accuracy_is_the_one_of_fewest_nodes():
+    conv = jf.studies.DirectionalConvergence("x", "lambda_coalescence", 100.0, 4.0, 1e5, -1e4,
+                                             {})
+    assert conv.error_estimate((10, 5)) == pytest.approx((1e5 / 1e4 + 1e4 / 625) / 100)
+    nx, ny = conv.mesh_for(1e-3)
+    assert conv.error_estimate((nx, ny)) <= 1e-3
+    fewer = [(a, b) for a in range(2, 129) for b in range(2, 129)
+             if (a + 1) * (b + 1) < (nx + 1) * (ny + 1)]
+    assert all(conv.error_estimate(m) > 1e-3 for m in fewer)
+    assert nx > ny  # the x error dominates
+    n, n2 = conv.mesh_for(1e-3, square=True)
+    assert n == n2 and conv.error_estimate((n, n)) <= 1e-3 < conv.error_estimate((n - 1, n - 1))
+    with pytest.raises(ValueError, match="rtol"):
+        conv.mesh_for(1e-12, max_elements=16)
+
+
+def test_composite_coalescence_error_is_mostly_along_the_flow(composite_case):
+    """The clamped composite's coalescing modes (8, 9) vary faster along x: its x constant
+    dominates, the y one has the other sign, and the bound holds on a mesh not fitted to."""
+    conv = jf.studies.directional_convergence(composite_case, (8, 12, 16))
+    assert 3.0 < conv.order < 5.5  # BFS eigenvalues: h^4
+    assert conv.c_x > 3 * abs(conv.c_y) and conv.c_y < 0
+    lam = jf.lambda_coalescence(jf.assemble(composite_case.panel.with_mesh((24, 12))))
+    assert abs(lam / conv.converged - 1) <= conv.error_estimate((24, 12))
+    assert set(conv.to_dict()["values"]) == {"8x8", "12x12", "16x16", "8x16", "12x16",
+                                             "16x8", "16x12"}
+    with pytest.raises(ValueError, match="quantity"):
+        jf.studies.directional_convergence(composite_case, quantity="omega")
+    with pytest.raises(ValueError, match="meshes"):
+        jf.studies.directional_convergence(composite_case, (8, 16))
+
+
 @pytest.mark.slow
 def test_layout_design_space_starts_from_the_layout_itself():
     """`layout_design_space` keeps the layout's material, fibre angle, sensors and embedding:

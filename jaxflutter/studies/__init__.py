@@ -3,7 +3,9 @@
 and writes files only where a checkpoint path is given.
 
 - `flutter_study`: both linear flutter boundaries and the in-vacuo frequencies of a case;
-  `convergence_study` the same on a sequence of meshes with Richardson estimates.
+  `convergence_study` the same on a sequence of meshes with Richardson estimates;
+  `directional_convergence` a boundary's mesh error split into its x and y parts, and the
+  graded mesh of fewest nodes for an accuracy.
 - `lco_study`: one limit-cycle run of a case's reduced model.
 - `placement_study`: NFCG/NKFEG maps and the layout they select.
 - `patched_reduced_model`: a case with a layout on — FE model and reduced model;
@@ -34,10 +36,13 @@ from ._compare import refine_start as refine_start
 from ._control import ControlStudy as ControlStudy
 from ._control import control_study as control_study
 from ._flutter import ConvergenceStudy as ConvergenceStudy
+from ._flutter import DirectionalConvergence as DirectionalConvergence
 from ._flutter import FlutterStudy as FlutterStudy
 from ._flutter import convergence_study as convergence_study
+from ._flutter import directional_convergence as directional_convergence
 from ._flutter import flutter_study as flutter_study
 from ._flutter import richardson_estimate as richardson_estimate
+from ._flutter import richardson_order as richardson_order
 from ._lambda_max import BISECTION_RTOL as BISECTION_RTOL
 from ._lambda_max import SPILLOVER_FRACTIONS as SPILLOVER_FRACTIONS
 from ._lambda_max import SPILLOVER_PLANTS as SPILLOVER_PLANTS

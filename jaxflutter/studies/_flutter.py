@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import dataclasses
 
+from .._checks import check_positive
 from ..assembly import assemble
 from ..cases import Case
-from ..flutter import FlutterBoundary, flutter_boundary
+from ..flutter import FlutterBoundary, flutter_boundary, lambda_coalescence
 from ..rom import natural_mode_basis
 
 
@@ -39,19 +40,117 @@ def flutter_study(case: Case) -> FlutterStudy:
                         float(model.omega0), case.inputs())
 
 
-def richardson_estimate(values, meshes) -> float:
-    """The mesh-converged value from the last three of `values` on `meshes` (elements per
-    side), h = 1/mesh: f(h) ≈ f0 + C h^p with the order p fitted to the three (bisection on
-    p in [0.1, 8]); the last value itself when the three are not monotone."""
+def richardson_order(values, meshes) -> float | None:
+    """The order p of f(h) ≈ f0 + C h^p fitted to the last three of `values` on `meshes`
+    (elements per side, h = 1/mesh; bisection on p in [0.1, 8]); None when the three are not
+    monotone."""
     (f1, f2, f3), (h1, h2, h3) = values[-3:], [1.0 / m for m in meshes[-3:]]
     if (f2 - f1) * (f3 - f2) <= 0:
-        return float(f3)
+        return None
     ratio = (f1 - f2) / (f2 - f3)
     lo, hi = 0.1, 8.0
     for _ in range(100):
         p = 0.5 * (lo + hi)
         lo, hi = (p, hi) if (h1**p - h2**p) / (h2**p - h3**p) < ratio else (lo, p)
+    return p
+
+
+def richardson_estimate(values, meshes) -> float:
+    """The mesh-converged value from the last three of `values` on `meshes` (elements per
+    side), h = 1/mesh: f(h) ≈ f0 + C h^p with the order p fitted to the three
+    (`richardson_order`); the last value itself when the three are not monotone."""
+    p = richardson_order(values, meshes)
+    f2, f3 = values[-2:]
+    if p is None:
+        return float(f3)
+    h2, h3 = 1.0 / meshes[-2], 1.0 / meshes[-1]
     return float(f3 - (f2 - f3) * h3**p / (h2**p - h3**p))
+
+
+#: Boundaries `directional_convergence` can study.
+DIRECTIONAL_QUANTITIES = ("lambda_coalescence", "lambda_cr")
+
+
+@dataclasses.dataclass(frozen=True)
+class DirectionalConvergence:
+    """A flutter boundary's mesh error split by direction: λ(nx, ny) ≈ `converged` +
+    `c_x` nx^-p + `c_y` ny^-p, p = `order` (dimensionless λ; nx, ny elements along x, y).
+
+    Where the unstable modes have more waves along one direction (the composite's coalescing
+    modes 8–9 along the flow), a mesh graded to match reaches an accuracy with fewer DOF than
+    a square one. `values` holds the λ computed, by mesh."""
+
+    case: str
+    quantity: str
+    converged: float
+    order: float
+    c_x: float
+    c_y: float
+    values: dict
+
+    def error_estimate(self, mesh) -> float:
+        """The relative error bound |c_x| nx^-p + |c_y| ny^-p over |converged| of the
+        (nx, ny) mesh: the two directions' errors can have opposite signs, and no cancellation
+        between them is counted on."""
+        nx, ny = mesh
+        p = self.order
+        return (abs(self.c_x) * nx**-p + abs(self.c_y) * ny**-p) / abs(self.converged)
+
+    def mesh_for(self, rtol: float, *, square: bool = False,
+                 max_elements: int = 128) -> tuple[int, int]:
+        """The (nx, ny) mesh of fewest nodes whose `error_estimate` is within `rtol` (with
+        `square`, the smallest n × n); a ValueError if none up to `max_elements` a side is.
+        A mesh coarser than those fitted is an extrapolation of the asymptotic form: check its
+        value against `converged`."""
+        check_positive("rtol", rtol)
+        sizes = range(2, int(max_elements) + 1)
+        fits = ([(n, n) for n in sizes] if square
+                else [(nx, ny) for nx in sizes for ny in sizes])
+        fits = [m for m in fits if self.error_estimate(m) <= rtol]
+        if not fits:
+            raise ValueError(f"rtol: no mesh up to {max_elements} elements a side has an "
+                             f"estimated error within {rtol:g}")
+        return min(fits, key=lambda m: ((m[0] + 1) * (m[1] + 1), m))
+
+    def to_dict(self) -> dict:
+        return {"case": self.case, "quantity": self.quantity, "converged": self.converged,
+                "order": self.order, "c_x": self.c_x, "c_y": self.c_y,
+                "values": {f"{nx}x{ny}": v for (nx, ny), v in self.values.items()}}
+
+
+def directional_convergence(case: Case, meshes=(16, 32, 64),
+                            quantity: str = "lambda_coalescence") -> DirectionalConvergence:
+    """`quantity` ("lambda_coalescence" or "lambda_cr") of `case` on the square meshes
+    `meshes` (three ascending sizes: the converged value and the order, `richardson_order`),
+    and on (m1, m3), (m2, m3), (m3, m1), (m3, m2): the x constant c_x from the two meshes that
+    differ only in nx, at the finest ny (whose own error is common to both), and c_y
+    likewise. Seven boundary searches."""
+    if quantity not in DIRECTIONAL_QUANTITIES:
+        raise ValueError(f"quantity must be one of {list(DIRECTIONAL_QUANTITIES)}, "
+                         f"got {quantity!r}")
+    meshes = tuple(int(m) for m in meshes)
+    if len(meshes) != 3 or not 2 <= meshes[0] < meshes[1] < meshes[2]:
+        raise ValueError(f"meshes must be three ascending sizes >= 2, got {meshes}")
+    m1, m2, m3 = meshes
+
+    def value(mesh):
+        model = assemble(case.panel.with_mesh(mesh))
+        if quantity == "lambda_coalescence":
+            return lambda_coalescence(model, float(case.yaw))
+        return flutter_boundary(model, float(case.yaw), float(case.ca)).lambda_cr
+
+    values = {mesh: float(value(mesh)) for mesh in ((m1, m1), (m2, m2), (m3, m3),
+                                                      (m1, m3), (m2, m3), (m3, m1), (m3, m2))}
+    square = [values[(m, m)] for m in meshes]
+    order = richardson_order(square, meshes)
+    if order is None:
+        raise ValueError(f"meshes: {quantity} is not monotone on the square meshes {meshes} "
+                         f"({square}); use finer ones")
+    scale = m1**-order - m2**-order
+    return DirectionalConvergence(
+        case.name, quantity, richardson_estimate(square, meshes), order,
+        (values[(m1, m3)] - values[(m2, m3)]) / scale,
+        (values[(m3, m1)] - values[(m3, m2)]) / scale, values)
 
 
 @dataclasses.dataclass(frozen=True)
