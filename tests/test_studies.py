@@ -184,6 +184,9 @@ def test_composite_coalescence_error_is_mostly_along_the_flow(composite_case):
         jf.studies.directional_convergence(composite_case, quantity="omega")
     with pytest.raises(ValueError, match="meshes"):
         jf.studies.directional_convergence(composite_case, (8, 16))
+    # λ_cr on 6/8/12: the 12 x 6 mesh brings another critical mode in (λ_cr 197 against 248).
+    with pytest.raises(ValueError, match="asymptotic range"):
+        jf.studies.directional_convergence(composite_case, (6, 8, 12), quantity="lambda_cr")
 
 
 @pytest.mark.slow

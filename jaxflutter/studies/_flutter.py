@@ -69,6 +69,8 @@ def richardson_estimate(values, meshes) -> float:
 
 #: Boundaries `directional_convergence` can study.
 DIRECTIONAL_QUANTITIES = ("lambda_coalescence", "lambda_cr")
+#: How far (relative) c_x + c_y may be from the square meshes' error constant.
+DIRECTIONAL_CONSISTENCY = 0.25
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,7 +126,8 @@ def directional_convergence(case: Case, meshes=(16, 32, 64),
     `meshes` (three ascending sizes: the converged value and the order, `richardson_order`),
     and on (m1, m3), (m2, m3), (m3, m1), (m3, m2): the x constant c_x from the two meshes that
     differ only in nx, at the finest ny (whose own error is common to both), and c_y
-    likewise. Seven boundary searches."""
+    likewise. Seven boundary searches. A ValueError where the parts do not add up to the
+    square meshes' error (`DIRECTIONAL_CONSISTENCY`): meshes outside the asymptotic range."""
     if quantity not in DIRECTIONAL_QUANTITIES:
         raise ValueError(f"quantity must be one of {list(DIRECTIONAL_QUANTITIES)}, "
                          f"got {quantity!r}")
@@ -147,10 +150,18 @@ def directional_convergence(case: Case, meshes=(16, 32, 64),
         raise ValueError(f"meshes: {quantity} is not monotone on the square meshes {meshes} "
                          f"({square}); use finer ones")
     scale = m1**-order - m2**-order
-    return DirectionalConvergence(
-        case.name, quantity, richardson_estimate(square, meshes), order,
-        (values[(m1, m3)] - values[(m2, m3)]) / scale,
-        (values[(m3, m1)] - values[(m3, m2)]) / scale, values)
+    converged = richardson_estimate(square, meshes)
+    c_x = (values[(m1, m3)] - values[(m2, m3)]) / scale
+    c_y = (values[(m3, m1)] - values[(m3, m2)]) / scale
+    # The two parts must add up to the square meshes' own error constant; they do not where a
+    # mesh is too coarse for the asymptotic form, e.g. where it brings another mode in.
+    square_constant = (square[0] - converged) * m1**order
+    if abs(c_x + c_y - square_constant) > DIRECTIONAL_CONSISTENCY * abs(square_constant):
+        raise ValueError(f"meshes: the x and y parts of the error of {quantity} (c_x + c_y = "
+                         f"{c_x + c_y:.4g}) do not add up to the square meshes' "
+                         f"({square_constant:.4g}): {meshes} are not in the asymptotic range; "
+                         "use finer ones")
+    return DirectionalConvergence(case.name, quantity, converged, order, c_x, c_y, values)
 
 
 @dataclasses.dataclass(frozen=True)
