@@ -170,6 +170,20 @@ def test_graded_mesh_for_an_accuracy_is_the_one_of_fewest_nodes():
         conv.mesh_for(1e-12, max_elements=16)
 
 
+def test_directional_constants_recover_an_exact_additive_error(composite_case, monkeypatch):
+    """On λ(nx, ny) = 100 + 5e4 nx^-4 − 3e3 ny^-4 exactly, the fit returns its constants."""
+    from jaxflutter.studies import _flutter
+
+    monkeypatch.setattr(_flutter, "assemble", lambda panel: panel.mesh)
+    monkeypatch.setattr(_flutter, "lambda_coalescence",
+                        lambda mesh, yaw: 100.0 + 5e4 * mesh[0]**-4.0 - 3e3 * mesh[1]**-4.0)
+    conv = jf.studies.directional_convergence(composite_case, (8, 12, 16))
+    assert conv.converged == pytest.approx(100.0, rel=1e-9)
+    assert conv.order == pytest.approx(4.0, rel=1e-9)
+    assert conv.c_x == pytest.approx(5e4, rel=1e-6)
+    assert conv.c_y == pytest.approx(-3e3, rel=1e-6)
+
+
 def test_composite_coalescence_error_is_mostly_along_the_flow(composite_case):
     """The clamped composite's coalescing modes (8, 9) vary faster along x: its x constant
     dominates, the y one has the other sign, and the bound holds on a mesh not fitted to."""
